@@ -1,0 +1,191 @@
+"""Geodesic distances (paper section 4.1).
+
+The paper uses exact MMP geodesics; we use the heat method (Crane et al. 2013) through potpourri3d's
+``MeshHeatMethodDistanceSolver`` in robust mode (intrinsic Delaunay + mollification): one
+factorization per mesh, then ~1 ms per source on 5k vertices. Never an n x n matrix: callers ask
+for the k fields they need, (k, n).
+
+Stages that only need a neighbourhood (the descriptor of 4.2) use :func:`truncated_distances`,
+a Dijkstra search limited to a radius on the edge graph augmented with the "across-edge"
+diagonals of every pair of adjacent triangles, which cuts the metric error of plain edge
+Dijkstra roughly in half at no real cost.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
+
+from .mesh import face_areas
+
+
+class GeodesicSolver:
+    """Heat-method distances on one mesh, prefactored once and reused.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+    """
+
+    def __init__(self, V: np.ndarray, F: np.ndarray):
+        import potpourri3d as pp3d
+
+        self.V = V
+        self.F = F
+        self._solver = pp3d.MeshHeatMethodDistanceSolver(V, F, t_coef=1.0, use_robust=True)
+        self.n_solves = 0
+
+    def from_vertex(self, v: int) -> np.ndarray:
+        """Distance from one vertex to every vertex, (n,) float."""
+        self.n_solves += 1
+        d = np.asarray(self._solver.compute_distance(int(v)), dtype=float)
+        d[int(v)] = 0.0
+        return np.maximum(d, 0.0)
+
+    def from_vertices(self, sources) -> np.ndarray:
+        """One distance field per source vertex.
+
+        Parameters
+        ----------
+        sources : (k,) int
+
+        Returns
+        -------
+        (k, n) float
+        """
+        sources = np.asarray(sources, dtype=np.int64).reshape(-1)
+        out = np.empty((len(sources), len(self.V)))
+        for i, s in enumerate(sources):
+            out[i] = self.from_vertex(s)
+        return out
+
+    def from_set(self, sources) -> np.ndarray:
+        """Distance to the nearest of several source vertices, (n,) float."""
+        self.n_solves += 1
+        d = np.asarray(self._solver.compute_distance_multisource(list(map(int, sources))), dtype=float)
+        d[np.asarray(sources, dtype=np.int64)] = 0.0
+        return np.maximum(d, 0.0)
+
+    def from_point(self, face: int, bary) -> np.ndarray:
+        """Distance from a surface point (face, barycentric coordinates), (n,) float.
+
+        Blends the three corner fields barycentrically (error O(h^2 / d) away from the point) and
+        uses straight-line distance on the point's own triangle corners, where the blend is worst.
+        """
+        corners = self.F[int(face)]
+        fields = self.from_vertices(corners)
+        bary = np.asarray(bary, dtype=float)
+        d = bary @ fields
+        p = bary @ self.V[corners]
+        d[corners] = np.linalg.norm(self.V[corners] - p, axis=1)
+        return d
+
+
+def interpolate_at(fields: np.ndarray, F: np.ndarray, faces, bary) -> np.ndarray:
+    """Evaluate per-vertex fields at surface points by barycentric interpolation.
+
+    Parameters
+    ----------
+    fields : (k, n) float or (n,) float
+    F : (m, 3) int
+    faces : (p,) int
+    bary : (p, 3) float
+
+    Returns
+    -------
+    (k, p) float, or (p,) for a single field
+    """
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1)
+    bary = np.asarray(bary, dtype=float).reshape(-1, 3)
+    corners = F[faces]
+    if fields.ndim == 1:
+        return np.einsum("pc,pc->p", fields[corners], bary)
+    return np.einsum("kpc,pc->kp", fields[:, corners], bary)
+
+
+def augmented_edge_graph(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
+    """Edge graph plus unfolded across-edge diagonals, as a symmetric weighted CSR matrix.
+
+    For two triangles (i, j, k) and (j, i, l) sharing the edge (i, j), the segment k-l of the
+    unfolded quad is added with its planar length when it crosses the edge (convex quad).
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+
+    Returns
+    -------
+    (n, n) sparse float
+    """
+    n = len(V)
+    he = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    opp = np.concatenate([F[:, 2], F[:, 0], F[:, 1]])
+    key = np.sort(he, axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    key_s = key[order]
+    pair = np.nonzero(np.all(key_s[1:] == key_s[:-1], axis=1))[0]
+    a, b = order[pair], order[pair + 1]
+    i, j = he[a, 0], he[a, 1]
+    k, l = opp[a], opp[b]
+    rows = [he[:, 0]]
+    cols = [he[:, 1]]
+    w = [np.linalg.norm(V[he[:, 0]] - V[he[:, 1]], axis=1)]
+    # Unfold: edge i->j on the x axis, k above, l below.
+    e = V[j] - V[i]
+    le = np.linalg.norm(e, axis=1)
+    ok = le > 0
+    ex = e / np.maximum(le, 1e-300)[:, None]
+
+    def planar(p):
+        rel = V[p] - V[i]
+        x = np.einsum("ij,ij->i", rel, ex)
+        y = np.linalg.norm(rel - x[:, None] * ex, axis=1)
+        return x, y
+
+    xk, yk = planar(k)
+    xl, yl = planar(l)
+    # The segment k-l crosses the line y=0 at x = xk + (xl - xk) * yk / (yk + yl).
+    denom = yk + yl
+    xc = xk + (xl - xk) * yk / np.maximum(denom, 1e-300)
+    convex = ok & (denom > 0) & (xc > 0) & (xc < le) & (k != l)
+    dkl = np.hypot(xk - xl, yk + yl)
+    rows.append(k[convex])
+    cols.append(l[convex])
+    w.append(dkl[convex])
+    r = np.concatenate(rows + cols)
+    c = np.concatenate(cols + rows)
+    ww = np.concatenate(w + w)
+    # A pair can appear twice (each half-edge, or an edge that is also a diagonal): keep the shortest.
+    keys = r.astype(np.int64) * n + c
+    order = np.lexsort((ww, keys))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = keys[order][1:] != keys[order][:-1]
+    sel = order[first]
+    return sp.csr_matrix((ww[sel], (r[sel], c[sel])), shape=(n, n))
+
+
+def truncated_distances(graph: sp.csr_matrix, sources, radius: float) -> np.ndarray:
+    """Graph distances from each source, ``inf`` beyond ``radius``.
+
+    Parameters
+    ----------
+    graph : (n, n) sparse float
+        From :func:`augmented_edge_graph`.
+    sources : (k,) int
+    radius : float
+
+    Returns
+    -------
+    (k, n) float
+        Callers keep k small (chunks) so that memory stays O(k n).
+    """
+    # The graph is stored symmetric, so the (faster) directed search gives the same distances.
+    return csgraph.dijkstra(graph, directed=True, indices=np.asarray(sources), limit=radius)
+
+
+def sqrt_area(V: np.ndarray, F: np.ndarray) -> float:
+    """Square root of the total surface area: the unit of every length parameter."""
+    return float(np.sqrt(face_areas(V, F).sum()))

@@ -1,0 +1,216 @@
+"""Landmark localization from feature-point coordinates (paper 6.3, steps (1)-(3), Eqs. 6b and 7).
+
+(1) Candidate triangles: those with, for every node i, a corner whose (corrected) distance to
+    g^_i lies in [1/2, 3/2] * delta(v, g_i) (widened by one edge length, so a landmark sitting on
+    a node still has candidates).
+(2) On each candidate, the barycentric weights (summing to one) whose interpolated coordinates
+    best fit the source coordinates in the least-squares sense (Eq. 6b). We also keep the weights
+    non-negative, so the answer is a point of that triangle: the interior solution when it is
+    inside, otherwise the best point of the triangle's edges.
+(3) The triangle with the smallest residual (Eq. 7).
+
+Beyond the paper, a candidate can also be required to keep the landmark's turning sense: seen from
+the landmark, the directions towards two nodes turn one way on the source; on the mirror side of
+the target they turn the other way (see :mod:`ltmg_core.orientation`). Candidates where most of the
+reliable node pairs disagree are dropped, which removes local left-right flips.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Localization:
+    """Result of :func:`localize`.
+
+    Attributes
+    ----------
+    face : int
+    bary : (3,) float
+    residual : float
+        RMS of (interpolated coordinates - source coordinates), weighted as requested.
+    n_candidates : int
+        Triangles that passed the interval test.
+    """
+
+    face: int
+    bary: np.ndarray
+    residual: float
+    n_candidates: int
+
+
+def candidate_faces(fields: np.ndarray, F: np.ndarray, coords: np.ndarray, interval, slack: float):
+    """Triangles passing the interval test of step (1).
+
+    Parameters
+    ----------
+    fields : (k, n) float
+        Distance from each node to every target vertex.
+    F : (m, 3) int
+    coords : (k,) float
+        Source distances delta(v, g_i).
+    interval : (2,) float
+    slack : float
+        Absolute widening of each interval.
+
+    Returns
+    -------
+    (c,) int
+    """
+    lo = interval[0] * coords - slack
+    hi = interval[1] * coords + slack
+    ok = np.ones(len(F), dtype=bool)
+    for i in range(len(coords)):
+        inside = (fields[i] >= lo[i]) & (fields[i] <= hi[i])
+        ok &= inside[F[:, 0]] | inside[F[:, 1]] | inside[F[:, 2]]
+    return np.flatnonzero(ok)
+
+
+def fit_on_faces(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, coords: np.ndarray,
+                 weights: np.ndarray | None = None):
+    """Best point of each face for step (2) (Eq. 6b with non-negative weights).
+
+    Parameters
+    ----------
+    fields : (k, n) float
+    F : (m, 3) int
+    faces : (c,) int
+    coords : (k,) float
+    weights : (k,) float, optional
+        Per-node weights of the least squares (default all one).
+
+    Returns
+    -------
+    bary : (c, 3) float
+    residual : (c,) float
+        Weighted RMS residual.
+    """
+    if weights is None:
+        weights = np.ones(len(coords))
+    sw = np.sqrt(weights)[None, :, None]
+    A = fields[:, F[faces]].transpose(1, 0, 2) * sw  # (c, k, 3)
+    y = (coords * np.sqrt(weights))[None, :]  # (1, k)
+    c = len(faces)
+    # Interior: w3 = 1 - w1 - w2.
+    M = A[:, :, :2] - A[:, :, 2:3]
+    rhs = y - A[:, :, 2]
+    MtM = np.einsum("cki,ckj->cij", M, M)
+    Mtr = np.einsum("cki,ck->ci", M, rhs)
+    det = MtM[:, 0, 0] * MtM[:, 1, 1] - MtM[:, 0, 1] * MtM[:, 1, 0]
+    safe = np.abs(det) > 1e-18 * np.maximum(MtM[:, 0, 0] * MtM[:, 1, 1], 1e-300)
+    det_s = np.where(safe, det, 1.0)
+    w1 = (MtM[:, 1, 1] * Mtr[:, 0] - MtM[:, 0, 1] * Mtr[:, 1]) / det_s
+    w2 = (MtM[:, 0, 0] * Mtr[:, 1] - MtM[:, 1, 0] * Mtr[:, 0]) / det_s
+    interior = np.stack([w1, w2, 1 - w1 - w2], axis=1)
+    inside = safe & np.all(interior >= 0, axis=1)
+    best_b = np.zeros((c, 3))
+    best_r = np.full(c, np.inf)
+    if np.any(inside):
+        r = np.einsum("ckj,cj->ck", A[inside], interior[inside]) - y
+        best_r[inside] = np.sqrt(np.mean(r**2, axis=1))
+        best_b[inside] = interior[inside]
+    # Edges: w = t e_p + (1 - t) e_q.
+    for p, q in ((0, 1), (1, 2), (2, 0)):
+        d = A[:, :, p] - A[:, :, q]
+        t = np.einsum("ck,ck->c", y - A[:, :, q], d) / np.maximum(np.einsum("ck,ck->c", d, d), 1e-300)
+        t = np.clip(t, 0.0, 1.0)
+        r = A[:, :, q] + t[:, None] * d - y
+        res = np.sqrt(np.mean(r**2, axis=1))
+        better = ~inside & (res < best_r)
+        b = np.zeros((c, 3))
+        b[:, p] = t
+        b[:, q] = 1 - t
+        best_b[better] = b[better]
+        best_r[better] = res[better]
+    return best_b, best_r / np.sqrt(np.mean(weights))
+
+
+def direction_signature(fields: np.ndarray, F: np.ndarray, faces: np.ndarray,
+                        face_grad: np.ndarray, face_normal: np.ndarray) -> np.ndarray:
+    """Signed sines between the directions of the node fields' gradients on each face.
+
+    Parameters
+    ----------
+    fields : (k, n) float
+    F : (m, 3) int
+    faces : (c,) int
+    face_grad : (m, 3, 3) float
+        From :func:`ltmg_core.orientation.face_gradient_basis`.
+    face_normal : (m, 3) float
+
+    Returns
+    -------
+    (c, k, k) float
+        ``out[f, i, j] = n . (g_i x g_j)`` with g the unit gradients: its sign is the turning
+        sense from node i's direction to node j's.
+    """
+    g = np.einsum("kcj,cjd->ckd", fields[:, F[faces]], face_grad[faces])
+    g /= np.maximum(np.linalg.norm(g, axis=2, keepdims=True), 1e-300)
+    cross = np.cross(g[:, :, None, :], g[:, None, :, :])
+    return np.einsum("cijd,cd->cij", cross, face_normal[faces])
+
+
+def orientation_disagreement(sig_s: np.ndarray, sig_t: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Weighted share of node pairs whose turning sense differs, per candidate face.
+
+    Parameters
+    ----------
+    sig_s : (k, k) float
+        Source signature at the landmark.
+    sig_t : (c, k, k) float
+        Target signatures on the candidate faces.
+    weights : (k,) float
+
+    Returns
+    -------
+    (c,) float in [0, 1]
+    """
+    w = np.abs(sig_s) * np.sqrt(weights[:, None] * weights[None, :])
+    total = w.sum()
+    if total <= 0:
+        return np.zeros(len(sig_t))
+    differ = np.sign(sig_t) != np.sign(sig_s)[None]
+    return (differ * w[None]).sum(axis=(1, 2)) / total
+
+
+def localize(fields: np.ndarray, F: np.ndarray, coords: np.ndarray, interval=(0.5, 1.5),
+             slack: float = 0.0, weights: np.ndarray | None = None,
+             orientation: tuple | None = None) -> Localization:
+    """Locate a landmark from its feature-point coordinates (6.3 steps (1)-(3)).
+
+    Parameters
+    ----------
+    fields : (k, n) float
+        Target distances (IDW-corrected) from the matched nodes.
+    F : (m, 3) int
+    coords : (k,) float
+        delta(v, g_i) on the source.
+    interval : (2,) float
+    slack : float
+        Absolute widening of the interval test.
+    weights : (k,) float, optional
+    orientation : (sig_s, face_grad, face_normal), optional
+        Keep the landmark's turning sense: the source signature from
+        :func:`direction_signature` and the target's face gradient basis and normals.
+
+    Returns
+    -------
+    Localization
+    """
+    faces = candidate_faces(fields, F, coords, interval, slack)
+    n_cand = len(faces)
+    if n_cand == 0:
+        faces = np.arange(len(F))
+    bary, res = fit_on_faces(fields, F, faces, coords, weights)
+    if orientation is not None and len(coords) >= 2:
+        sig_s, face_grad, face_normal = orientation
+        sig_t = direction_signature(fields, F, faces, face_grad, face_normal)
+        w = np.ones(len(coords)) if weights is None else weights
+        keep = orientation_disagreement(sig_s, sig_t, w) <= 0.5
+        if np.any(keep):
+            res = np.where(keep, res, np.inf)
+    j = int(np.argmin(res))
+    return Localization(face=int(faces[j]), bary=bary[j], residual=float(res[j]), n_candidates=n_cand)

@@ -1,0 +1,274 @@
+"""Ullmann-style partial subgraph matching with edge-weight tolerance (paper 6.2, Appendix A).
+
+The source graph (a minimal graph, complete) is matched into the target's full graph, whose
+missing edges (longer than l_max) are ``inf``. As in Ullmann's algorithm the search keeps, for
+every source node, the set of target nodes it may still map to (the rows of M); M^0 comes from
+the degree rule of Appendix A. A depth-first tree search assigns one source node at a time, and
+after each assignment refines M (Ullmann's refinement, here forward checking): a target node b
+stays possible for source node j only if the edge (i, j) and the edge (a, b) agree within the
+tolerance. The next node assigned is the one with the fewest possibilities left (fail first).
+Partial matching (Appendix A's weakened injection property): a source node may stay unmatched,
+at most ``max_unmatched`` of them.
+
+Each complete leaf is scored and the search is a branch-and-bound on
+
+    score = sum over matched edges of (dw / tol)^2 / (n (n - 1) / 2)
+            + sum over matched nodes of node_cost[i, b] / n
+            + orientation_penalty * sum over matched nodes of the share of their oriented triples
+              (with nodes matched before them) whose turning sense disagrees / n
+            + unmatched_penalty * (unmatched nodes) / n
+
+Every term only grows along a branch, and nodes whose possibilities ran out must stay
+unmatched, so a branch stops as soon as its score plus that forced penalty reaches the
+``keep``-th best leaf.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Matching:
+    """One (partial) matching of source nodes to target nodes.
+
+    Attributes
+    ----------
+    assignment : (n,) int
+        Target node of each source node, -1 when unmatched.
+    score : float
+        Lower is better (see module docstring).
+    n_matched : int
+    """
+
+    assignment: np.ndarray
+    score: float
+    n_matched: int
+
+    def pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """(source nodes, target nodes) of the matched pairs."""
+        s = np.flatnonzero(self.assignment >= 0)
+        return s, self.assignment[s]
+
+
+class _Search:
+    def __init__(self, Ws, Wt, tol, max_unmatched, node_cost, orient_s, orient_t,
+                 orientation_penalty, unmatched_penalty, keep, budget, count_limit):
+        Ws = np.asarray(Ws, float)
+        Wt = np.asarray(Wt, float)
+        tol = np.asarray(tol, float)
+        self.n, self.m = n, m = len(Ws), len(Wt)
+        self.max_unmatched = int(max_unmatched)
+        # rel[i, a, j, b] = |Ws[i, j] - Wt[a, b]| / tol[i, j]; compatible when <= 1.
+        with np.errstate(invalid="ignore"):
+            rel = np.abs(Ws[:, None, :, None] - Wt[None, :, None, :]) / np.maximum(tol, 1e-300)[:, None, :, None]
+        rel = np.where(np.isfinite(rel), rel, np.inf)
+        self.compat = rel <= 1.0
+        for i in range(n):
+            self.compat[i, :, i, :] = False  # one target per source node
+        for a in range(m):
+            self.compat[:, a, :, a] = False  # injective
+        norm_e = n * (n - 1) / 2.0 if n > 1 else 1.0
+        self.edge_cost = np.where(self.compat, rel**2, 0.0) / norm_e
+        self.node_cost = (np.asarray(node_cost, float) / n) if node_cost is not None else np.zeros((n, m))
+        # Appendix A's M^0: a target node needs as many edges as the source node, less the ones
+        # partial matching may leave out.
+        deg_t = np.isfinite(Wt).sum(axis=1) - 1
+        domain = np.broadcast_to(deg_t >= (n - 1) - self.max_unmatched, (n, m)).copy()
+        domain &= np.isfinite(self.node_cost)
+        self.domain0 = domain
+        self.orient_s, self.orient_t = orient_s, orient_t
+        self.orientation_penalty = orientation_penalty
+        self.unmatched_cost = unmatched_penalty / n if n else 0.0
+        self.keep, self.budget, self.count_limit = keep, budget, count_limit
+        self.expansions = 0
+        self.count = 0
+        self.best: list[tuple[int, float, np.ndarray]] = []
+
+    def worst_kept(self) -> float:
+        return self.best[-1][1] if len(self.best) >= self.keep else np.inf
+
+    def offer(self, n_matched, score, assign):
+        for _, _, a in self.best:
+            if np.array_equal(a, assign):
+                return
+        self.best.append((n_matched, score, assign.copy()))
+        self.best.sort(key=lambda t: t[1])
+        del self.best[self.keep :]
+
+    def orientation(self, i, matched, targets):
+        """(m,) share of oriented triples (i, j, k), j, k matched, that disagree; None if none."""
+        if self.orient_s is None or len(matched) < 2:
+            return None
+        jj, kk = np.triu_indices(len(matched), 1)
+        os_ = self.orient_s[i][matched[jj], matched[kk]]
+        reliable = os_ != 0
+        if not np.any(reliable):
+            return None
+        jj, kk, os_ = jj[reliable], kk[reliable], os_[reliable]
+        ot = self.orient_t[:, targets[jj], targets[kk]]
+        disagree = (np.sign(ot) * np.sign(os_)[None, :]) < 0
+        return disagree.mean(axis=1)
+
+
+def match_graphs(
+    Ws: np.ndarray,
+    Wt: np.ndarray,
+    tol: np.ndarray,
+    *,
+    max_unmatched: int = 0,
+    node_cost: np.ndarray | None = None,
+    orient_s: np.ndarray | None = None,
+    orient_t: np.ndarray | None = None,
+    orientation_penalty: float = 2.0,
+    unmatched_penalty: float = 1.2,
+    keep: int = 8,
+    budget: int = 20_000,
+) -> list[Matching]:
+    """Best matchings of a complete weighted source graph into a weighted target graph.
+
+    Parameters
+    ----------
+    Ws : (n, n) float
+        Source edge weights (geodesic distances).
+    Wt : (m, m) float
+        Target edge weights, ``inf`` where there is no edge.
+    tol : (n, n) float
+        Allowed |Ws - Wt| per source edge.
+    max_unmatched : int
+        Partial matching: how many source nodes may stay unmatched.
+    node_cost : (n, m) float, optional
+        Added per matched pair (node-label dissimilarity); ``inf`` forbids the pair.
+    orient_s, orient_t : (n, n, n) and (m, m, m) float, optional
+        Signed turning sense of triples (apex first), 0 where unreliable.
+    orientation_penalty : float
+        ``inf`` makes orientation a hard constraint.
+    unmatched_penalty : float
+        Cost of leaving a node unmatched (a matched node costs about 0.4 in edge terms).
+    keep : int
+        How many of the best distinct matchings to return.
+    budget : int
+        Tree nodes expanded before the search stops with what it has.
+
+    Returns
+    -------
+    list of Matching
+        Lowest score first; empty when nothing fits.
+    """
+    s = _Search(Ws, Wt, tol, max_unmatched, node_cost, orient_s, orient_t, orientation_penalty,
+                unmatched_penalty, keep, budget, 0)
+    if s.n == 0 or s.m == 0:
+        return []
+    _descend(s, np.full(s.n, -1, dtype=np.int64), np.zeros(s.n, bool), s.domain0, 0.0, 0, 0)
+    return [Matching(assignment=a, score=float(sc), n_matched=k) for k, sc, a in s.best if k > 0]
+
+
+def count_matchings(
+    Ws: np.ndarray,
+    Wt: np.ndarray,
+    tol: np.ndarray,
+    limit: int = 64,
+    budget: int = 20_000,
+    orient_s: np.ndarray | None = None,
+    orient_t: np.ndarray | None = None,
+) -> int:
+    """Number of complete matchings within tolerance (countMatching of Algorithm 1), capped.
+
+    With orientation tensors, matchings that reverse the turning sense of most reliable triples
+    are not counted (a mirror image is then not an ambiguity).
+
+    Returns
+    -------
+    int
+    """
+    s = _Search(Ws, Wt, tol, 0, None, orient_s, orient_t, np.inf, 0.0, 0, budget, limit)
+    if s.n == 0:
+        return 0
+    _count(s, np.full(s.n, -1, dtype=np.int64), np.zeros(s.n, bool), s.domain0)
+    return min(s.count, limit)
+
+
+def _refine(s: _Search, domain, i, a):
+    d = domain & s.compat[i, a]
+    d[i] = False
+    d[i, a] = True
+    return d
+
+
+def _pick(domain, decided):
+    """Undecided source node with the fewest possibilities (fail first)."""
+    sizes = domain.sum(axis=1)
+    sizes = np.where(decided, np.iinfo(np.int64).max, sizes)
+    return int(np.argmin(sizes))
+
+
+def _descend(s: _Search, assign, decided, domain, score, n_matched, n_unmatched):
+    if s.expansions >= s.budget:
+        return
+    s.expansions += 1
+    undecided = ~decided
+    if not np.any(undecided):
+        s.offer(n_matched, score, assign)
+        return
+    # Bound: nodes with no possibility left must stay unmatched.
+    possible = int(np.count_nonzero(domain[undecided].any(axis=1)))
+    forced_unmatched = int(np.count_nonzero(undecided)) - possible
+    if n_unmatched + forced_unmatched > s.max_unmatched:
+        return
+    if score + forced_unmatched * s.unmatched_cost >= s.worst_kept():
+        return
+    i = _pick(domain, decided)
+    cand = np.flatnonzero(domain[i])
+    matched = np.flatnonzero(assign >= 0)
+    targets = assign[matched]
+    incr = s.node_cost[i, cand].copy()
+    if len(matched):
+        incr += s.edge_cost[i, cand][:, matched, targets].sum(axis=1)
+    frac = s.orientation(i, matched, targets)
+    if frac is not None:
+        f = frac[cand]
+        if not np.isfinite(s.orientation_penalty):
+            keep = f <= 0.5
+            cand, incr = cand[keep], incr[keep]
+        else:
+            incr += s.orientation_penalty * f / s.n
+    order = np.argsort(incr, kind="stable")
+    decided[i] = True
+    for a, inc in zip(cand[order], incr[order], strict=True):
+        assign[i] = a
+        _descend(s, assign, decided, _refine(s, domain, i, a), score + inc, n_matched + 1, n_unmatched)
+        assign[i] = -1
+        if s.expansions >= s.budget:
+            break
+    if n_unmatched < s.max_unmatched and s.expansions < s.budget:
+        d = domain.copy()
+        d[i] = False
+        _descend(s, assign, decided, d, score + s.unmatched_cost, n_matched, n_unmatched + 1)
+    decided[i] = False
+
+
+def _count(s: _Search, assign, decided, domain):
+    if s.expansions >= s.budget or s.count >= s.count_limit:
+        return
+    s.expansions += 1
+    if np.all(decided):
+        s.count += 1
+        return
+    if not np.all(domain[~decided].any(axis=1)):
+        return
+    i = _pick(domain, decided)
+    cand = np.flatnonzero(domain[i])
+    matched = np.flatnonzero(assign >= 0)
+    frac = s.orientation(i, matched, assign[matched])
+    if frac is not None:
+        cand = cand[frac[cand] <= 0.5]
+    decided[i] = True
+    for a in cand:
+        assign[i] = a
+        _count(s, assign, decided, _refine(s, domain, i, a))
+        assign[i] = -1
+        if s.count >= s.count_limit or s.expansions >= s.budget:
+            break
+    decided[i] = False

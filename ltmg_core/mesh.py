@@ -1,0 +1,444 @@
+"""Mesh loading and validation (pipeline step 1).
+
+Readers accept OBJ, OFF, PLY and STL (ASCII or binary) through potpourri3d's polygon reader.
+Everything downstream can rely on what :func:`clean_mesh` guarantees:
+
+* finite float64 vertex positions, int64 triangles, no unreferenced vertices;
+* polygons fan-triangulated, faces with a repeated index dropped, exact duplicate
+  positions welded (STL stores a triangle soup);
+* one connected component (the one with the largest area, with a warning when others were dropped);
+* faces consistently oriented, outward when the surface is closed.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
+
+from .errors import MeshError
+
+log = logging.getLogger(__name__)
+
+MESH_EXTENSIONS = (".obj", ".off", ".ply", ".stl")
+
+
+@dataclass(frozen=True)
+class CleanReport:
+    """What :func:`clean_mesh` changed, for messages to the user."""
+
+    n_input_vertices: int
+    n_input_faces: int
+    n_polygons_triangulated: int = 0
+    n_degenerate_faces: int = 0
+    n_welded_vertices: int = 0
+    n_unreferenced_vertices: int = 0
+    n_components: int = 1
+    n_dropped_component_faces: int = 0
+    n_flipped_faces: int = 0
+    orientable: bool = True
+    warnings: tuple[str, ...] = field(default_factory=tuple)
+
+
+def read_mesh(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, CleanReport]:
+    """Read a surface mesh file and clean it.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        An ``.obj``, ``.off``, ``.ply`` or ``.stl`` file.
+
+    Returns
+    -------
+    V : (n, 3) float
+    F : (m, 3) int
+    report : CleanReport
+
+    Raises
+    ------
+    MeshError
+        When the file is missing, unreadable or holds no usable surface; the message names the file.
+    """
+    import potpourri3d as pp3d
+
+    path = os.fspath(path)
+    name = os.path.basename(path)
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in MESH_EXTENSIONS:
+        raise MeshError(f"{name}: unsupported mesh format '{ext}' (use one of {', '.join(MESH_EXTENSIONS)})")
+    if not os.path.isfile(path):
+        raise MeshError(f"{name}: no such file")
+    if os.path.getsize(path) == 0:
+        raise MeshError(f"{name}: the file is empty")
+    try:
+        V, polygons = pp3d.read_polygon_mesh(path)
+    except (RuntimeError, ValueError, OSError) as exc:
+        raise MeshError(f"{name}: cannot be read as a mesh ({exc})") from None
+    try:
+        return clean_mesh(np.asarray(V, dtype=float), polygons, weld=True)
+    except MeshError as exc:
+        raise MeshError(f"{name}: {exc}") from None
+
+
+def triangulate(polygons) -> tuple[np.ndarray, int]:
+    """Fan-triangulate a list of polygons.
+
+    Parameters
+    ----------
+    polygons : (m, k) int array or list of int sequences
+
+    Returns
+    -------
+    F : (t, 3) int
+    n_polygons : int
+        How many polygons had more than three corners.
+    """
+    if isinstance(polygons, np.ndarray) and polygons.ndim == 2:
+        if polygons.shape[1] == 3:
+            return polygons.astype(np.int64), 0
+        if polygons.shape[1] < 3:
+            raise MeshError("faces have fewer than three corners")
+        polygons = polygons.tolist()
+    tris: list[tuple[int, int, int]] = []
+    n_poly = 0
+    for poly in polygons:
+        k = len(poly)
+        if k < 3:
+            continue
+        if k > 3:
+            n_poly += 1
+        a = poly[0]
+        tris.extend((a, poly[i], poly[i + 1]) for i in range(1, k - 1))
+    return np.array(tris, dtype=np.int64).reshape(-1, 3), n_poly
+
+
+def clean_mesh(V, F, weld: bool = False) -> tuple[np.ndarray, np.ndarray, CleanReport]:
+    """Validate and repair a mesh so that the geometry stages can rely on it.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int, or a list of polygons
+    weld : bool
+        Merge vertices with exactly equal positions (needed for STL triangle soups).
+
+    Returns
+    -------
+    V : (n', 3) float
+    F : (m', 3) int
+    report : CleanReport
+
+    Raises
+    ------
+    MeshError
+        Empty mesh, no faces, non-finite coordinates, indices out of range.
+    """
+    V = np.asarray(V, dtype=float)
+    if V.ndim != 2 or V.shape[1] != 3 or len(V) == 0:
+        raise MeshError("the mesh has no vertices")
+    if not np.all(np.isfinite(V)):
+        bad = int(np.count_nonzero(~np.all(np.isfinite(V), axis=1)))
+        raise MeshError(f"{bad} vertices have NaN or infinite coordinates")
+    n_in_v = len(V)
+    F, n_poly = triangulate(F)
+    n_in_f = len(F)
+    if n_in_f == 0:
+        raise MeshError("the mesh has no faces (a point cloud is not a surface)")
+    if F.min() < 0 or F.max() >= len(V):
+        raise MeshError("face indices refer to vertices that do not exist")
+    warnings: list[str] = []
+
+    n_welded = 0
+    if weld:
+        uniq, inverse = np.unique(V, axis=0, return_inverse=True)
+        n_welded = len(V) - len(uniq)
+        if n_welded:
+            V, F = uniq, inverse.reshape(-1)[F]
+
+    degenerate = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])
+    n_degenerate = int(degenerate.sum())
+    F = F[~degenerate]
+    F = _drop_duplicate_faces(F)
+    if len(F) == 0:
+        raise MeshError("every face is degenerate (repeated corners)")
+
+    labels = _face_components(F, len(V))
+    n_comp = int(labels.max()) + 1
+    n_dropped = 0
+    if n_comp > 1:
+        areas = face_areas(V, F)
+        comp_area = np.bincount(labels, weights=areas, minlength=n_comp)
+        keep = int(np.argmax(comp_area))
+        n_dropped = int(np.count_nonzero(labels != keep))
+        F = F[labels == keep]
+        msg = (
+            f"the mesh has {n_comp} connected components; using the largest "
+            f"({comp_area[keep] / comp_area.sum():.0%} of the area), dropping {n_dropped} faces"
+        )
+        warnings.append(msg)
+        log.warning(msg)
+
+    used = np.zeros(len(V), dtype=bool)
+    used[F.ravel()] = True
+    n_unref = int(np.count_nonzero(~used))
+    if n_unref:
+        remap = np.cumsum(used) - 1
+        V, F = V[used], remap[F]
+
+    F, n_flipped, orientable = orient_faces(V, F)
+    if not orientable:
+        warnings.append("the surface is not orientable; left and right cannot be told apart on it")
+
+    if face_areas(V, F).sum() <= 0:
+        raise MeshError("the surface has zero area")
+
+    report = CleanReport(
+        n_input_vertices=n_in_v,
+        n_input_faces=n_in_f,
+        n_polygons_triangulated=n_poly,
+        n_degenerate_faces=n_degenerate,
+        n_welded_vertices=n_welded,
+        n_unreferenced_vertices=n_unref,
+        n_components=n_comp,
+        n_dropped_component_faces=n_dropped,
+        n_flipped_faces=n_flipped,
+        orientable=orientable,
+        warnings=tuple(warnings),
+    )
+    return np.ascontiguousarray(V), np.ascontiguousarray(F, dtype=np.int64), report
+
+
+def _drop_duplicate_faces(F: np.ndarray) -> np.ndarray:
+    _, first = np.unique(np.sort(F, axis=1), axis=0, return_index=True)
+    return F[np.sort(first)]
+
+
+def face_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Triangle areas.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+
+    Returns
+    -------
+    (m,) float
+    """
+    return 0.5 * np.linalg.norm(face_normals(V, F, normalize=False), axis=1)
+
+
+def face_normals(V: np.ndarray, F: np.ndarray, normalize: bool = True) -> np.ndarray:
+    """Triangle normals (right-hand rule on the corner order).
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+    normalize : bool
+        Unit length when True, else twice the area.
+
+    Returns
+    -------
+    (m, 3) float
+    """
+    N = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    if normalize:
+        N /= np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
+    return N
+
+
+def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals, unit length.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+
+    Returns
+    -------
+    (n, 3) float
+    """
+    N = face_normals(V, F, normalize=False)
+    out = np.zeros_like(V)
+    for k in range(3):
+        np.add.at(out, F[:, k], N)
+    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
+
+
+def vertex_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Barycentric vertex areas (a third of each incident triangle).
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+
+    Returns
+    -------
+    (n,) float
+    """
+    a = face_areas(V, F) / 3.0
+    return np.bincount(F.ravel(), weights=np.repeat(a, 3), minlength=len(V))
+
+
+def edges(F: np.ndarray) -> np.ndarray:
+    """Unique undirected edges.
+
+    Parameters
+    ----------
+    F : (m, 3) int
+
+    Returns
+    -------
+    (e, 2) int
+        Each row sorted, rows unique.
+    """
+    E = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    return np.unique(np.sort(E, axis=1), axis=0)
+
+
+def vertex_adjacency(F: np.ndarray, n: int) -> sp.csr_matrix:
+    """Vertex-vertex adjacency as a symmetric boolean CSR matrix.
+
+    Parameters
+    ----------
+    F : (m, 3) int
+    n : int
+        Number of vertices.
+
+    Returns
+    -------
+    (n, n) sparse bool
+    """
+    E = edges(F)
+    A = sp.coo_matrix((np.ones(len(E), dtype=bool), (E[:, 0], E[:, 1])), shape=(n, n))
+    return (A + A.T).tocsr()
+
+
+def _face_adjacency_pairs(F: np.ndarray):
+    """Pairs of faces sharing an edge, with whether they traverse it in the same direction."""
+    m = len(F)
+    he = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    face_of = np.tile(np.arange(m), 3)
+    key = np.sort(he, axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    key_s, he_s, face_s = key[order], he[order], face_of[order]
+    same_as_next = np.all(key_s[1:] == key_s[:-1], axis=1)
+    i = np.nonzero(same_as_next)[0]
+    fa, fb = face_s[i], face_s[i + 1]
+    same_dir = np.all(he_s[i] == he_s[i + 1], axis=1)
+    return fa, fb, same_dir
+
+
+def _face_components(F: np.ndarray, n: int) -> np.ndarray:
+    """Connected components of faces through shared vertices (not only edges)."""
+    m = len(F)
+    rows = np.repeat(np.arange(m), 3)
+    inc = sp.coo_matrix((np.ones(3 * m), (rows, F.ravel())), shape=(m, n)).tocsr()
+    _, vlabels = csgraph.connected_components(inc.T @ inc, directed=False)
+    return vlabels[F[:, 0]]
+
+
+def orient_faces(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, int, bool]:
+    """Orient faces consistently across shared edges, outward when the surface is closed.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+
+    Returns
+    -------
+    F : (m, 3) int
+    n_flipped : int
+    orientable : bool
+        False when no consistent orientation exists (e.g. a Moebius strip).
+    """
+    m = len(F)
+    fa, fb, same_dir = _face_adjacency_pairs(F)
+    # Two faces sharing an edge must traverse it in opposite directions: the flip of a face is the
+    # parity of "same direction" relations along its path to the root of a spanning forest.
+    # Computed for all faces at once by pointer jumping along the predecessor tree.
+    adj = sp.coo_matrix((np.ones(len(fa)), (fa, fb)), shape=(m, m))
+    adj = (adj + adj.T).tocsr()
+    n_comp, comp = csgraph.connected_components(adj, directed=False)
+    pred = np.arange(m)
+    for c in range(n_comp):
+        root = int(np.argmax(comp == c))
+        _, p = csgraph.breadth_first_order(adj, root, directed=False, return_predecessors=True)
+        reached = p >= 0
+        pred[reached] = p[reached]
+    pair_key = np.minimum(fa, fb) * m + np.maximum(fa, fb)
+    order = np.argsort(pair_key)
+    child = np.arange(m)
+    tree_key = np.minimum(child, pred) * m + np.maximum(child, pred)
+    pos = np.clip(np.searchsorted(pair_key[order], tree_key), 0, max(len(order) - 1, 0))
+    parity = np.zeros(m, dtype=bool)
+    if len(order):
+        parity = same_dir[order[pos]] & (pred != child)
+    anc = pred.copy()
+    while np.any(anc != anc[anc]):
+        parity = parity ^ parity[anc]
+        anc = anc[anc]
+    flip = parity
+    orientable = True
+    # Check consistency after flipping.
+    rel = same_dir ^ flip[fa] ^ flip[fb]
+    if np.any(rel):
+        orientable = False
+    F = F.copy()
+    F[flip] = F[flip][:, ::-1]
+    n_flipped = int(flip.sum())
+    # Outward: positive signed volume (meaningful for closed and nearly closed surfaces).
+    c = V.mean(axis=0)
+    a, b, d = V[F[:, 0]] - c, V[F[:, 1]] - c, V[F[:, 2]] - c
+    if np.einsum("ij,ij->i", a, np.cross(b, d)).sum() < 0:
+        F = F[:, ::-1].copy()
+        n_flipped = m - n_flipped
+    return F, n_flipped, orientable
+
+
+def mesh_area(V: np.ndarray, F: np.ndarray) -> float:
+    """Total surface area."""
+    return float(face_areas(V, F).sum())
+
+
+def subdivide_midpoint(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Midpoint 1-to-4 subdivision (geometry unchanged, four times the faces).
+
+    Used to make large test meshes from real ones without changing their shape.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+
+    Returns
+    -------
+    V : (n + e, 3) float
+    F : (4m, 3) int
+    """
+    E = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    key = np.sort(E, axis=1)
+    uniq, inv = np.unique(key, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    mid = len(V) + inv
+    m = len(F)
+    m01, m12, m20 = mid[:m], mid[m : 2 * m], mid[2 * m :]
+    V2 = np.vstack([V, 0.5 * (V[uniq[:, 0]] + V[uniq[:, 1]])])
+    a, b, c = F[:, 0], F[:, 1], F[:, 2]
+    F2 = np.vstack(
+        [
+            np.stack([a, m01, m20], 1),
+            np.stack([m01, b, m12], 1),
+            np.stack([m20, m12, c], 1),
+            np.stack([m01, m12, m20], 1),
+        ]
+    )
+    return V2, F2

@@ -1,0 +1,143 @@
+"""Every tunable of the engine in one frozen dataclass, with the paper's defaults.
+
+Lengths are fractions of sqrt(surface area) of the mesh they apply to, so the same parameters
+work whatever the units of the files are.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+
+
+@dataclass(frozen=True)
+class Params:
+    """Parameters of the landmark transfer.
+
+    Attributes
+    ----------
+    n_isocurves : int
+        Isocurves of the intrinsic wave descriptor (4.2: 16, as Tevs et al.).
+    descriptor_radius : float
+        Radius of the outermost isocurve, relative to sqrt(area).
+    descriptor_max_samples : int
+        Larger meshes are described at this many evenly spread vertices (cost flat in resolution).
+    alpha : float
+        Fraction of the most convex vertices kept (4.2: 0.3).
+    gamma_tolerance : float
+        gamma' of the cluster growing, as a fraction of the convexity range in X_gamma.
+    min_cluster_area : float
+        Clusters smaller than this fraction of the area are dropped as noise.
+    min_prominence : float
+        Clusters whose most convex vertex stands less than this fraction of the convexity range above
+        the X_gamma threshold are dropped (flat bulges are not repeatable across poses).
+    agd_samples : int
+        Geodesic sources used to estimate the average geodesic distance (representative choice).
+    epsilon : float
+        epsilon of Algorithm 2 (distances tolerance of equal geodesic length).
+    enclose_radius : float
+        Neighbourhood N_V of Algorithm 3.
+    edge_tolerance : float
+        Relative edge-weight tolerance of graph matching (Appendix A's error threshold).
+    edge_tolerance_abs : float
+        Absolute part of the edge-weight tolerance.
+    max_unmatched_fraction : float
+        Partial matching: at most this fraction of the minimal graph's nodes may stay unmatched.
+    max_matchings_counted : int
+        countMatching (Algorithm 1) stops counting here.
+    search_budget : int
+        Tree nodes the matching search may expand before it returns the best found so far.
+    idw_powers : tuple of float
+        Candidate power parameters p of the IDW (6.3); the best per node is refined around them.
+    n_quantiles : int
+        Points of the area-weighted quantile functions compared by the IDW fit.
+    interval : tuple of float
+        The [1/2, 3/2] candidate-triangle interval of 6.3 (1).
+    dense : bool
+        Use the full graph as the minimal graph for every landmark (7.1, one matching per target).
+    orientation : bool
+        Orientation-aware matching (beyond the paper): mirror matchings are penalized and not
+        counted as ambiguities.
+    orientation_penalty : float
+        Weight of disagreeing turning senses in the matching score.
+    unmatched_penalty : float
+        Cost of leaving a minimal-graph node unmatched in the matching score.
+    method : str
+        "paper": landmarks localized from the matched minimal graph alone (6.3), as published.
+        "refined": the paper's matching and IDW coordinates initialize a dense map refined
+        spectrally (ZoomOut); landmarks are then localized from their nearest nodes among the
+        feature points and anchors placed by that map (see docs/architecture.md).
+    spectral_k : int
+        Laplace-Beltrami eigenvectors per mesh for the refinement.
+    zoomout_start, zoomout_step : int
+        Basis sizes of the ZoomOut iterations.
+    zoomout_samples : int
+        Source vertices the map is refined on.
+    n_anchors : int
+        Anchors spread on the source by farthest-point sampling and placed by the refined map.
+    anchor_neighbors : int
+        Nodes (feature points and anchors) nearest to a landmark used to localize it.
+    coarse_k : int
+        Basis size of the coarse maps that decide between the best few matchings.
+    max_candidate_maps : int
+        How many of the best matchings may be tried.
+    orientation_kept_min : float
+        A coarse map keeping the turning sense of at least this share of small triangles is
+        accepted without trying the next matching.
+    """
+
+    n_isocurves: int = 16
+    descriptor_radius: float = 0.2
+    descriptor_max_samples: int = 1000
+    alpha: float = 0.3
+    gamma_tolerance: float = 0.7
+    min_cluster_area: float = 0.002
+    min_prominence: float = 0.0
+    agd_samples: int = 24
+    epsilon: float = 0.02
+    enclose_radius: float = 0.05
+    edge_tolerance: float = 0.25
+    edge_tolerance_abs: float = 0.02
+    max_unmatched_fraction: float = 0.34
+    max_matchings_counted: int = 64
+    search_budget: int = 20_000
+    idw_powers: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0)
+    n_quantiles: int = 64
+    interval: tuple[float, float] = (0.5, 1.5)
+    dense: bool = True
+    orientation: bool = True
+    orientation_penalty: float = 2.0
+    unmatched_penalty: float = 1.2
+    method: str = "refined"
+    spectral_k: int = 100
+    zoomout_start: int = 10
+    zoomout_step: int = 5
+    zoomout_samples: int = 1000
+    n_anchors: int = 128
+    anchor_neighbors: int = 8
+    coarse_k: int = 30
+    max_candidate_maps: int = 4
+    orientation_kept_min: float = 0.6
+
+    @classmethod
+    def paper(cls, dense: bool = False, **changes) -> Params:
+        """The method as published: no orientation, no refinement, minimal graphs (or the full
+        graph with ``dense=True``, as in the paper's 100-landmark experiment)."""
+        return cls(method="paper", orientation=False, dense=dense, **changes)
+
+    def replace(self, **changes) -> Params:
+        """A copy with some fields changed (unknown names raise TypeError)."""
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        """Plain dict (tuples as lists) for JSON sessions."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Params:
+        """Inverse of :meth:`to_dict`; unknown keys are ignored, missing keys take defaults."""
+        known = {f.name: f for f in fields(cls)}
+        kw = {}
+        for k, v in data.items():
+            if k in known:
+                kw[k] = tuple(v) if isinstance(v, list) else v
+        return cls(**kw)

@@ -1,0 +1,205 @@
+"""Per-mesh preparation, computed once and reused for every landmark (paper 7.1).
+
+A :class:`PreparedMesh` holds the heat-method solver (4.1), the convexity field and feature points
+(4.2), the distance fields of the feature points and the full graph (4.3 / 6.1). Source and
+target meshes are prepared the same way. :func:`iter_prepare` is a generator that yields
+:class:`Progress` between stages so a caller can report and cancel; :func:`prepare_mesh` runs it
+to the end.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Generator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .descriptor import grid_samples, vertex_convexity
+from .features import average_geodesic_distance, feature_clusters, representatives
+from .geodesics import GeodesicSolver
+from .idw import quantile_function, quantile_levels
+from .mesh import face_normals, vertex_adjacency, vertex_areas, vertex_normals
+from .orientation import face_gradient_basis, triple_orientation, vertex_gradient_operator
+from .spectral import laplacian_eigenbasis
+from .params import Params
+
+
+@dataclass(frozen=True)
+class Progress:
+    """A step of a long computation.
+
+    Attributes
+    ----------
+    stage : str
+        Short machine-readable name ("geodesics", "features", "graph", "match", "localize", ...).
+    mesh : int or None
+        Target index, or None for the source.
+    fraction : float
+        Completed share of that mesh's work, in [0, 1].
+    message : str
+        Human-readable.
+    """
+
+    stage: str
+    mesh: int | None
+    fraction: float
+    message: str = ""
+
+
+@dataclass
+class PreparedMesh:
+    """Everything computed once per mesh.
+
+    Attributes
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+    name : str
+    scale : float
+        sqrt(total area).
+    vertex_area : (n,) float
+    solver : GeodesicSolver
+    gamma : (n,) float
+        Convexity (Eq. 1).
+    descriptor : (n, n_isocurves) float
+    feature_vertices : (K,) int
+    feature_fields : (K, n) float
+        Heat-method distances from each feature point.
+    weights : (K, K) float
+        Full graph G_F: geodesic distances between feature points (symmetrized).
+    quantiles : (K, q) float
+        Area-weighted quantile functions of the feature fields (for the IDW fit).
+    orientation : (K, K, K) float
+        Turning sense of every triple of feature points (see :mod:`ltmg_core.orientation`).
+    gradient_operator : (3n, n) sparse float
+        Per-vertex gradients of per-vertex fields.
+    face_gradients : (m, 3, 3) float
+        Hat-function gradients per face (:func:`~ltmg_core.orientation.face_gradient_basis`).
+    basis : (n, k) float or None
+        Laplace-Beltrami eigenvectors, for the spectral refinement (``Params.method == "refined"``).
+    timings : dict of str to float
+        Seconds per stage.
+    """
+
+    V: np.ndarray
+    F: np.ndarray
+    name: str
+    scale: float
+    vertex_area: np.ndarray
+    solver: GeodesicSolver
+    gamma: np.ndarray
+    descriptor: np.ndarray
+    cluster_labels: np.ndarray
+    feature_vertices: np.ndarray
+    feature_fields: np.ndarray
+    weights: np.ndarray
+    quantiles: np.ndarray
+    vertex_normals: np.ndarray
+    face_normals: np.ndarray
+    orientation: np.ndarray
+    gradient_operator: object
+    face_gradients: np.ndarray
+    basis: np.ndarray | None
+    timings: dict = field(default_factory=dict)
+    cache: dict = field(default_factory=dict)
+
+    @property
+    def n_features(self) -> int:
+        return len(self.feature_vertices)
+
+    @property
+    def feature_descriptors(self) -> np.ndarray:
+        """(K, n_isocurves) float."""
+        return self.descriptor[self.feature_vertices]
+
+
+def iter_prepare(
+    V: np.ndarray, F: np.ndarray, params: Params, name: str = "", mesh_index: int | None = None
+) -> Generator[Progress, None, PreparedMesh]:
+    """Prepare one mesh, yielding progress between stages.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+        A cleaned mesh (see :func:`ltmg_core.mesh.clean_mesh`).
+    params : Params
+    name : str
+    mesh_index : int, optional
+        Reported in the progress events.
+
+    Yields
+    ------
+    Progress
+
+    Returns
+    -------
+    PreparedMesh
+        As the generator's return value (``yield from`` gives it).
+    """
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    yield Progress("geodesics", mesh_index, 0.0, f"{name}: factoring the heat method")
+    solver = GeodesicSolver(V, F)
+    area = vertex_areas(V, F)
+    scale = float(np.sqrt(area.sum()))
+    adjacency = vertex_adjacency(F, len(V))
+    timings["geodesics"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    yield Progress("descriptor", mesh_index, 0.15, f"{name}: intrinsic wave descriptor")
+    gamma, D = vertex_convexity(
+        V, F, params.descriptor_radius * scale, params.n_isocurves, params.descriptor_max_samples
+    )
+    timings["descriptor"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    yield Progress("features", mesh_index, 0.5, f"{name}: feature points")
+    clusters = feature_clusters(
+        gamma, adjacency, area, params.alpha, params.gamma_tolerance, params.min_cluster_area,
+        params.min_prominence,
+    )
+    labels, seeds = clusters.labels, clusters.seeds
+    extremity = average_geodesic_distance(solver, area, params.agd_samples)
+    features = representatives(labels, len(seeds), extremity)
+    timings["features"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    yield Progress("graph", mesh_index, 0.75, f"{name}: full graph on {len(features)} feature points")
+    fields = solver.from_vertices(features)
+    W = fields[:, features]
+    W = 0.5 * (W + W.T)
+    np.fill_diagonal(W, 0.0)
+    quantiles = quantile_function(fields, area, quantile_levels(params.n_quantiles)) if len(features) else (
+        np.zeros((0, params.n_quantiles))
+    )
+    normals = vertex_normals(V, F)
+    grad_op = vertex_gradient_operator(V, F)
+    candidates = grid_samples(V, params.descriptor_max_samples)
+    orientation = triple_orientation(fields, grad_op, normals, candidates)
+    timings["graph"] = time.perf_counter() - t0
+    basis = None
+    if params.method == "refined":
+        t0 = time.perf_counter()
+        yield Progress("spectrum", mesh_index, 0.85, f"{name}: Laplace-Beltrami eigenbasis")
+        _, basis = laplacian_eigenbasis(V, F, params.spectral_k)
+        timings["spectrum"] = time.perf_counter() - t0
+    yield Progress("ready", mesh_index, 1.0, f"{name}: ready ({len(features)} feature points)")
+    return PreparedMesh(
+        V=V, F=F, name=name, scale=scale, vertex_area=area, solver=solver, gamma=gamma,
+        descriptor=D, cluster_labels=labels, feature_vertices=features, feature_fields=fields,
+        weights=W, quantiles=quantiles, vertex_normals=normals, face_normals=face_normals(V, F),
+        orientation=orientation, gradient_operator=grad_op, face_gradients=face_gradient_basis(V, F),
+        basis=basis, timings=timings,
+    )
+
+
+def prepare_mesh(V: np.ndarray, F: np.ndarray, params: Params | None = None, name: str = "") -> PreparedMesh:
+    """Plain-function form of :func:`iter_prepare`."""
+    gen = iter_prepare(V, F, params or Params(), name)
+    while True:
+        try:
+            next(gen)
+        except StopIteration as stop:
+            return stop.value

@@ -1,0 +1,150 @@
+"""Laplace-Beltrami eigenbasis and spectral refinement of a vertex map (beyond the paper).
+
+The paper localizes every landmark from geodesic distances to the feature points only. Those
+distances change by 10-30% between poses (its Fig. 7), and even with the IDW correction and perfect
+feature correspondences this caps accuracy at about 83% of landmarks within 0.05 on TOSCA
+(measured, see docs/architecture.md). We therefore use the paper's result as the initialization
+of a dense map that is then refined with ZoomOut (Melzi et al., SIGGRAPH Asia 2019): alternately
+fit a functional map between growing spectral bases and recover the point map by nearest
+neighbours. The refined map places a set of anchors from which landmarks are localized with short
+geodesic coordinates (:mod:`ltmg_core.transfer`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as sla
+
+
+def laplacian_eigenbasis(V: np.ndarray, F: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The k lowest eigenpairs of the cotan Laplacian with lumped mass, L phi = lambda M phi.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+    k : int
+
+    Returns
+    -------
+    evals : (k,) float
+    evecs : (n, k) float
+        M-orthonormal.
+    """
+    import potpourri3d as pp3d
+
+    n = len(V)
+    k = int(min(k, n - 2))
+    L = pp3d.cotan_laplacian(V, F).tocsc()
+    area = np.asarray(pp3d.vertex_areas(V, F), dtype=float)
+    area = np.maximum(area, 1e-12 * area.mean())
+    M = sp.diags(area).tocsc()
+    # Shift-invert around a small negative value: L is only positive semi-definite.
+    sigma = -1e-6 * float(L.diagonal().mean() / area.mean())
+    rng = np.random.default_rng(0)
+    v0 = rng.standard_normal(n)
+    evals, evecs = sla.eigsh(L, k=k, M=M, sigma=sigma, which="LM", v0=v0)
+    order = np.argsort(evals)
+    return evals[order], evecs[:, order]
+
+
+def nearest_rows(queries: np.ndarray, points: np.ndarray, chunk: int = 2048) -> np.ndarray:
+    """Index of the nearest row of ``points`` for each row of ``queries`` (brute force, BLAS).
+
+    Parameters
+    ----------
+    queries : (q, d) float
+    points : (p, d) float
+    chunk : int
+        Queries per block (memory O(chunk * p)).
+
+    Returns
+    -------
+    (q,) int
+    """
+    pn = np.einsum("ij,ij->i", points, points)
+    out = np.empty(len(queries), dtype=np.int64)
+    for s in range(0, len(queries), chunk):
+        q = queries[s : s + chunk]
+        out[s : s + chunk] = np.argmin(pn[None, :] - 2.0 * q @ points.T, axis=1)
+    return out
+
+
+def fit_functional_map(basis_s: np.ndarray, basis_t_mapped: np.ndarray) -> np.ndarray:
+    """Least-squares C with basis_s @ C ~ basis_t_mapped (source coefficients to target's).
+
+    Parameters
+    ----------
+    basis_s : (p, k) float
+        Source basis at the sampled source vertices.
+    basis_t_mapped : (p, k) float
+        Target basis at their current images.
+
+    Returns
+    -------
+    (k, k) float
+    """
+    C, *_ = np.linalg.lstsq(basis_s, basis_t_mapped, rcond=None)
+    return C
+
+
+def zoomout(
+    basis_s: np.ndarray,
+    basis_t: np.ndarray,
+    samples: np.ndarray,
+    init_map: np.ndarray,
+    k_start: int,
+    k_end: int,
+    step: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """ZoomOut refinement of a source-to-target vertex map.
+
+    Parameters
+    ----------
+    basis_s : (n_s, K) float
+    basis_t : (n_t, K) float
+    samples : (p,) int
+        Source vertices the map is refined on (a spread subset keeps this fast).
+    init_map : (p,) int
+        Target vertex of each sample.
+    k_start, k_end, step : int
+        Basis sizes visited.
+
+    Returns
+    -------
+    C : (k_end, k_end) float
+        Final functional map.
+    p2p : (p,) int
+        Refined target vertex of each sample.
+    """
+    p2p = np.asarray(init_map, dtype=np.int64)
+    k_end = min(k_end, basis_s.shape[1], basis_t.shape[1])
+    ks = list(range(k_start, k_end + 1, step))
+    if not ks or ks[-1] != k_end:
+        ks.append(k_end)
+    C = None
+    for k in ks:
+        C = fit_functional_map(basis_s[samples, :k], basis_t[p2p, :k])
+        # Adjoint recovery: compare each source point with the target points pulled back by C.
+        # It is markedly more robust than pushing the source points forward (measured on TOSCA).
+        p2p = nearest_rows(basis_s[samples, :k], basis_t[:, :k] @ C.T)
+    C = fit_functional_map(basis_s[samples, :k_end], basis_t[p2p, :k_end])
+    return C, p2p
+
+
+def map_points(basis_s_at_points: np.ndarray, basis_t: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Target vertex of source points under the functional map (adjoint recovery).
+
+    Parameters
+    ----------
+    basis_s_at_points : (q, k) float
+    basis_t : (n_t, >= k) float
+    C : (k, k) float
+
+    Returns
+    -------
+    (q,) int
+    """
+    k = C.shape[0]
+    return nearest_rows(basis_s_at_points[:, :k], basis_t[:, :k] @ C.T)

@@ -1,0 +1,506 @@
+"""The landmark transfer pipeline: plan on the source, match and localize on each target.
+
+``iter_transfer`` is a generator yielding :class:`~ltmg_core.prepare.Progress` and one
+:class:`TargetResult` per target, so a GUI worker can report and cancel between steps;
+``transfer`` runs it to the end. Per-mesh work is done once and reused for every landmark (7.1):
+the prepared meshes, each landmark's plan (coordinates, minimal graph), and per target the
+matching of each distinct minimal graph, the IDW correction of each distinct set of matched
+nodes and, in the refined method, the anchors placed by the refined map.
+
+Two methods (``Params.method``):
+
+* ``"paper"``: each landmark is localized from its matched minimal graph with IDW-corrected
+  geodesic coordinates (sections 5-6), exactly as published.
+* ``"refined"`` (default): the matching of the full graph (orientation-aware) and its IDW
+  coordinates give an initial map of source samples, refined spectrally (ZoomOut); that map
+  places ``n_anchors`` anchors; a landmark is localized (6.3 steps 1-3) from its nearest nodes
+  among feature points and anchors, whose geodesic coordinates are short and therefore nearly
+  preserved by the deformation, keeping the landmark's turning sense.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .errors import TransferError
+from .features import farthest_point_sampling
+from .geodesics import interpolate_at
+from .idw import fit_idw, quantile_levels
+from .localize import direction_signature, localize
+from .matching import Matching, match_graphs
+from .minimal_graph import MinimalGraph, minimal_graph
+from .params import Params
+from .prepare import PreparedMesh, Progress, iter_prepare
+from .spectral import map_points, zoomout
+from .surface import SurfacePoint
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Landmark:
+    """A named point on the source surface."""
+
+    label: str
+    point: SurfacePoint
+
+
+@dataclass(frozen=True)
+class LandmarkPlan:
+    """What the source knows about one landmark (computed once, used for every target).
+
+    Attributes
+    ----------
+    landmark : Landmark
+    coords : (K,) float
+        Geodesic distance from the landmark to every source feature point.
+    graph : MinimalGraph
+    """
+
+    landmark: Landmark
+    coords: np.ndarray
+    graph: MinimalGraph
+
+
+@dataclass(frozen=True)
+class LandmarkResult:
+    """A landmark on one target.
+
+    Attributes
+    ----------
+    label : str
+    point : SurfacePoint or None
+        None when the landmark could not be transferred (see ``status``).
+    confidence : float
+        In [0, 1], see :func:`confidence`.
+    rank : int
+        0 for the answer.
+    status : str
+        "ok" or a short reason.
+    source_nodes, target_nodes : (k,) int
+        The matched feature points used: source feature indices and their target feature indices.
+    residual : float
+        Localization residual (Eq. 7), relative to sqrt(area) of the target.
+    """
+
+    label: str
+    point: SurfacePoint | None
+    confidence: float
+    rank: int = 0
+    status: str = "ok"
+    source_nodes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    target_nodes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    residual: float = float("nan")
+
+
+@dataclass(frozen=True)
+class TargetResult:
+    """All landmarks on one target, or why the target failed.
+
+    Attributes
+    ----------
+    index : int
+    name : str
+    landmarks : list of LandmarkResult
+    error : str or None
+        Set when the whole target failed (every landmark then has the same status).
+    timings : dict of str to float
+    """
+
+    index: int
+    name: str
+    landmarks: list[LandmarkResult]
+    error: str | None = None
+    timings: dict = field(default_factory=dict)
+
+
+def plan_landmark(source: PreparedMesh, landmark: Landmark, params: Params) -> LandmarkPlan:
+    """Coordinates and minimal graph of one landmark on the source (section 5).
+
+    Parameters
+    ----------
+    source : PreparedMesh
+    landmark : Landmark
+    params : Params
+
+    Returns
+    -------
+    LandmarkPlan
+
+    Raises
+    ------
+    TransferError
+        When the source has no feature points.
+    """
+    K = source.n_features
+    if K == 0:
+        raise TransferError("the source has no feature points (a shape without tips, such as a sphere)")
+    p = landmark.point
+    coords = interpolate_at(source.feature_fields, source.F, [p.face], [p.bary])[:, 0]
+    if params.dense or params.method == "refined":
+        graph = MinimalGraph(np.arange(K), 0, 0.0, True)
+    else:
+        field_v = source.solver.from_point(p.face, p.bary)
+        orient = source.orientation if params.orientation else None
+        graph = minimal_graph(
+            coords, source.weights, edge_tolerance(source.weights, params, source.scale),
+            source.feature_fields, field_v, params.epsilon * source.scale,
+            params.enclose_radius * source.scale, params.max_matchings_counted, params.search_budget,
+            orient,
+        )
+    return LandmarkPlan(landmark=landmark, coords=coords, graph=graph)
+
+
+def edge_tolerance(W: np.ndarray, params: Params, scale: float) -> np.ndarray:
+    """Allowed |w_source - w_target| for each source edge weight, (k, k)."""
+    return params.edge_tolerance * W + params.edge_tolerance_abs * scale
+
+
+def descriptor_cost(source: PreparedMesh, target: PreparedMesh) -> np.ndarray:
+    """Node-label dissimilarity: relative distance of wave descriptors, (K_s, K_t)."""
+    Ds, Dt = source.feature_descriptors, target.feature_descriptors
+    diff = np.linalg.norm(Ds[:, None, :] - Dt[None, :, :], axis=2)
+    norm = 0.5 * (np.linalg.norm(Ds, axis=1)[:, None] + np.linalg.norm(Dt, axis=1)[None, :])
+    return diff / np.maximum(norm, 1e-12)
+
+
+@dataclass(frozen=True)
+class SourceAnchors:
+    """Anchors spread on the source for the refined method (computed once per source).
+
+    Attributes
+    ----------
+    vertices : (M,) int
+    fields : (M, n) float
+        Source geodesic distance from each anchor.
+    samples : (p,) int
+        Source vertices on which the map is refined.
+    """
+
+    vertices: np.ndarray
+    fields: np.ndarray
+    samples: np.ndarray
+
+
+def source_anchors(source: PreparedMesh, params: Params) -> SourceAnchors:
+    """Anchors and refinement samples of a source, cached on the prepared mesh."""
+    key = ("anchors", params.n_anchors, params.zoomout_samples)
+    if key not in source.cache:
+        start = int(source.feature_vertices[0]) if source.n_features else 0
+        M = min(params.n_anchors, len(source.V))
+        verts = farthest_point_sampling(source.solver, M, start)
+        fields = source.solver.from_vertices(verts)
+        n = len(source.V)
+        ns = min(params.zoomout_samples, n)
+        samples = np.sort(np.random.default_rng(0).choice(n, ns, replace=False)) if ns < n else np.arange(n)
+        source.cache[key] = SourceAnchors(verts, fields, samples)
+    return source.cache[key]
+
+
+@dataclass(frozen=True)
+class TargetAnchors:
+    """The refined map's anchors on one target.
+
+    Attributes
+    ----------
+    source_fields : (N, n_s) float
+        Source distance fields of all nodes (matched feature points, then anchors).
+    target_fields : (N, n_t) float
+        Target distance fields of the same nodes.
+    n_features : int
+        How many of the nodes are feature points.
+    """
+
+    source_fields: np.ndarray
+    target_fields: np.ndarray
+    n_features: int
+
+
+class TargetSession:
+    """Transfers landmarks from one prepared source to one prepared target, caching matchings,
+    IDW corrections and anchors so that landmarks share the work.
+
+    Parameters
+    ----------
+    source, target : PreparedMesh
+    params : Params
+    """
+
+    def __init__(self, source: PreparedMesh, target: PreparedMesh, params: Params):
+        self.source, self.target, self.params = source, target, params
+        self._matchings: dict[tuple, list[Matching]] = {}
+        self._idw: dict[tuple, np.ndarray] = {}
+        self._anchors: TargetAnchors | None = None
+        self._chosen: Matching | None = None
+        self._node_cost = descriptor_cost(source, target) if target.n_features and source.n_features else None
+        self.timings = {"match": 0.0, "idw": 0.0, "refine": 0.0, "localize": 0.0}
+
+    def matchings(self, nodes: np.ndarray) -> list[Matching]:
+        """Best matchings of the source subgraph on ``nodes`` into the target's full graph (6.1-6.2)."""
+        key = tuple(int(i) for i in nodes)
+        if key in self._matchings:
+            return self._matchings[key]
+        t0 = time.perf_counter()
+        p, s, t = self.params, self.source, self.target
+        sub = np.ix_(nodes, nodes)
+        Ws = s.weights[sub]
+        tol = edge_tolerance(Ws, p, s.scale)
+        l_max = float(Ws.max()) if len(nodes) > 1 else 0.0
+        # 6.1: target edges longer than l_max (plus tolerance) cannot match any edge of G_M.
+        Wt = np.where(t.weights <= l_max * (1 + p.edge_tolerance) + p.edge_tolerance_abs * s.scale,
+                      t.weights, np.inf)
+        np.fill_diagonal(Wt, 0.0)
+        max_unmatched = int(np.floor(p.max_unmatched_fraction * len(nodes)))
+        orient = {}
+        if p.orientation:
+            orient = dict(orient_s=s.orientation[np.ix_(nodes, nodes, nodes)], orient_t=t.orientation)
+        result = match_graphs(
+            Ws, Wt, tol, max_unmatched=max_unmatched, node_cost=self._node_cost[nodes],
+            orientation_penalty=p.orientation_penalty, unmatched_penalty=p.unmatched_penalty,
+            keep=8, budget=p.search_budget, **orient,
+        )
+        self._matchings[key] = result
+        self.timings["match"] += time.perf_counter() - t0
+        return result
+
+    def corrected_fields(self, s_nodes: np.ndarray, t_nodes: np.ndarray) -> np.ndarray:
+        """IDW-corrected target fields of the matched nodes (6.3, Eqs. 5 and 6a), (k, n)."""
+        key = (tuple(map(int, s_nodes)), tuple(map(int, t_nodes)))
+        if key in self._idw:
+            return self._idw[key]
+        t0 = time.perf_counter()
+        s, t, p = self.source, self.target, self.params
+        fields_t = t.feature_fields[t_nodes]
+        corrected, _ = fit_idw(
+            fields_t, t.vertex_area, s.weights[np.ix_(s_nodes, s_nodes)], t.weights[np.ix_(t_nodes, t_nodes)],
+            s.quantiles[s_nodes], p.idw_powers, quantile_levels(p.n_quantiles), floor=1e-3 * t.scale,
+        )
+        self._idw[key] = corrected
+        self.timings["idw"] += time.perf_counter() - t0
+        return corrected
+
+    def anchors(self) -> TargetAnchors | None:
+        """Refined map and its anchors on this target (computed on first use).
+
+        The best-scored matching of the full graph is not always the right one when the
+        orientation signal of the feature points is weak (a twisted pose): a coarse map is built
+        from each of the best few matchings, and the first whose map keeps the turning sense of
+        small source triangles (:func:`map_orientation`) is refined; failing that, the one that
+        keeps it best.
+        """
+        if self._anchors is not None:
+            return self._anchors
+        s, t, p = self.source, self.target, self.params
+        matchings = [m for m in self.matchings(np.arange(s.n_features)) if m.n_matched >= 3]
+        if not matchings:
+            return None
+        t0 = time.perf_counter()
+        src = source_anchors(s, p)
+        k_coarse = min(p.coarse_k, p.spectral_k)
+        best = None
+        for m in matchings[: p.max_candidate_maps]:
+            s_nodes, t_nodes = m.pairs()
+            corrected = self.corrected_fields(s_nodes, t_nodes)
+            # Initial map of the samples: nearest target vertex in IDW-corrected coordinates.
+            _, init = cKDTree(corrected.T).query(s.feature_fields[s_nodes][:, src.samples].T)
+            _, coarse = zoomout(s.basis, t.basis, src.samples, init, p.zoomout_start, k_coarse,
+                                p.zoomout_step)
+            kept = map_orientation(s.V[src.samples], t.V[coarse], s.vertex_normals[src.samples],
+                                   t.vertex_normals[coarse])
+            if best is None or kept > best[0] + 0.02:
+                best = (kept, m, coarse)
+            if kept >= p.orientation_kept_min:
+                break
+        _, m, coarse = best
+        s_nodes, t_nodes = m.pairs()
+        self._chosen = m
+        C, _ = zoomout(s.basis, t.basis, src.samples, coarse, k_coarse + p.zoomout_step, p.spectral_k,
+                       p.zoomout_step)
+        target_vertices = map_points(s.basis[src.vertices], t.basis, C)
+        anchor_fields = t.solver.from_vertices(target_vertices)
+        self._anchors = TargetAnchors(
+            source_fields=np.vstack([s.feature_fields[s_nodes], src.fields]),
+            target_fields=np.vstack([t.feature_fields[t_nodes], anchor_fields]),
+            n_features=len(s_nodes),
+        )
+        self.timings["refine"] += time.perf_counter() - t0
+        return self._anchors
+
+    def transfer(self, plan: LandmarkPlan) -> LandmarkResult:
+        """One landmark on this target."""
+        label = plan.landmark.label
+        if self.target.n_features == 0:
+            return LandmarkResult(label, None, 0.0, status="no feature points on target")
+        if self.params.method == "refined":
+            return self._transfer_refined(plan)
+        return self._transfer_paper(plan)
+
+    def _transfer_paper(self, plan: LandmarkPlan) -> LandmarkResult:
+        label = plan.landmark.label
+        matchings = self.matchings(plan.graph.nodes)
+        if not matchings:
+            return LandmarkResult(label, None, 0.0, status="minimal graph not found on target")
+        best = matchings[0]
+        s_local, t_nodes = best.pairs()
+        s_nodes = plan.graph.nodes[s_local]
+        fields = self.corrected_fields(s_nodes, t_nodes)
+        t0 = time.perf_counter()
+        t = self.target
+        loc = localize(fields, t.F, plan.coords[s_nodes], self.params.interval,
+                       slack=self.params.epsilon * t.scale)
+        self.timings["localize"] += time.perf_counter() - t0
+        point = SurfacePoint.on(t.V, t.F, loc.face, loc.bary)
+        residual = loc.residual / t.scale
+        conf = confidence(residual, best.n_matched, len(plan.graph.nodes))
+        return LandmarkResult(label, point, conf, 0, "ok", s_nodes, t_nodes, residual)
+
+    def _transfer_refined(self, plan: LandmarkPlan) -> LandmarkResult:
+        label = plan.landmark.label
+        anchors = self.anchors()
+        if anchors is None:
+            return LandmarkResult(label, None, 0.0, status="feature points not matched on target")
+        t0 = time.perf_counter()
+        s, t, p = self.source, self.target, self.params
+        lm = plan.landmark.point
+        coords_all = interpolate_at(anchors.source_fields, s.F, [lm.face], [lm.bary])[:, 0]
+        nearest = np.argsort(coords_all, kind="stable")[: p.anchor_neighbors]
+        coords = coords_all[nearest]
+        weights = 1.0 / np.maximum(coords, 0.02 * s.scale) ** 2
+        sig_s = direction_signature(anchors.source_fields[nearest], s.F, np.array([lm.face]),
+                                    s.face_gradients, s.face_normals)[0]
+        loc = localize(
+            anchors.target_fields[nearest], t.F, coords, p.interval, slack=p.epsilon * t.scale,
+            weights=weights, orientation=(sig_s, t.face_gradients, t.face_normals),
+        )
+        self.timings["localize"] += time.perf_counter() - t0
+        point = SurfacePoint.on(t.V, t.F, loc.face, loc.bary)
+        residual = loc.residual / t.scale
+        matched = self._chosen
+        s_nodes, t_nodes = matched.pairs()
+        conf = confidence(residual, matched.n_matched, s.n_features)
+        return LandmarkResult(label, point, conf, 0, "ok", s_nodes, t_nodes, residual)
+
+
+def map_orientation(P_s: np.ndarray, P_t: np.ndarray, N_s: np.ndarray, N_t: np.ndarray,
+                    neighbours: tuple[int, int] = (4, 7)) -> float:
+    """Share of small source triangles whose image keeps its turning sense.
+
+    Each sample forms a triangle with two of its nearest samples (ranks ``neighbours``, far enough
+    that the map's vertex-level noise does not decide the sign); the sign of the triangle around
+    the normal is compared before and after the map. About 0.7 for a right map, 0.3 for a mirror.
+
+    Parameters
+    ----------
+    P_s, P_t : (p, 3) float
+        Sample positions on the source and their images on the target.
+    N_s, N_t : (p, 3) float
+        Normals there.
+    neighbours : (int, int)
+
+    Returns
+    -------
+    float in [0, 1]
+    """
+    k = max(neighbours) + 1
+    _, nb = cKDTree(P_s).query(P_s, k=min(k, len(P_s)))
+    if nb.ndim < 2 or nb.shape[1] <= max(neighbours):
+        return 1.0
+    i = np.arange(len(P_s))
+    j, l = nb[:, neighbours[0]], nb[:, neighbours[1]]
+    s_sign = np.einsum("ij,ij->i", np.cross(P_s[j] - P_s[i], P_s[l] - P_s[i]), N_s)
+    t_sign = np.einsum("ij,ij->i", np.cross(P_t[j] - P_t[i], P_t[l] - P_t[i]), N_t)
+    valid = (s_sign != 0) & (t_sign != 0)
+    if not np.any(valid):
+        return 1.0
+    return float(np.mean(np.sign(s_sign[valid]) == np.sign(t_sign[valid])))
+
+
+def confidence(residual: float, n_matched: int, n_nodes: int) -> float:
+    """How sure the transfer is, in [0, 1].
+
+    The product of how well the landmark's coordinates could be met on the target
+    (exp(-residual / 0.02), the residual in units of sqrt(area)) and the share of the source's
+    feature points (of its minimal graph) found on the target.
+    """
+    share = n_matched / max(n_nodes, 1)
+    return float(np.clip(np.exp(-residual / 0.02) * share, 0.0, 1.0))
+
+
+def iter_transfer(
+    source: PreparedMesh | tuple[np.ndarray, np.ndarray],
+    landmarks: Sequence[Landmark],
+    targets: Sequence[PreparedMesh | tuple[np.ndarray, np.ndarray]],
+    params: Params | None = None,
+    names: Sequence[str] | None = None,
+) -> Iterator[Progress | TargetResult | PreparedMesh]:
+    """Transfer landmarks to every target, yielding progress as it goes.
+
+    Parameters
+    ----------
+    source : PreparedMesh or (V, F)
+    landmarks : sequence of Landmark
+    targets : sequence of PreparedMesh or (V, F)
+    params : Params, optional
+    names : sequence of str, optional
+        Target names (default: "target 0", ...).
+
+    Yields
+    ------
+    Progress
+        Between stages.
+    PreparedMesh
+        Each mesh once prepared (the source first), so callers can keep it.
+    TargetResult
+        One per target, in order. A target that fails yields a result with ``error`` set and the
+        others carry on.
+    """
+    params = params or Params()
+    names = list(names) if names is not None else [f"target {i}" for i in range(len(targets))]
+    if not isinstance(source, PreparedMesh):
+        source = yield from iter_prepare(source[0], source[1], params, "source", None)
+        yield source
+    plans: list[LandmarkPlan | Exception] = []
+    for k, lm in enumerate(landmarks):
+        yield Progress("plan", None, (k + 1) / max(len(landmarks), 1), f"minimal graph of {lm.label}")
+        try:
+            plans.append(plan_landmark(source, lm, params))
+        except TransferError as exc:
+            plans.append(exc)
+    for i, tgt in enumerate(targets):
+        t_start = time.perf_counter()
+        if not isinstance(tgt, PreparedMesh):
+            tgt = yield from iter_prepare(tgt[0], tgt[1], params, names[i], i)
+            yield tgt
+        yield from _transfer_one(source, tgt, plans, landmarks, params, i, names[i], t_start)
+
+
+def _transfer_one(source, target, plans, landmarks, params, index, name, t_start):
+    session = TargetSession(source, target, params)
+    results = []
+    error = None
+    if target.n_features == 0:
+        error = "no feature points on this mesh (a shape without tips, such as a sphere)"
+    for k, (plan, lm) in enumerate(zip(plans, landmarks, strict=True)):
+        if k % 10 == 0:
+            yield Progress("transfer", index, (k + 1) / max(len(plans), 1), f"{name}: landmark {k + 1}")
+        if isinstance(plan, Exception):
+            results.append(LandmarkResult(lm.label, None, 0.0, status=str(plan)))
+        elif error is not None:
+            results.append(LandmarkResult(lm.label, None, 0.0, status=error))
+        else:
+            results.append(session.transfer(plan))
+    timings = dict(target.timings)
+    timings.update(session.timings)
+    timings["total"] = time.perf_counter() - t_start
+    yield TargetResult(index=index, name=name, landmarks=results, error=error, timings=timings)
+
+
+def transfer(source, landmarks, targets, params=None, names=None) -> list[TargetResult]:
+    """Plain-function form of :func:`iter_transfer`: the list of target results."""
+    return [r for r in iter_transfer(source, landmarks, targets, params, names) if isinstance(r, TargetResult)]
