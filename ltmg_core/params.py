@@ -79,10 +79,14 @@ class Params:
     coarse_k : int
         Basis size of the coarse maps that decide between the best few matchings.
     max_candidate_maps : int
-        How many of the best matchings may be tried.
-    orientation_kept_min : float
-        A coarse map keeping the turning sense of at least this share of small triangles is
-        accepted without trying the next matching.
+        How many of the best matchings are tried as starts of the refinement.
+    bump_widths : tuple of float
+        Widths (relative to sqrt(area)) of the geodesic bumps around matched feature points whose
+        preservation gives the second initial map.
+    bump_map_k : int
+        Basis size of that initial functional map.
+    n_probes : int
+        Anchors whose mutual geodesic distances judge the candidate maps.
     """
 
     n_isocurves: int = 16
@@ -116,7 +120,9 @@ class Params:
     anchor_neighbors: int = 8
     coarse_k: int = 30
     max_candidate_maps: int = 4
-    orientation_kept_min: float = 0.6
+    bump_widths: tuple[float, ...] = (0.1, 0.2, 0.4)
+    bump_map_k: int = 20
+    n_probes: int = 24
 
     @classmethod
     def paper(cls, dense: bool = False, **changes) -> Params:

@@ -133,6 +133,49 @@ def zoomout(
     return C, p2p
 
 
+def fmap_from_functions(
+    basis_s: np.ndarray,
+    area_s: np.ndarray,
+    funcs_s: np.ndarray,
+    basis_t: np.ndarray,
+    area_t: np.ndarray,
+    funcs_t: np.ndarray,
+    k: int,
+    mu: float = 1e-3,
+) -> np.ndarray:
+    """Functional map preserving corresponding functions, in our convention basis_s @ C ~ basis_t.
+
+    Solves min ||C^T A - B||^2 + mu sum_ij (i - j)^2 C_ij^2, with A, B the spectral coefficients of
+    the source and target functions; the penalty on coefficients far from the diagonal stands in for
+    Laplacian commutativity (eigenvalues grow about linearly with their index on a surface).
+
+    Parameters
+    ----------
+    basis_s : (n_s, >= k) float
+    area_s : (n_s,) float
+    funcs_s : (n_s, q) float
+    basis_t : (n_t, >= k) float
+    area_t : (n_t,) float
+    funcs_t : (n_t, q) float
+        Function j on the target corresponds to function j on the source.
+    k : int
+    mu : float
+
+    Returns
+    -------
+    (k, k) float
+    """
+    A = (basis_s[:, :k] * area_s[:, None]).T @ funcs_s
+    B = (basis_t[:, :k] * area_t[:, None]).T @ funcs_t
+    idx = np.arange(k, dtype=float)
+    G = A @ A.T
+    Ct = np.empty((k, k))  # rows: target coefficients
+    for i in range(k):
+        reg = np.diag(mu * (idx - idx[i]) ** 2 + 1e-9)
+        Ct[i] = np.linalg.solve(G + reg, A @ B[i])
+    return Ct.T
+
+
 def map_points(basis_s_at_points: np.ndarray, basis_t: np.ndarray, C: np.ndarray) -> np.ndarray:
     """Target vertex of source points under the functional map (adjoint recovery).
 

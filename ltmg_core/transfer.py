@@ -37,7 +37,7 @@ from .matching import Matching, match_graphs
 from .minimal_graph import MinimalGraph, minimal_graph
 from .params import Params
 from .prepare import PreparedMesh, Progress, iter_prepare
-from .spectral import map_points, zoomout
+from .spectral import fmap_from_functions, map_points, zoomout
 from .surface import SurfacePoint
 
 log = logging.getLogger(__name__)
@@ -288,11 +288,12 @@ class TargetSession:
     def anchors(self) -> TargetAnchors | None:
         """Refined map and its anchors on this target (computed on first use).
 
-        The best-scored matching of the full graph is not always the right one when the
-        orientation signal of the feature points is weak (a twisted pose): a coarse map is built
-        from each of the best few matchings, and the first whose map keeps the turning sense of
-        small source triangles (:func:`map_orientation`) is refined; failing that, the one that
-        keeps it best.
+        Coarse maps are built from each of the best few matchings of the full graph, each started
+        two ways (nearest neighbour in IDW-corrected geodesic coordinates, and a functional map
+        preserving geodesic bumps around the matched feature points). The map kept is the one
+        that best preserves geodesic distances between a few probe points (the near-isometry the
+        whole method assumes), among those that keep the turning sense of small triangles (a
+        mirror map does not); it is then refined to the full basis.
         """
         if self._anchors is not None:
             return self._anchors
@@ -307,16 +308,13 @@ class TargetSession:
         for m in matchings[: p.max_candidate_maps]:
             s_nodes, t_nodes = m.pairs()
             corrected = self.corrected_fields(s_nodes, t_nodes)
-            # Initial map of the samples: nearest target vertex in IDW-corrected coordinates.
-            _, init = cKDTree(corrected.T).query(s.feature_fields[s_nodes][:, src.samples].T)
-            _, coarse = zoomout(s.basis, t.basis, src.samples, init, p.zoomout_start, k_coarse,
-                                p.zoomout_step)
-            kept = map_orientation(s.V[src.samples], t.V[coarse], s.vertex_normals[src.samples],
-                                   t.vertex_normals[coarse])
-            if best is None or kept > best[0] + 0.02:
-                best = (kept, m, coarse)
-            if kept >= p.orientation_kept_min:
-                break
+            for init, k_start in self._initial_maps(s_nodes, corrected, src.samples):
+                C, coarse = zoomout(s.basis, t.basis, src.samples, init, k_start, k_coarse, p.zoomout_step)
+                kept = map_orientation(s.V[src.samples], t.V[coarse], s.vertex_normals[src.samples],
+                                       t.vertex_normals[coarse])
+                score = self._distortion(src, C) + (1.0 if kept < 0.5 else 0.0)
+                if best is None or score < best[0]:
+                    best = (score, m, coarse)
         _, m, coarse = best
         s_nodes, t_nodes = m.pairs()
         self._chosen = m
@@ -331,6 +329,30 @@ class TargetSession:
         )
         self.timings["refine"] += time.perf_counter() - t0
         return self._anchors
+
+    def _initial_maps(self, s_nodes, corrected, samples):
+        """(target vertex per sample, first basis size) for each way of starting the refinement."""
+        s, t, p = self.source, self.target, self.params
+        _, nn = cKDTree(corrected.T).query(s.feature_fields[s_nodes][:, samples].T)
+        yield nn, p.zoomout_start
+        funcs_s, funcs_t = [], []
+        for sigma in p.bump_widths:
+            funcs_s.append(np.exp(-((s.feature_fields[s_nodes] / (sigma * s.scale)) ** 2)))
+            funcs_t.append(np.exp(-((corrected / (sigma * t.scale)) ** 2)))
+        k0 = min(p.bump_map_k, p.spectral_k)
+        C0 = fmap_from_functions(s.basis, s.vertex_area, np.vstack(funcs_s).T, t.basis, t.vertex_area,
+                                 np.vstack(funcs_t).T, k0)
+        yield map_points(s.basis[samples], t.basis, C0), k0
+
+    def _distortion(self, src: SourceAnchors, C: np.ndarray) -> float:
+        """Mean relative change of geodesic distances between probe anchors under the map C."""
+        probes = np.arange(min(self.params.n_probes, len(src.vertices)))
+        tv = map_points(self.source.basis[src.vertices[probes]], self.target.basis, C)
+        d_t = self.target.solver.from_vertices(tv)[:, tv]
+        d_t = 0.5 * (d_t + d_t.T)
+        d_s = src.fields[np.ix_(probes, src.vertices[probes])]
+        iu = np.triu_indices(len(probes), 1)
+        return float(np.mean(np.abs(d_t[iu] - d_s[iu]) / np.maximum(d_s[iu], 1e-12)))
 
     def transfer(self, plan: LandmarkPlan) -> LandmarkResult:
         """One landmark on this target."""
