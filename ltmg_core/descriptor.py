@@ -183,7 +183,7 @@ def wave_descriptor(
     for start in range(0, len(samples), chunk):
         src = samples[start : start + chunk]
         D = truncated_distances(graph, src, limit)
-        near = sp.csr_matrix(D <= radius)
+        near = sp.csr_matrix(radius >= D)
         touched = (near.astype(np.int32) @ inc.astype(np.int32)).tocoo()
         row, face = touched.row, touched.col
         corners = F[face]

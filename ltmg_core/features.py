@@ -11,8 +11,10 @@
    extremity measure), which is the tip of the limb the cluster sits on and is stable across poses.
 
 gamma' is relative: ``gamma_tolerance * (max(gamma) - threshold)``, so it does not depend on how
-sharp the shape's sharpest tip is. Clusters smaller than ``min_cluster_area * area`` are noise
-(a few vertices of a rough scan) and are dropped.
+sharp the shape's sharpest tip is. A cluster grown from the rim of an earlier, more convex one is
+the shoulder of the same tip and joins it. Clusters smaller than ``min_cluster_area * area``, or
+whose seed stands less than ``min_prominence`` above the median convexity, are noise and are
+dropped.
 """
 
 from __future__ import annotations
@@ -67,15 +69,17 @@ def feature_clusters(
     min_cluster_area : float
         Smallest cluster kept, as a fraction of the total area.
     min_prominence : float
-        Smallest height of a cluster's seed above the X_gamma threshold, as a fraction of the
-        highest seed's.
+        Smallest height of a cluster's seed above the median convexity of the mesh. gamma is 1/4
+        on a plane whatever the units, so this is an absolute measure of sharpness: on a sphere
+        every vertex is within noise of the median and no feature point survives (the paper's
+        limitation of 7.5, reported instead of answered with noise).
 
     Returns
     -------
     FeatureClusters
     """
     n = len(gamma)
-    k = max(1, int(round(alpha * n)))
+    k = max(1, round(alpha * n))
     order = np.argsort(-gamma, kind="stable")
     in_x = np.zeros(n, dtype=bool)
     in_x[order[:k]] = True
@@ -116,9 +120,8 @@ def feature_clusters(
         labels[members_arr] = len(seeds)
         seeds.append(int(seed))
         cluster_area.append(a)
-    prominent = (gamma[np.array(seeds, dtype=np.int64)] - threshold) >= min_prominence * (
-        float(gamma[order[0]]) - threshold
-    ) if seeds else np.zeros(0, bool)
+    baseline = float(np.median(gamma))
+    prominent = (gamma[np.array(seeds, dtype=np.int64)] - baseline >= min_prominence) if seeds else np.zeros(0, bool)
     big = np.array(cluster_area) >= min_cluster_area * total_area
     keep = prominent & big if seeds else np.zeros(0, bool)
     remap = np.full(len(seeds), -1, dtype=np.int64)

@@ -39,6 +39,8 @@ class GeodesicSolver:
 
     def from_vertex(self, v: int) -> np.ndarray:
         """Distance from one vertex to every vertex, (n,) float."""
+        if not 0 <= int(v) < len(self.V):
+            raise IndexError(f"vertex {v} does not exist (the mesh has {len(self.V)})")
         self.n_solves += 1
         d = np.asarray(self._solver.compute_distance(int(v)), dtype=float)
         d[int(v)] = 0.0

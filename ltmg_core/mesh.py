@@ -1,6 +1,6 @@
 """Mesh loading and validation (pipeline step 1).
 
-Readers accept OBJ, OFF, PLY and STL (ASCII or binary) through potpourri3d's polygon reader.
+Readers accept OBJ, OFF, PLY and STL (ASCII or binary), see :mod:`ltmg_core.mesh_io`.
 Everything downstream can rely on what :func:`clean_mesh` guarantees:
 
 * finite float64 vertex positions, int64 triangles, no unreferenced vertices;
@@ -63,7 +63,7 @@ def read_mesh(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, CleanRep
     MeshError
         When the file is missing, unreadable or holds no usable surface; the message names the file.
     """
-    import potpourri3d as pp3d
+    from .mesh_io import read_polygons
 
     path = os.fspath(path)
     name = os.path.basename(path)
@@ -75,9 +75,11 @@ def read_mesh(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, CleanRep
     if os.path.getsize(path) == 0:
         raise MeshError(f"{name}: the file is empty")
     try:
-        V, polygons = pp3d.read_polygon_mesh(path)
-    except (RuntimeError, ValueError, OSError) as exc:
-        raise MeshError(f"{name}: cannot be read as a mesh ({exc})") from None
+        V, polygons = read_polygons(path, ext)
+    except MeshError as exc:
+        raise MeshError(f"{name}: cannot be read as a mesh: {exc}") from None
+    except (ValueError, IndexError, OverflowError, TypeError, OSError) as exc:
+        raise MeshError(f"{name}: cannot be read as a mesh ({exc.__class__.__name__}: {exc})") from None
     try:
         return clean_mesh(np.asarray(V, dtype=float), polygons, weld=True)
     except MeshError as exc:

@@ -1,10 +1,14 @@
 """Minimal graph construction (paper section 5, Algorithms 1-3).
 
 Nodes of the full graph are considered in order of geodesic distance from the landmark v; a node
-is added only when it both reduces the number of matchings of the minimal graph into the full
-graph (the paper's modified rule, so a symmetric shape does not force G_M = G_F) and reduces the
-localization error. Growth stops when the graph is a unique subgraph, localizes v within 2 epsilon
-and encloses it, or when every node has been considered.
+is added only when it reduces the number of matchings of the minimal graph into the full graph
+(the paper's modified rule, so a symmetric shape does not force G_M = G_F) without increasing the
+localization error. Growth stops when the graph is a unique subgraph, localizes v within
+2 epsilon and encloses it, or when every node has been considered.
+
+Two readings where Algorithm 1's print is too strict to ever meet its own stopping rule: the
+error may stay equal (once it is 0, no node could be added otherwise), and a node that makes an
+otherwise satisfied graph enclose v (Algorithm 3) is accepted without reducing the matchings.
 """
 
 from __future__ import annotations
@@ -126,7 +130,7 @@ def minimal_graph(
     nodes = [int(order[0])]
     n_match = np.inf
     err = np.inf
-    enclosed = False
+    enclosed = is_enclosed(coords[nodes], node_fields[nodes], landmark_field, enclose_radius)
     for g in order[1:]:
         cand = [*nodes, int(g)]
         sub = np.ix_(cand, cand)
@@ -136,9 +140,18 @@ def minimal_graph(
             orient_s=o_s, orient_t=orient,
         )
         e = localization_error(coords[cand], node_fields[cand], landmark_field, epsilon)
-        if c < n_match and e < err:
+        encloses = None
+        if c < n_match and e <= err:
+            accept = True
+        elif not enclosed and c <= n_match and e <= err:
+            encloses = is_enclosed(coords[cand], node_fields[cand], landmark_field, enclose_radius)
+            accept = encloses
+        else:
+            accept = False
+        if accept:
             nodes, n_match, err = cand, c, e
-        enclosed = is_enclosed(coords[nodes], node_fields[nodes], landmark_field, enclose_radius)
+            enclosed = encloses if encloses is not None else is_enclosed(
+                coords[nodes], node_fields[nodes], landmark_field, enclose_radius)
         if n_match == 1 and err < 2 * epsilon and enclosed:
             break
     if K == 1:

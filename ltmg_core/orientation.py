@@ -72,7 +72,7 @@ def vertex_gradient_operator(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
     -------
     (3n, n) sparse float
     """
-    n, m = len(V), len(F)
+    n = len(V)
     G = face_gradient_basis(V, F)
     A = face_areas(V, F)
     rows, cols, vals = [], [], []
@@ -125,10 +125,7 @@ def triple_orientation(
     sa, sb, sc = sub[triples[:, 0]], sub[triples[:, 1]], sub[triples[:, 2]]
     value = np.zeros(len(triples))
     for crit in _VIEWPOINTS:
-        if crit == "max":
-            score = np.maximum(np.maximum(sa, sb), sc)
-        else:
-            score = sa**crit + sb**crit + sc**crit
+        score = np.maximum(np.maximum(sa, sb), sc) if crit == "max" else sa**crit + sb**crit + sc**crit
         x = cand[np.argmin(score, axis=1)]
         value += _orientation_at(x, triples, fields, grad_op, normals)
     value /= len(_VIEWPOINTS)

@@ -28,8 +28,8 @@ class Params:
     min_cluster_area : float
         Clusters smaller than this fraction of the area are dropped as noise.
     min_prominence : float
-        Clusters whose most convex vertex stands less than this fraction of the convexity range above
-        the X_gamma threshold are dropped (flat bulges are not repeatable across poses).
+        Clusters whose most convex vertex stands less than this above the median convexity are
+        dropped (gamma is 1/4 on a plane; a sphere has no feature point).
     agd_samples : int
         Geodesic sources used to estimate the average geodesic distance (representative choice).
     epsilon : float
@@ -72,6 +72,8 @@ class Params:
         Basis sizes of the ZoomOut iterations.
     zoomout_samples : int
         Source vertices the map is refined on.
+    zoomout_target_samples : int
+        Target vertices they may map to during the refinement (anchors then map to any vertex).
     n_anchors : int
         Anchors spread on the source by farthest-point sampling and placed by the refined map.
     anchor_neighbors : int
@@ -95,7 +97,7 @@ class Params:
     alpha: float = 0.3
     gamma_tolerance: float = 0.7
     min_cluster_area: float = 0.002
-    min_prominence: float = 0.0
+    min_prominence: float = 0.02
     agd_samples: int = 24
     epsilon: float = 0.02
     enclose_radius: float = 0.05
@@ -116,6 +118,7 @@ class Params:
     zoomout_start: int = 10
     zoomout_step: int = 5
     zoomout_samples: int = 1000
+    zoomout_target_samples: int = 1_000_000
     n_anchors: int = 128
     anchor_neighbors: int = 8
     coarse_k: int = 30

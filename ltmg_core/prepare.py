@@ -21,8 +21,8 @@ from .geodesics import GeodesicSolver
 from .idw import quantile_function, quantile_levels
 from .mesh import face_normals, vertex_adjacency, vertex_areas, vertex_normals
 from .orientation import face_gradient_basis, triple_orientation, vertex_gradient_operator
-from .spectral import laplacian_eigenbasis
 from .params import Params
+from .spectral import laplacian_eigenbasis
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,8 @@ def laplacian_eigenbasis(V: np.ndarray, F: np.ndarray, k: int) -> tuple[np.ndarr
     -------
     evals : (k,) float
     evecs : (n, k) float
-        M-orthonormal.
+        Orthonormal for the mass matrix normalized to unit total area, so that the basis (and
+        every functional map built on it) does not depend on the units of the mesh.
     """
     import potpourri3d as pp3d
 
@@ -39,6 +40,7 @@ def laplacian_eigenbasis(V: np.ndarray, F: np.ndarray, k: int) -> tuple[np.ndarr
     L = pp3d.cotan_laplacian(V, F).tocsc()
     area = np.asarray(pp3d.vertex_areas(V, F), dtype=float)
     area = np.maximum(area, 1e-12 * area.mean())
+    area = area / area.sum()
     M = sp.diags(area).tocsc()
     # Shift-invert around a small negative value: L is only positive semi-definite.
     sigma = -1e-6 * float(L.diagonal().mean() / area.mean())
@@ -63,6 +65,8 @@ def nearest_rows(queries: np.ndarray, points: np.ndarray, chunk: int = 2048) -> 
     -------
     (q,) int
     """
+    points = np.asarray(points, dtype=np.float32)
+    queries = np.asarray(queries, dtype=np.float32)
     pn = np.einsum("ij,ij->i", points, points)
     out = np.empty(len(queries), dtype=np.int64)
     for s in range(0, len(queries), chunk):
@@ -92,44 +96,42 @@ def fit_functional_map(basis_s: np.ndarray, basis_t_mapped: np.ndarray) -> np.nd
 def zoomout(
     basis_s: np.ndarray,
     basis_t: np.ndarray,
-    samples: np.ndarray,
     init_map: np.ndarray,
     k_start: int,
     k_end: int,
     step: int,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """ZoomOut refinement of a source-to-target vertex map.
+    """ZoomOut refinement of a map from source samples to target samples.
 
     Parameters
     ----------
-    basis_s : (n_s, K) float
-    basis_t : (n_t, K) float
-    samples : (p,) int
-        Source vertices the map is refined on (a spread subset keeps this fast).
+    basis_s : (p, K) float
+        Source basis at the source samples.
+    basis_t : (q, K) float
+        Target basis at the target samples.
     init_map : (p,) int
-        Target vertex of each sample.
+        Index (into the target samples) of the image of each source sample.
     k_start, k_end, step : int
         Basis sizes visited.
 
     Returns
     -------
     C : (k_end, k_end) float
-        Final functional map.
+        Final functional map, ``basis_s @ C ~ basis_t[p2p]``.
     p2p : (p,) int
-        Refined target vertex of each sample.
+        Refined image of each source sample (index into the target samples).
     """
     p2p = np.asarray(init_map, dtype=np.int64)
     k_end = min(k_end, basis_s.shape[1], basis_t.shape[1])
     ks = list(range(k_start, k_end + 1, step))
     if not ks or ks[-1] != k_end:
         ks.append(k_end)
-    C = None
     for k in ks:
-        C = fit_functional_map(basis_s[samples, :k], basis_t[p2p, :k])
+        C = fit_functional_map(basis_s[:, :k], basis_t[p2p, :k])
         # Adjoint recovery: compare each source point with the target points pulled back by C.
         # It is markedly more robust than pushing the source points forward (measured on TOSCA).
-        p2p = nearest_rows(basis_s[samples, :k], basis_t[:, :k] @ C.T)
-    C = fit_functional_map(basis_s[samples, :k_end], basis_t[p2p, :k_end])
+        p2p = nearest_rows(basis_s[:, :k], basis_t[:, :k] @ C.T)
+    C = fit_functional_map(basis_s[:, :k_end], basis_t[p2p, :k_end])
     return C, p2p
 
 
@@ -153,6 +155,7 @@ def fmap_from_functions(
     ----------
     basis_s : (n_s, >= k) float
     area_s : (n_s,) float
+        Vertex areas (normalized here to unit total, as the basis).
     funcs_s : (n_s, q) float
     basis_t : (n_t, >= k) float
     area_t : (n_t,) float
@@ -165,8 +168,8 @@ def fmap_from_functions(
     -------
     (k, k) float
     """
-    A = (basis_s[:, :k] * area_s[:, None]).T @ funcs_s
-    B = (basis_t[:, :k] * area_t[:, None]).T @ funcs_t
+    A = (basis_s[:, :k] * (area_s / area_s.sum())[:, None]).T @ funcs_s
+    B = (basis_t[:, :k] * (area_t / area_t.sum())[:, None]).T @ funcs_t
     idx = np.arange(k, dtype=float)
     G = A @ A.T
     Ct = np.empty((k, k))  # rows: target coefficients

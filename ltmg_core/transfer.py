@@ -188,6 +188,16 @@ class SourceAnchors:
     samples: np.ndarray
 
 
+def refinement_samples(mesh: PreparedMesh, count: int) -> np.ndarray:
+    """A fixed random subset of vertices on which maps are refined (cached on the mesh)."""
+    key = ("samples", count)
+    if key not in mesh.cache:
+        n = len(mesh.V)
+        rng = np.random.default_rng(0)
+        mesh.cache[key] = np.sort(rng.choice(n, count, replace=False)) if count < n else np.arange(n)
+    return mesh.cache[key]
+
+
 def source_anchors(source: PreparedMesh, params: Params) -> SourceAnchors:
     """Anchors and refinement samples of a source, cached on the prepared mesh."""
     key = ("anchors", params.n_anchors, params.zoomout_samples)
@@ -196,9 +206,7 @@ def source_anchors(source: PreparedMesh, params: Params) -> SourceAnchors:
         M = min(params.n_anchors, len(source.V))
         verts = farthest_point_sampling(source.solver, M, start)
         fields = source.solver.from_vertices(verts)
-        n = len(source.V)
-        ns = min(params.zoomout_samples, n)
-        samples = np.sort(np.random.default_rng(0).choice(n, ns, replace=False)) if ns < n else np.arange(n)
+        samples = refinement_samples(source, params.zoomout_samples)
         source.cache[key] = SourceAnchors(verts, fields, samples)
     return source.cache[key]
 
@@ -239,6 +247,10 @@ class TargetSession:
         self._anchors: TargetAnchors | None = None
         self._chosen: Matching | None = None
         self._node_cost = descriptor_cost(source, target) if target.n_features and source.n_features else None
+        # Source lengths are compared with target lengths in units of sqrt(area): the method
+        # assumes isometry up to a global scale, so a target scanned in other units (or a bigger
+        # animal of the same shape) works the same.
+        self.kappa = target.scale / source.scale
         self.timings = {"match": 0.0, "idw": 0.0, "refine": 0.0, "localize": 0.0}
 
     def matchings(self, nodes: np.ndarray) -> list[Matching]:
@@ -249,11 +261,11 @@ class TargetSession:
         t0 = time.perf_counter()
         p, s, t = self.params, self.source, self.target
         sub = np.ix_(nodes, nodes)
-        Ws = s.weights[sub]
-        tol = edge_tolerance(Ws, p, s.scale)
+        Ws = s.weights[sub] * self.kappa
+        tol = edge_tolerance(Ws, p, t.scale)
         l_max = float(Ws.max()) if len(nodes) > 1 else 0.0
         # 6.1: target edges longer than l_max (plus tolerance) cannot match any edge of G_M.
-        Wt = np.where(t.weights <= l_max * (1 + p.edge_tolerance) + p.edge_tolerance_abs * s.scale,
+        Wt = np.where(t.weights <= l_max * (1 + p.edge_tolerance) + p.edge_tolerance_abs * t.scale,
                       t.weights, np.inf)
         np.fill_diagonal(Wt, 0.0)
         max_unmatched = int(np.floor(p.max_unmatched_fraction * len(nodes)))
@@ -277,9 +289,10 @@ class TargetSession:
         t0 = time.perf_counter()
         s, t, p = self.source, self.target, self.params
         fields_t = t.feature_fields[t_nodes]
+        k = self.kappa
         corrected, _ = fit_idw(
-            fields_t, t.vertex_area, s.weights[np.ix_(s_nodes, s_nodes)], t.weights[np.ix_(t_nodes, t_nodes)],
-            s.quantiles[s_nodes], p.idw_powers, quantile_levels(p.n_quantiles), floor=1e-3 * t.scale,
+            fields_t, t.vertex_area, k * s.weights[np.ix_(s_nodes, s_nodes)], t.weights[np.ix_(t_nodes, t_nodes)],
+            k * s.quantiles[s_nodes], p.idw_powers, quantile_levels(p.n_quantiles), floor=1e-3 * t.scale,
         )
         self._idw[key] = corrected
         self.timings["idw"] += time.perf_counter() - t0
@@ -303,23 +316,24 @@ class TargetSession:
             return None
         t0 = time.perf_counter()
         src = source_anchors(s, p)
+        tsamp = refinement_samples(t, p.zoomout_target_samples)
+        Bs, Bt = s.basis[src.samples], t.basis[tsamp]
         k_coarse = min(p.coarse_k, p.spectral_k)
         best = None
         for m in matchings[: p.max_candidate_maps]:
             s_nodes, t_nodes = m.pairs()
             corrected = self.corrected_fields(s_nodes, t_nodes)
-            for init, k_start in self._initial_maps(s_nodes, corrected, src.samples):
-                C, coarse = zoomout(s.basis, t.basis, src.samples, init, k_start, k_coarse, p.zoomout_step)
-                kept = map_orientation(s.V[src.samples], t.V[coarse], s.vertex_normals[src.samples],
-                                       t.vertex_normals[coarse])
+            for init, k_start in self._initial_maps(s_nodes, corrected, src.samples, tsamp):
+                C, coarse = zoomout(Bs, Bt, init, k_start, k_coarse, p.zoomout_step)
+                kept = map_orientation(s.V[src.samples], t.V[tsamp[coarse]], s.vertex_normals[src.samples],
+                                       t.vertex_normals[tsamp[coarse]])
                 score = self._distortion(src, C) + (1.0 if kept < 0.5 else 0.0)
                 if best is None or score < best[0]:
                     best = (score, m, coarse)
         _, m, coarse = best
         s_nodes, t_nodes = m.pairs()
         self._chosen = m
-        C, _ = zoomout(s.basis, t.basis, src.samples, coarse, k_coarse + p.zoomout_step, p.spectral_k,
-                       p.zoomout_step)
+        C, _ = zoomout(Bs, Bt, coarse, k_coarse + p.zoomout_step, p.spectral_k, p.zoomout_step)
         target_vertices = map_points(s.basis[src.vertices], t.basis, C)
         anchor_fields = t.solver.from_vertices(target_vertices)
         self._anchors = TargetAnchors(
@@ -330,10 +344,11 @@ class TargetSession:
         self.timings["refine"] += time.perf_counter() - t0
         return self._anchors
 
-    def _initial_maps(self, s_nodes, corrected, samples):
-        """(target vertex per sample, first basis size) for each way of starting the refinement."""
+    def _initial_maps(self, s_nodes, corrected, samples, tsamp):
+        """(image of each source sample among the target samples, first basis size), one per way
+        of starting the refinement."""
         s, t, p = self.source, self.target, self.params
-        _, nn = cKDTree(corrected.T).query(s.feature_fields[s_nodes][:, samples].T)
+        _, nn = cKDTree(corrected[:, tsamp].T).query(self.kappa * s.feature_fields[s_nodes][:, samples].T)
         yield nn, p.zoomout_start
         funcs_s, funcs_t = [], []
         for sigma in p.bump_widths:
@@ -342,7 +357,7 @@ class TargetSession:
         k0 = min(p.bump_map_k, p.spectral_k)
         C0 = fmap_from_functions(s.basis, s.vertex_area, np.vstack(funcs_s).T, t.basis, t.vertex_area,
                                  np.vstack(funcs_t).T, k0)
-        yield map_points(s.basis[samples], t.basis, C0), k0
+        yield map_points(s.basis[samples], t.basis[tsamp], C0), k0
 
     def _distortion(self, src: SourceAnchors, C: np.ndarray) -> float:
         """Mean relative change of geodesic distances between probe anchors under the map C."""
@@ -350,7 +365,7 @@ class TargetSession:
         tv = map_points(self.source.basis[src.vertices[probes]], self.target.basis, C)
         d_t = self.target.solver.from_vertices(tv)[:, tv]
         d_t = 0.5 * (d_t + d_t.T)
-        d_s = src.fields[np.ix_(probes, src.vertices[probes])]
+        d_s = self.kappa * src.fields[np.ix_(probes, src.vertices[probes])]
         iu = np.triu_indices(len(probes), 1)
         return float(np.mean(np.abs(d_t[iu] - d_s[iu]) / np.maximum(d_s[iu], 1e-12)))
 
@@ -374,7 +389,7 @@ class TargetSession:
         fields = self.corrected_fields(s_nodes, t_nodes)
         t0 = time.perf_counter()
         t = self.target
-        loc = localize(fields, t.F, plan.coords[s_nodes], self.params.interval,
+        loc = localize(fields, t.F, self.kappa * plan.coords[s_nodes], self.params.interval,
                        slack=self.params.epsilon * t.scale)
         self.timings["localize"] += time.perf_counter() - t0
         point = SurfacePoint.on(t.V, t.F, loc.face, loc.bary)
@@ -392,8 +407,8 @@ class TargetSession:
         lm = plan.landmark.point
         coords_all = interpolate_at(anchors.source_fields, s.F, [lm.face], [lm.bary])[:, 0]
         nearest = np.argsort(coords_all, kind="stable")[: p.anchor_neighbors]
-        coords = coords_all[nearest]
-        weights = 1.0 / np.maximum(coords, 0.02 * s.scale) ** 2
+        coords = self.kappa * coords_all[nearest]
+        weights = 1.0 / np.maximum(coords, 0.02 * t.scale) ** 2
         sig_s = direction_signature(anchors.source_fields[nearest], s.F, np.array([lm.face]),
                                     s.face_gradients, s.face_normals)[0]
         loc = localize(

@@ -1,0 +1,227 @@
+"""The ``ltmg`` command line.
+
+``ltmg transfer SOURCE LANDMARKS TARGET [TARGET ...] -o OUT.csv``
+    Writes one row per target and landmark:
+    ``target,label,x,y,z,face,b0,b1,b2,confidence,rank,status``.
+    Exit status: 0 when everything transferred; 3 when some landmarks or targets failed (their
+    rows carry the reason in ``status`` and empty coordinates, the other rows are complete);
+    2 for unusable input (source mesh, landmark file, options), with a one-line message.
+
+``ltmg evaluate DATA [...]``
+    Measures transfers on folders with ground truth (see :mod:`ltmg_core.evaluate`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+from . import __version__
+from .errors import LtmgError, MeshError
+from .inputs import load_landmarks
+from .landmarks_io import TRANSFER_COLUMNS, atomic_write_text, format_rows
+from .mesh import read_mesh
+from .params import Params
+from .prepare import PreparedMesh, Progress, iter_prepare
+from .transfer import TargetResult, TargetSession, plan_landmark
+
+EXIT_OK, EXIT_USAGE, EXIT_PARTIAL = 0, 2, 3
+
+log = logging.getLogger("ltmg")
+
+
+class _UsageError(Exception):
+    """Unusable input: reported in one line, exit status 2."""
+
+
+@dataclass
+class _Reporter:
+    quiet: bool
+    bar: object = None
+
+    def start(self, total: int, desc: str):
+        if self.quiet:
+            return
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, desc=desc, unit="mesh", file=sys.stderr, dynamic_ncols=True)
+
+    def stage(self, text: str):
+        if self.bar is not None:
+            self.bar.set_postfix_str(text[:60], refresh=True)
+
+    def advance(self):
+        if self.bar is not None:
+            self.bar.update(1)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+    def say(self, text: str):
+        if not self.quiet:
+            if self.bar is not None:
+                self.bar.write(text, file=sys.stderr)
+            else:
+                print(text, file=sys.stderr)
+
+
+def _params_from(args) -> Params:
+    p = Params.paper(dense=args.dense) if args.method == "paper" else Params()
+    return p
+
+
+def _run_prepare(gen, reporter: _Reporter) -> PreparedMesh:
+    while True:
+        try:
+            ev = next(gen)
+        except StopIteration as stop:
+            return stop.value
+        if isinstance(ev, Progress):
+            reporter.stage(ev.message)
+
+
+def transfer_rows(target_name: str, result: TargetResult) -> list[dict]:
+    """CSV rows of one target's result (see the module docstring for the columns)."""
+    rows = []
+    for lm in result.landmarks:
+        row = {"target": target_name, "label": lm.label, "rank": lm.rank, "status": lm.status}
+        if lm.point is not None:
+            x, y, z = lm.point.xyz
+            b0, b1, b2 = lm.point.bary
+            row.update(x=float(x), y=float(y), z=float(z), face=lm.point.face, b0=float(b0), b1=float(b1),
+                       b2=float(b2), confidence=float(lm.confidence))
+        rows.append(row)
+    return rows
+
+
+def _failed_rows(target_name: str, labels, reason: str) -> list[dict]:
+    return [{"target": target_name, "label": lab, "rank": 0, "status": reason} for lab in labels]
+
+
+def cmd_transfer(args) -> int:
+    reporter = _Reporter(args.quiet)
+    params = _params_from(args)
+    out_dir = os.path.dirname(os.path.abspath(args.output))
+    if not os.path.isdir(out_dir):
+        raise _UsageError(f"{args.output}: the folder {out_dir} does not exist")
+    try:
+        Vs, Fs, rep = read_mesh(args.source)
+    except MeshError as exc:
+        raise _UsageError(str(exc)) from None
+    for w in rep.warnings:
+        reporter.say(f"ltmg: warning: {os.path.basename(args.source)}: {w}")
+    try:
+        landmarks = load_landmarks(args.landmarks, Vs, Fs, mesh=args.source)
+    except LtmgError as exc:
+        raise _UsageError(str(exc)) from None
+    labels = [lm.label for lm in landmarks]
+
+    t0 = time.perf_counter()
+    reporter.start(len(args.targets) + 1, "ltmg")
+    reporter.stage("preparing the source")
+    source = _run_prepare(iter_prepare(Vs, Fs, params, os.path.basename(args.source)), reporter)
+    reporter.advance()
+    if source.n_features == 0:
+        reporter.close()
+        raise _UsageError(
+            f"{args.source}: no feature points on the source (a shape without tips, such as a sphere, "
+            "cannot be handled by this method)"
+        )
+    plans = [plan_landmark(source, lm, params) for lm in landmarks]
+
+    rows: list[dict] = []
+    failed = False
+    try:
+        for target_path in args.targets:
+            name = os.path.basename(target_path)
+            reporter.stage(f"{name}: loading")
+            try:
+                Vt, Ft, trep = read_mesh(target_path)
+                for w in trep.warnings:
+                    reporter.say(f"ltmg: warning: {name}: {w}")
+                target = _run_prepare(iter_prepare(Vt, Ft, params, name), reporter)
+                if target.n_features == 0:
+                    raise LtmgError("no feature points on this mesh (a shape without tips, such as a sphere)")
+                reporter.stage(f"{name}: transferring")
+                session = TargetSession(source, target, params)
+                results = [session.transfer(p) for p in plans]
+                res = TargetResult(index=0, name=name, landmarks=results)
+                target_rows = transfer_rows(target_path, res)
+                if any(r["status"] != "ok" for r in target_rows):
+                    failed = True
+                rows.extend(target_rows)
+            except LtmgError as exc:
+                failed = True
+                reason = str(exc)
+                reporter.say(f"ltmg: {reason}" if reason.startswith(name) else f"ltmg: {name}: {reason}")
+                rows.extend(_failed_rows(target_path, labels, _short(reason, name)))
+            except Exception as exc:  # a bug must not lose the other targets
+                failed = True
+                log.exception("unexpected error on %s", target_path)
+                rows.extend(_failed_rows(target_path, labels, f"internal error: {exc.__class__.__name__}"))
+            reporter.advance()
+    finally:
+        atomic_write_text(args.output, format_rows(TRANSFER_COLUMNS, rows))
+        reporter.close()
+    n_ok = sum(r["status"] == "ok" for r in rows)
+    reporter.say(
+        f"ltmg: {n_ok}/{len(rows)} landmarks transferred to {len(args.targets)} target(s) in "
+        f"{time.perf_counter() - t0:.1f} s -> {args.output}"
+    )
+    return EXIT_PARTIAL if failed else EXIT_OK
+
+
+def _short(reason: str, name: str) -> str:
+    """A status cell: the reason without the file name prefix, on one line."""
+    if reason.startswith(name + ":"):
+        reason = reason[len(name) + 1 :].strip()
+    return " ".join(reason.split())
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ltmg", description="Landmark transfer with minimal graph: place landmarks once, get them on "
+        "a whole family of meshes."
+    )
+    parser.add_argument("--version", action="version", version=f"ltmg {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("transfer", help="transfer landmarks from a source mesh to target meshes")
+    t.add_argument("source", help="source mesh (.obj, .off, .ply, .stl)")
+    t.add_argument("landmarks", help="landmarks on the source (.csv with label,x,y,z; .fcsv; .mrk.json; .pp)")
+    t.add_argument("targets", nargs="+", help="target meshes")
+    t.add_argument("-o", "--output", required=True, help="CSV file to write")
+    t.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    t.add_argument("--method", choices=("refined", "paper"), default="refined",
+                   help="'paper': the published method; 'refined' (default): with orientation and refinement")
+    t.add_argument("--dense", action="store_true", help="with --method paper: one full-graph matching per target")
+    t.set_defaults(func=cmd_transfer)
+
+    from .evaluate import add_evaluate_parser
+
+    add_evaluate_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.ERROR if getattr(args, "quiet", False) else logging.WARNING,
+                        format="ltmg: %(levelname)s: %(message)s")
+    try:
+        return args.func(args)
+    except (_UsageError, LtmgError) as exc:
+        print(f"ltmg: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("ltmg: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,417 @@
+"""``ltmg evaluate``: accuracy and speed on mesh families with ground truth.
+
+Two layouts are recognized (those of ``shared/data``):
+
+* TOSCA-style: ``NAME.off`` meshes, ``corres/NAME.vts`` (1-based vertex per line; line k of two
+  files is the same point) and ``corres/NAME.sym.vts`` (the left-right swapped truth), plus
+  ``test_pairs.txt``. Cases: per class, the first shape listed in ``test_pairs.txt`` as source and
+  its first two partners as targets.
+* Pose families: folders of ``.obj`` poses sharing one triangulation (truth: vertex i <-> i).
+  Cases: per folder, the first pose as source and the next two as targets. There is no mirror
+  truth in these files; it is derived from the family's most symmetric pose (its reflection
+  plane fitted by iterative closest points; the residual is reported).
+
+Landmarks: farthest-point sampling (heat-method geodesics) among the source vertices that have
+ground truth, starting from the first one. Errors are exact geodesic distances (pygeodesic, MMP)
+on the target from the true point to the transferred point, divided by sqrt(area): strict
+(against the truth) and flip-forgiven (the smaller of the errors against truth and mirror truth).
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .errors import LtmgError
+from .geodesics import GeodesicSolver
+from .mesh import mesh_area, read_mesh
+from .params import Params
+from .prepare import prepare_mesh
+from .surface import SurfacePoint
+from .transfer import Landmark, TargetSession, plan_landmark
+
+THRESHOLDS = (0.025, 0.05, 0.10)
+
+
+@dataclass
+class Case:
+    """One source and its targets, with how to find the truth."""
+
+    set_name: str
+    source: str
+    targets: list[str]
+    kind: str  # "tosca" or "poses"
+    mirror: np.ndarray | None = None  # poses: vertex -> mirror vertex
+    mirror_residual: float = float("nan")
+
+
+def tosca_cases(root: str) -> list[Case]:
+    """Cases of a TOSCA-style folder (see the module docstring)."""
+    pairs_file = os.path.join(root, "test_pairs.txt")
+    with open(pairs_file) as fh:
+        pairs = [ln.split() for ln in fh.read().splitlines() if ln.strip()]
+    cases: dict[str, Case] = {}
+    seen_class: set[str] = set()
+    for a, b in pairs:
+        cls = a.rstrip("0123456789")
+        if cls in seen_class and a not in cases:
+            continue
+        seen_class.add(cls)
+        case = cases.setdefault(a, Case(os.path.basename(root), os.path.join(root, a + ".off"), [], "tosca"))
+        if len(case.targets) < 2:
+            case.targets.append(os.path.join(root, b + ".off"))
+    return list(cases.values())
+
+
+def pose_cases(root: str) -> list[Case]:
+    """Cases of a folder of pose families (see the module docstring)."""
+    cases = []
+    for fam in sorted(d for d in glob.glob(os.path.join(root, "*")) if os.path.isdir(d)):
+        poses = sorted(glob.glob(os.path.join(fam, "*.obj")))
+        if len(poses) < 2:
+            continue
+        mirror, residual = family_mirror(poses)
+        cases.append(Case(os.path.basename(fam), poses[0], poses[1:3], "poses", mirror, residual))
+    return cases
+
+
+def detect_cases(root: str) -> list[Case]:
+    """Cases of a data folder of either layout (or of a folder holding both)."""
+    if os.path.isfile(os.path.join(root, "test_pairs.txt")):
+        return tosca_cases(root)
+    if any(glob.glob(os.path.join(root, "*", "*.obj"))):
+        return pose_cases(root)
+    cases = []
+    for sub in sorted(glob.glob(os.path.join(root, "*"))):
+        if os.path.isdir(sub) and (os.path.isfile(os.path.join(sub, "test_pairs.txt")) or glob.glob(
+                os.path.join(sub, "*", "*.obj"))):
+            cases.extend(detect_cases(sub))
+    if not cases:
+        raise LtmgError(f"{root}: no TOSCA-style or pose-family data found")
+    return cases
+
+
+def reflection_map(V: np.ndarray, iterations: int = 40) -> tuple[np.ndarray, float]:
+    """Vertex -> nearest vertex of the mirror image, for the best-fitting reflection plane.
+
+    Returns
+    -------
+    mirror : (n,) int
+    residual : float
+        Median distance between reflected vertices and their partners, relative to the bounding
+        box diagonal.
+    """
+    c = V.mean(axis=0)
+    X = V - c
+    tree = cKDTree(X)
+    _, _, W = np.linalg.svd(X, full_matrices=False)
+    best = None
+    for normal in [*W, *np.eye(3)]:
+        n, d = normal / np.linalg.norm(normal), 0.0
+        for _ in range(iterations):
+            R = X - 2.0 * ((X @ n) - d)[:, None] * n[None, :]
+            _, idx = tree.query(R)
+            diff = X - X[idx]
+            ok = np.linalg.norm(diff, axis=1) > 1e-12
+            if ok.sum() < 10:
+                break
+            n2 = np.linalg.svd(diff[ok], full_matrices=False)[2][0]
+            n = n2 if n2 @ n >= 0 else -n2
+            d = float(np.median((0.5 * (X + X[idx]))[ok] @ n))
+        R = X - 2.0 * ((X @ n) - d)[:, None] * n[None, :]
+        dist, idx = tree.query(R)
+        med = float(np.median(dist))
+        if best is None or med < best[0]:
+            best = (med, idx)
+    diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    return best[1], best[0] / diag
+
+
+def family_mirror(poses: list[str]) -> tuple[np.ndarray, float]:
+    """Mirror truth of a pose family from its most symmetric pose."""
+    best = None
+    for path in poses:
+        V, _, _ = read_mesh(path)
+        m, r = reflection_map(V)
+        if best is None or r < best[1]:
+            best = (m, r)
+    return best
+
+
+class ExactDistances:
+    """Exact (MMP) geodesic distances on one mesh through pygeodesic."""
+
+    def __init__(self, V: np.ndarray, F: np.ndarray):
+        import pygeodesic.geodesic as geodesic
+
+        self.V, self.F = V, F
+        self.algo = geodesic.PyGeodesicAlgorithmExact(V, F.astype(np.int32))
+
+    def to_point(self, vertex: int, face: int, bary) -> float:
+        """Geodesic distance from a vertex to a surface point (face, barycentric coordinates)."""
+        corners = self.F[int(face)].astype(np.int32)
+        d, _ = self.algo.geodesicDistances(np.array([vertex], dtype=np.int32), corners)
+        field = np.zeros(len(self.V))
+        field[corners] = np.asarray(d, dtype=float)
+        return point_distance(field, self.V, self.F, face, bary)
+
+
+def point_distance(field: np.ndarray, V: np.ndarray, F: np.ndarray, face: int, bary) -> float:
+    """Geodesic distance at a point inside a face given the exact distances at its corners.
+
+    The face is laid out in the plane and the source placed where its distances to two corners
+    are right (the side that best fits the third): the usual fast-marching update. Falls back to
+    the smallest corner distance plus the straight path when the source is inside the face.
+    """
+    corners = F[int(face)]
+    d = field[corners]
+    b = np.asarray(bary, dtype=float)
+    p = b @ V[corners]
+    direct = float(np.min(d + np.linalg.norm(V[corners] - p, axis=1)))
+    e0 = V[corners[1]] - V[corners[0]]
+    L = np.linalg.norm(e0)
+    if L <= 0:
+        return direct
+    ex = e0 / L
+    rel2 = V[corners[2]] - V[corners[0]]
+    x2 = rel2 @ ex
+    y2 = np.linalg.norm(rel2 - x2 * ex)
+    if y2 <= 0:
+        return direct
+    ey = (rel2 - x2 * ex) / y2
+    sx = (d[0] ** 2 - d[1] ** 2 + L**2) / (2 * L)
+    sy2 = d[0] ** 2 - sx**2
+    if sy2 < 0:
+        return direct
+    px, py = (p - V[corners[0]]) @ ex, (p - V[corners[0]]) @ ey
+    sy = np.sqrt(sy2)
+    # The virtual source is on one side of edge 0-1; the side that explains corner 2's distance.
+    fits = [abs(np.hypot(sx - x2, s * sy - y2) - d[2]) for s in (1.0, -1.0)]
+    side = 1.0 if fits[0] <= fits[1] else -1.0
+    if min(fits) > 0.05 * max(d[2], L):
+        return direct
+    return min(direct, float(np.hypot(sx - px, side * sy - py)))
+
+
+def fps_landmarks(solver: GeodesicSolver, candidates: np.ndarray, k: int) -> np.ndarray:
+    """k vertices spread by geodesic farthest-point sampling among ``candidates``."""
+    candidates = np.asarray(candidates)
+    chosen = [int(candidates[0])]
+    dmin = solver.from_vertex(chosen[0])
+    for _ in range(1, min(k, len(candidates))):
+        nxt = int(candidates[np.argmax(dmin[candidates])])
+        chosen.append(nxt)
+        dmin = np.minimum(dmin, solver.from_vertex(nxt))
+    return np.array(chosen, dtype=np.int64)
+
+
+def _truth_rows(case: Case, source_path: str, target_path: str, n_s: int):
+    """(source vertices with truth, truth on target, mirror truth on target) aligned arrays."""
+    if case.kind == "tosca":
+        root = os.path.dirname(source_path)
+        s = os.path.splitext(os.path.basename(source_path))[0]
+        t = os.path.splitext(os.path.basename(target_path))[0]
+        vs = np.loadtxt(os.path.join(root, "corres", s + ".vts"), dtype=np.int64) - 1
+        vt = np.loadtxt(os.path.join(root, "corres", t + ".vts"), dtype=np.int64) - 1
+        st = np.loadtxt(os.path.join(root, "corres", t + ".sym.vts"), dtype=np.int64) - 1
+        return vs, vt, st
+    ids = np.arange(n_s)
+    return ids, ids, case.mirror
+
+
+def summarize(errors: np.ndarray) -> dict:
+    """Shares within the thresholds, mean and max of an error array (nan/inf count as failures)."""
+    e = np.asarray(errors, dtype=float)
+    finite = np.where(np.isfinite(e), e, np.inf)
+    out = {f"within_{t}": float(np.mean(finite <= t)) for t in THRESHOLDS}
+    capped = np.where(np.isfinite(e), e, 1.0)
+    out["mean"] = float(np.mean(capped)) if len(e) else float("nan")
+    out["max"] = float(np.max(capped)) if len(e) else float("nan")
+    out["n"] = len(e)
+    out["failed"] = int(np.count_nonzero(~np.isfinite(e)))
+    return out
+
+
+@dataclass
+class TargetEvaluation:
+    """Errors and timings of one source-target pair."""
+
+    set_name: str
+    source: str
+    target: str
+    strict: np.ndarray
+    forgiven: np.ndarray
+    confidence: np.ndarray
+    timings: dict = field(default_factory=dict)
+
+
+def evaluate_case(case: Case, params: Params, n_landmarks: int = 100, report=None) -> list[TargetEvaluation]:
+    """Transfer FPS landmarks of one case and measure them (see the module docstring)."""
+    Vs, Fs, _ = read_mesh(case.source)
+    t0 = time.perf_counter()
+    source = prepare_mesh(Vs, Fs, params, os.path.basename(case.source))
+    t_source = time.perf_counter() - t0
+    out = []
+    for target_path in case.targets:
+        vs, vt, st = _truth_rows(case, case.source, target_path, len(Vs))
+        first: dict[int, int] = {}
+        for k, v in enumerate(vs):
+            first.setdefault(int(v), k)
+        lm_vertices = fps_landmarks(source.solver, np.array(sorted(first)), n_landmarks)
+        landmarks = []
+        for j, v in enumerate(lm_vertices):
+            f = int(np.flatnonzero((Fs == v).any(axis=1))[0])
+            landmarks.append(Landmark(f"L{j + 1}", SurfacePoint.on(Vs, Fs, f, (Fs[f] == v).astype(float))))
+        t_load = time.perf_counter()
+        Vt, Ft, _ = read_mesh(target_path)
+        t1 = time.perf_counter()
+        target = prepare_mesh(Vt, Ft, params, os.path.basename(target_path))
+        t2 = time.perf_counter()
+        plans = [plan_landmark(source, lm, params) for lm in landmarks]
+        t3 = time.perf_counter()
+        session = TargetSession(source, target, params)
+        results = [session.transfer(p) for p in plans]
+        t4 = time.perf_counter()
+        scale = np.sqrt(mesh_area(Vt, Ft))
+        exact = ExactDistances(Vt, Ft)
+        strict, forgiven, conf = [], [], []
+        for v, res in zip(lm_vertices, results, strict=True):
+            k = first[int(v)]
+            if res.point is None:
+                strict.append(np.inf)
+                forgiven.append(np.inf)
+                conf.append(0.0)
+                continue
+            e = exact.to_point(int(vt[k]), res.point.face, res.point.bary) / scale
+            em = e
+            if st is not None:
+                em = exact.to_point(int(st[k]), res.point.face, res.point.bary) / scale
+            strict.append(e)
+            forgiven.append(min(e, em))
+            conf.append(res.confidence)
+        timings = {"load": t1 - t_load, **target.timings, **session.timings, "plan_source": t3 - t2,
+                   "prepare_source": t_source, "transfer": t4 - t3, "total": (t1 - t_load) + (t2 - t1) + (t4 - t3)}
+        ev = TargetEvaluation(case.set_name, case.source, target_path, np.array(strict), np.array(forgiven),
+                              np.array(conf), timings)
+        out.append(ev)
+        if report is not None:
+            report(ev)
+    return out
+
+
+def summary_json(evals: list[TargetEvaluation], params: Params, extra: dict | None = None) -> dict:
+    """The JSON summary written by ``ltmg evaluate``."""
+    per_target = []
+    for ev in evals:
+        per_target.append({
+            "set": ev.set_name, "source": ev.source, "target": ev.target,
+            "strict": summarize(ev.strict), "flip_forgiven": summarize(ev.forgiven),
+            "seconds": {k: round(float(v), 4) for k, v in ev.timings.items()},
+        })
+    sets = {}
+    for name in sorted({ev.set_name for ev in evals}):
+        sel = [ev for ev in evals if ev.set_name == name]
+        sets[name] = {
+            "strict": summarize(np.concatenate([e.strict for e in sel])),
+            "flip_forgiven": summarize(np.concatenate([e.forgiven for e in sel])),
+            "seconds_per_target": float(np.mean([e.timings["total"] for e in sel])),
+        }
+    allv = evals
+    total = {
+        "strict": summarize(np.concatenate([e.strict for e in allv])) if allv else {},
+        "flip_forgiven": summarize(np.concatenate([e.forgiven for e in allv])) if allv else {},
+        "seconds_per_target": float(np.mean([e.timings["total"] for e in allv])) if allv else float("nan"),
+    }
+    out = {"params": params.to_dict(), "sets": sets, "total": total, "targets": per_target}
+    if extra:
+        out.update(extra)
+    return out
+
+
+def plot_curves(evals: list[TargetEvaluation], path: str, title: str = "") -> None:
+    """Cumulative error curves (error on x, % of landmarks on y), as the paper's Fig. 12."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 5), dpi=120)
+    xs = np.linspace(0, 0.25, 251)
+    names = sorted({ev.set_name for ev in evals})
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, name in enumerate(names):
+        sel = [ev for ev in evals if ev.set_name == name]
+        for kind, style in (("strict", "-"), ("forgiven", "--")):
+            e = np.concatenate([getattr(ev, kind) for ev in sel])
+            ys = [100.0 * np.mean(e <= x) for x in xs]
+            ax.plot(xs, ys, style, color=colors[i % len(colors)],
+                    label=f"{name} ({'strict' if kind == 'strict' else 'flip-forgiven'})")
+    ax.set_xlabel("geodesic error / sqrt(area)")
+    ax.set_ylabel("% of landmarks")
+    ax.set_xlim(0, 0.25)
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def add_evaluate_parser(sub) -> None:
+    e = sub.add_parser("evaluate", help="measure accuracy and speed on meshes with ground truth")
+    e.add_argument("data", nargs="+", help="data folders (TOSCA-style or pose families)")
+    e.add_argument("-o", "--output", default="evaluation", help="folder for summary.json and curves.png")
+    e.add_argument("--landmarks", type=int, default=100, help="landmarks per source (default 100)")
+    e.add_argument("--method", choices=("refined", "paper"), default="refined")
+    e.add_argument("--dense", action="store_true", help="with --method paper: the full graph as minimal graph")
+    e.add_argument("--quiet", action="store_true")
+    e.set_defaults(func=cmd_evaluate)
+
+
+def cmd_evaluate(args) -> int:
+    import sys
+
+    params = Params.paper(dense=args.dense) if args.method == "paper" else Params()
+    cases = []
+    for root in args.data:
+        if not os.path.isdir(root):
+            raise LtmgError(f"{root}: not a folder")
+        cases.extend(detect_cases(root))
+    os.makedirs(args.output, exist_ok=True)
+    evals: list[TargetEvaluation] = []
+
+    def report(ev: TargetEvaluation):
+        if not args.quiet:
+            s, f = summarize(ev.strict), summarize(ev.forgiven)
+            print(
+                f"{ev.set_name:10s} {os.path.basename(ev.source)} -> {os.path.basename(ev.target)}: "
+                f"strict <0.05 {s['within_0.05']:.1%} <0.10 {s['within_0.1']:.1%} mean {s['mean']:.4f} "
+                f"max {s['max']:.3f} | flip-forgiven <0.05 {f['within_0.05']:.1%} | "
+                f"{ev.timings['total']:.2f} s",
+                file=sys.stderr, flush=True,
+            )
+
+    for case in cases:
+        evals.extend(evaluate_case(case, params, args.landmarks, report))
+    mirrors = {c.set_name: c.mirror_residual for c in cases if c.kind == "poses"}
+    summary = summary_json(evals, params, {"mirror_truth_residual": mirrors, "landmarks": args.landmarks})
+    with open(os.path.join(args.output, "summary.json"), "w") as fh:
+        json.dump(summary, fh, indent=2)
+    plot_curves(evals, os.path.join(args.output, "curves.png"), f"ltmg ({args.method})")
+    if not args.quiet:
+        for name, s in summary["sets"].items():
+            print(f"{name:10s} strict <0.05 {s['strict']['within_0.05']:.1%} | flip-forgiven <0.05 "
+                  f"{s['flip_forgiven']['within_0.05']:.1%} | {s['seconds_per_target']:.2f} s/target",
+                  file=sys.stderr)
+        t = summary["total"]
+        print(f"TOTAL      strict <0.05 {t['strict']['within_0.05']:.1%} | flip-forgiven <0.05 "
+              f"{t['flip_forgiven']['within_0.05']:.1%} -> {args.output}/summary.json", file=sys.stderr)
+    return 0

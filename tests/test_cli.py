@@ -1,0 +1,86 @@
+"""The ``ltmg`` command line contract: columns, exit codes, messages."""
+
+import csv
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import SAMPLE
+from shapes import icosphere, write_obj
+
+from ltmg_core.cli import main
+from ltmg_core.landmarks_io import TRANSFER_COLUMNS
+
+SRC, LMS = str(SAMPLE / "cat0.off"), str(SAMPLE / "cat0_landmarks.csv")
+
+
+def read_rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.reader(fh))
+
+
+@pytest.fixture(scope="module")
+def sphere_path(tmp_path_factory):
+    p = tmp_path_factory.mktemp("m") / "sphere.obj"
+    write_obj(p, *icosphere(3))
+    return str(p)
+
+
+def test_transfer_writes_every_row_with_the_contract_columns(tmp_path, capsys):
+    out = tmp_path / "out.csv"
+    tgt = str(SAMPLE / "cat10.off")
+    assert main(["transfer", SRC, LMS, tgt, "-o", str(out), "--quiet"]) == 0
+    rows = read_rows(out)
+    assert tuple(rows[0]) == TRANSFER_COLUMNS
+    body = rows[1:]
+    assert len(body) == 12 and all(r[0] == tgt and r[-1] == "ok" and r[-2] == "0" for r in body)
+    for r in body:
+        x, y, z = map(float, r[2:5])
+        b = np.array(list(map(float, r[6:9])))
+        assert int(r[5]) >= 0 and abs(b.sum() - 1) < 1e-9 and np.all(b >= 0)
+        assert 0.0 <= float(r[9]) <= 1.0 and np.isfinite([x, y, z]).all()
+    assert capsys.readouterr().err == ""  # --quiet
+
+
+def test_a_failing_target_gives_exit_3_and_keeps_the_others(tmp_path, sphere_path):
+    out = tmp_path / "out.csv"
+    good = str(SAMPLE / "cat10.off")
+    code = main(["transfer", SRC, LMS, sphere_path, good, str(tmp_path / "missing.off"), "-o", str(out), "--quiet"])
+    assert code == 3
+    rows = read_rows(out)[1:]
+    by_target = {}
+    for r in rows:
+        by_target.setdefault(r[0], []).append(r)
+    assert all(r[-1] == "ok" for r in by_target[good]) and len(by_target[good]) == 12
+    assert all("no feature points" in r[-1] and r[2] == "" for r in by_target[sphere_path])
+    assert all("no such file" in r[-1] for r in by_target[str(tmp_path / "missing.off")])
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "ltmg_core.cli", *args], capture_output=True, text=True)
+
+
+@pytest.mark.parametrize(
+    ("make", "expect"),
+    [
+        (lambda d: ["transfer", str(d / "nope.off"), LMS, SRC, "-o", str(d / "o.csv")], "nope.off: no such file"),
+        (lambda d: ["transfer", SRC, str(d / "bad.csv"), SRC, "-o", str(d / "o.csv")], "bad.csv"),
+        (lambda d: ["transfer", SRC, str(d / "far.csv"), SRC, "-o", str(d / "o.csv")], "another mesh"),
+        (lambda d: ["transfer", SRC, LMS, SRC, "-o", str(d / "no" / "dir" / "o.csv")], "does not exist"),
+    ],
+)
+def test_unusable_input_exits_2_with_one_line_and_no_traceback(tmp_path, make, expect):
+    (tmp_path / "bad.csv").write_text("label,x,y\nA,1,2\n")
+    (tmp_path / "far.csv").write_text("label,x,y,z\nA,1000,1000,1000\n")
+    proc = run_cli(*make(tmp_path))
+    assert proc.returncode == 2
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and expect in lines[0] and "Traceback" not in proc.stderr
+    assert not (tmp_path / "o.csv").exists()
+
+
+def test_progress_goes_to_stderr_unless_quiet(tmp_path):
+    proc = run_cli("transfer", SRC, LMS, str(SAMPLE / "cat2.off"), "-o", str(tmp_path / "o.csv"))
+    assert proc.returncode == 0 and proc.stdout == ""
+    assert "12/12 landmarks transferred" in proc.stderr

@@ -1,0 +1,86 @@
+"""Intrinsic wave descriptor, convexity and feature points (section 4.2)."""
+
+import numpy as np
+import pytest
+from shapes import capsule, grid, icosphere
+
+from ltmg_core import Params, clean_mesh, prepare_mesh
+from ltmg_core.descriptor import convexity, grid_samples, isocurve_lengths, wave_descriptor
+from ltmg_core.features import feature_clusters
+from ltmg_core.mesh import vertex_adjacency, vertex_areas
+
+
+def test_isocurve_length_of_a_cone_of_distances_on_a_plane_is_2_pi_r():
+    V, F = grid(81, size=2.0)
+    center = V[40 * 81 + 40]
+    d = np.linalg.norm(V - center, axis=1)
+    radii = np.array([0.2, 0.4, 0.6])
+    lengths = isocurve_lengths(V[F], d[F], radii)
+    np.testing.assert_allclose(lengths, 2 * np.pi * radii, rtol=0.01)
+
+
+def test_descriptor_is_one_on_a_plane_and_convexity_a_quarter():
+    V, F = grid(61, size=2.0)
+    center = np.array([30 * 61 + 30])
+    D = wave_descriptor(V, F, radius=0.5, n_isocurves=16, samples=center)
+    # Graph distances overestimate the straight line a little, which shortens the isocurves.
+    np.testing.assert_allclose(D[0], 1.0, atol=0.08)
+    assert convexity(D)[0] == pytest.approx(0.25, abs=0.02)
+
+
+def test_convexity_on_a_sphere_is_sin_x_over_x():
+    V, F = icosphere(4)
+    V, F, _ = clean_mesh(V, F)
+    D = wave_descriptor(V, F, radius=0.8, n_isocurves=16, samples=np.array([0]))
+    r = 0.8 * np.arange(1, 17) / 16
+    expected = np.sin(r) / r  # l(r) = 2 pi sin(r) on the unit sphere
+    np.testing.assert_allclose(D[0][4:], expected[4:], atol=0.06)
+
+
+def test_capsule_feature_points_are_its_two_tips():
+    V, F = capsule()
+    V, F, _ = clean_mesh(V, F)
+    M = prepare_mesh(V, F, Params())
+    tips = np.sort(V[M.feature_vertices][:, 2])
+    np.testing.assert_allclose(tips, [-5.0, 5.0], atol=1e-9)
+
+
+def test_a_sphere_has_no_feature_points():
+    V, F = icosphere(3)
+    V, F, _ = clean_mesh(V, F)
+    assert prepare_mesh(V, F, Params()).n_features == 0
+
+
+def test_cluster_growing_separates_two_peaks_and_merges_shoulders():
+    # A path graph with two peaks: gamma 0.5 at 2 and 0.45 at 8, valley at 5.
+    gamma = np.array([0.3, 0.4, 0.5, 0.4, 0.3, 0.26, 0.3, 0.4, 0.45, 0.4, 0.3])
+    n = len(gamma)
+    import scipy.sparse as sp
+
+    rows = np.arange(n - 1)
+    A = sp.coo_matrix((np.ones(n - 1, bool), (rows, rows + 1)), shape=(n, n))
+    A = (A + A.T).tocsr()
+    fc = feature_clusters(gamma, A, np.ones(n), alpha=0.8, gamma_tolerance=0.3, min_cluster_area=0.0)
+    assert sorted(fc.seeds.tolist()) == [2, 8]
+    # every vertex of X_gamma belongs to the cluster of the peak on its side of the valley
+    assert set(fc.labels[:5][fc.labels[:5] >= 0]) == {fc.labels[2]}
+    assert set(fc.labels[6:][fc.labels[6:] >= 0]) == {fc.labels[8]}
+
+
+def test_grid_samples_are_spread_and_bounded():
+    V, _F = grid(101)
+    s = grid_samples(V, 500)
+    assert 400 <= len(s) <= 500
+    assert len(np.unique(s)) == len(s)
+    assert len(grid_samples(V[:300], 500)) == 300
+
+
+def test_large_meshes_are_described_at_samples_and_spread():
+    V, F = capsule(n_around=48, n_along=120, n_cap=16)
+    V, F, _ = clean_mesh(V, F)
+    p = Params(descriptor_max_samples=800)
+    M = prepare_mesh(V, F, p)
+    assert len(V) > 5000
+    tips = np.sort(V[M.feature_vertices][:, 2])
+    np.testing.assert_allclose(tips, [-5.0, 5.0], atol=0.2)
+    assert vertex_adjacency(F, len(V)).shape[0] == len(V) and vertex_areas(V, F).sum() > 0

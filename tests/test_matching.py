@@ -1,0 +1,96 @@
+"""Ullmann-style partial graph matching (6.2, Appendix A) on graphs with known answers."""
+
+import numpy as np
+
+from ltmg_core.matching import count_matchings, match_graphs
+
+
+def complete(points):
+    P = np.asarray(points, float)
+    return np.linalg.norm(P[:, None] - P[None], axis=2)
+
+
+# An irregular planar "shape": five points with distinct pairwise distances.
+PTS = np.array([[0, 0], [4, 0], [1, 3], [5, 4], [2.5, 6.5]], float)
+
+
+def test_a_permuted_copy_is_matched_exactly():
+    Ws = complete(PTS)
+    perm = np.array([3, 0, 4, 1, 2])          # target node perm[i] is source node i
+    inv = np.argsort(perm)
+    Wt = complete(PTS[inv])                    # target node j is source node inv[j]
+    tol = 0.1 * Ws + 0.05
+    best = match_graphs(Ws, Wt, tol)[0]
+    np.testing.assert_array_equal(inv[best.assignment], np.arange(5))
+    assert best.n_matched == 5 and best.score < 1e-9
+
+
+def test_partial_matching_tolerates_a_missing_and_a_spurious_node():
+    Ws = complete(PTS)
+    # The target lacks source node 4 and has an extra point far from everything.
+    tgt = np.vstack([PTS[[2, 0, 3, 1]], [[20.0, 20.0]]])
+    Wt = complete(tgt) * 1.05                  # and is stretched by 5%
+    tol = 0.15 * Ws + 0.05
+    best = match_graphs(Ws, Wt, tol, max_unmatched=1)[0]
+    np.testing.assert_array_equal(best.assignment, [1, 3, 0, 2, -1])
+    assert match_graphs(Ws, Wt, tol, max_unmatched=0) == []
+
+
+def test_edges_beyond_l_max_are_absent_and_the_degree_rule_prunes():
+    Ws = complete(PTS[:3])
+    Wt = complete(PTS)
+    Wt[Wt > 4.5] = np.inf                      # 6.1: only edges up to l_max exist
+    np.fill_diagonal(Wt, 0)
+    tol = 0.05 * Ws + 0.01
+    best = match_graphs(Ws, Wt, tol)[0]
+    np.testing.assert_array_equal(best.assignment, [0, 1, 2])
+
+
+def square_with_mirror():
+    # An isosceles configuration: mirror-symmetric about the y axis, so distances alone admit two
+    # matchings (identity and the reflection).
+    P = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, 3.0], [-0.4, 1.2], [0.4, 1.2]])
+    return P, np.array([1, 0, 2, 4, 3])       # the reflection as a node permutation
+
+
+def orientation_tensor(P):
+    """Turning sense of every triple of planar points (the counterclockwise normal is +z)."""
+    k = len(P)
+    O = np.zeros((k, k, k))
+    for a in range(k):
+        for b in range(k):
+            for c in range(k):
+                if len({a, b, c}) == 3:
+                    u, v = P[b] - P[a], P[c] - P[a]
+                    O[a, b, c] = np.sign(u[0] * v[1] - u[1] * v[0])
+    return O
+
+
+def test_a_symmetric_graph_has_two_matchings_and_orientation_leaves_one():
+    P, _mirror = square_with_mirror()
+    W = complete(P)
+    tol = 0.02 * W + 0.01
+    assert count_matchings(W, W, tol) == 2
+    O = orientation_tensor(P)
+    assert count_matchings(W, W, tol, orient_s=O, orient_t=O) == 1
+
+
+def test_orientation_picks_the_right_side_of_a_mirror_symmetric_target():
+    P, mirror = square_with_mirror()
+    W = complete(P)
+    tol = 0.02 * W + 0.01
+    O = orientation_tensor(P)
+    plain = match_graphs(W, W, tol, keep=4)
+    assert {tuple(m.assignment) for m in plain} == {tuple(range(5)), tuple(mirror)}
+    oriented = match_graphs(W, W, tol, orient_s=O, orient_t=O, keep=4)
+    np.testing.assert_array_equal(oriented[0].assignment, np.arange(5))
+    mirrored_score = next(m.score for m in oriented if tuple(m.assignment) == tuple(mirror))
+    assert mirrored_score > oriented[0].score + 0.5
+
+
+def test_budget_returns_the_best_found_so_far():
+    rng = np.random.default_rng(0)
+    P = rng.random((12, 2)) * 10
+    W = complete(P)
+    res = match_graphs(W, W, 0.3 * W + 1.0, max_unmatched=4, budget=50)
+    assert res and res[0].n_matched >= 1

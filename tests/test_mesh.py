@@ -1,0 +1,137 @@
+"""Mesh loading and validation (pipeline step 1)."""
+
+import numpy as np
+import pytest
+from shapes import grid, tetrahedron, write_obj, write_off
+
+from ltmg_core import MeshError, clean_mesh, read_mesh
+from ltmg_core.mesh import face_normals, mesh_area, orient_faces, subdivide_midpoint
+
+
+def signed_volume(V, F):
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
+def test_tetrahedron_is_oriented_outward_even_when_given_inside_out():
+    V, F = tetrahedron()
+    F_bad = F[:, ::-1].copy()
+    F_bad[1] = F[1]  # one face consistent with the original, three flipped
+    V2, F2, rep = clean_mesh(V, F_bad)
+    assert signed_volume(V2, F2) > 0
+    assert rep.orientable
+    # every edge is traversed once in each direction
+    he = np.vstack([F2[:, [0, 1]], F2[:, [1, 2]], F2[:, [2, 0]]])
+    assert len({tuple(e) for e in he}) == len(he)
+
+
+def test_quads_are_triangulated_and_unreferenced_vertices_dropped(tmp_path):
+    V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [5, 5, 5]], float)  # vertex 4 unused
+    path = tmp_path / "quad.obj"
+    write_obj(path, V, [], quads=[[0, 1, 2, 3]])
+    V2, F2, rep = read_mesh(path)
+    assert F2.shape == (2, 3)
+    assert len(V2) == 4 and rep.n_unreferenced_vertices == 1 and rep.n_polygons_triangulated == 1
+    assert mesh_area(V2, F2) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("ext", [".obj", ".off", ".ply", ".stl"])
+def test_every_format_reads_the_same_surface(tmp_path, ext):
+    V, F = grid(5)
+    path = tmp_path / ("g" + ext)
+    if ext == ".obj":
+        write_obj(path, V, F)
+    elif ext == ".off":
+        write_off(path, V, F)
+    elif ext == ".ply":
+        with open(path, "w") as fh:
+            fh.write(f"ply\nformat ascii 1.0\nelement vertex {len(V)}\nproperty float x\nproperty float y\n"
+                     f"property float z\nelement face {len(F)}\nproperty list uchar int vertex_indices\nend_header\n")
+            for v in V:
+                fh.write(f"{v[0]} {v[1]} {v[2]}\n")
+            for f in F:
+                fh.write("3 " + " ".join(map(str, f)) + "\n")
+    else:  # ASCII STL: a triangle soup that must be welded back together
+        N = face_normals(V, F)
+        with open(path, "w") as fh:
+            fh.write("solid g\n")
+            for f, n in zip(F, N, strict=True):
+                fh.write(f"facet normal {n[0]} {n[1]} {n[2]}\nouter loop\n")
+                for i in f:
+                    fh.write(f"vertex {V[i][0]} {V[i][1]} {V[i][2]}\n")
+                fh.write("endloop\nendfacet\n")
+            fh.write("endsolid g\n")
+    V2, F2, rep = read_mesh(path)
+    assert len(V2) == 25 and len(F2) == 32
+    assert mesh_area(V2, F2) == pytest.approx(1.0, rel=1e-6)
+    assert rep.n_components == 1
+
+
+def test_nan_vertices_are_rejected_with_the_file_name(tmp_path):
+    V, F = tetrahedron()
+    V[2, 1] = np.nan
+    path = tmp_path / "nan.obj"
+    write_obj(path, V, F)
+    with pytest.raises(MeshError, match=r"nan\.obj: .*NaN"):
+        read_mesh(path)
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ("", "empty"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\n", "no faces"),
+        ("this is not a mesh\n", "cannot be read|no faces"),
+    ],
+)
+def test_unusable_files_give_a_clear_error(tmp_path, content, message):
+    path = tmp_path / "bad.obj"
+    path.write_text(content)
+    with pytest.raises(MeshError, match=message):
+        read_mesh(path)
+
+
+def test_missing_file_and_unknown_extension(tmp_path):
+    with pytest.raises(MeshError, match="no such file"):
+        read_mesh(tmp_path / "nope.obj")
+    (tmp_path / "x.xyz").write_text("1 2 3\n")
+    with pytest.raises(MeshError, match="unsupported mesh format"):
+        read_mesh(tmp_path / "x.xyz")
+
+
+def test_largest_component_is_kept_with_a_warning(caplog):
+    V1, F1 = grid(11)                 # area 1
+    V2, F2 = tetrahedron()            # area sqrt(3) ~ 1.73 -> the larger one
+    V = np.vstack([V1, V2 + 10.0])
+    F = np.vstack([F1, F2 + len(V1)])
+    with caplog.at_level("WARNING"):
+        Vc, Fc, rep = clean_mesh(V, F)
+    assert rep.n_components == 2 and len(Vc) == 4 and len(Fc) == 4
+    assert "2 connected components" in rep.warnings[0]
+    assert any("connected components" in r.message for r in caplog.records)
+
+
+def test_degenerate_and_duplicate_faces_are_dropped():
+    V, F = tetrahedron()
+    F = np.vstack([F, [[0, 0, 1]], F[:1]])
+    _, F2, rep = clean_mesh(V, F)
+    assert len(F2) == 4 and rep.n_degenerate_faces == 1
+
+
+def test_orient_faces_on_a_large_grid_is_consistent():
+    V, F = grid(60)
+    F = F.copy()
+    rng = np.random.default_rng(1)
+    flip = rng.random(len(F)) < 0.5
+    F[flip] = F[flip][:, ::-1]
+    F2, _, orientable = orient_faces(V, F)
+    assert orientable
+    normals = face_normals(V, F2)
+    assert np.all(np.abs(normals[:, 2] - normals[0, 2]) < 1e-9)
+
+
+def test_midpoint_subdivision_keeps_the_shape():
+    V, F = tetrahedron()
+    V2, F2 = subdivide_midpoint(V, F)
+    assert len(F2) == 16 and len(V2) == 10
+    assert mesh_area(V2, F2) == pytest.approx(mesh_area(V, F))
