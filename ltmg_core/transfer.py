@@ -87,6 +87,9 @@ class LandmarkResult:
         The matched feature points used: source feature indices and their target feature indices.
     residual : float
         Localization residual (Eq. 7), relative to sqrt(area) of the target.
+    graph_source, graph_target : (k,) int
+        Vertices of the nodes the landmark was localized from, on the source and on the target
+        (its minimal graph: matched feature points, and anchors in the refined method).
     """
 
     label: str
@@ -97,6 +100,8 @@ class LandmarkResult:
     source_nodes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     target_nodes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     residual: float = float("nan")
+    graph_source: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    graph_target: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
 @dataclass(frozen=True)
@@ -223,11 +228,15 @@ class TargetAnchors:
         Target distance fields of the same nodes.
     n_features : int
         How many of the nodes are feature points.
+    source_vertices, target_vertices : (N,) int
+        Where the nodes are on each mesh.
     """
 
     source_fields: np.ndarray
     target_fields: np.ndarray
     n_features: int
+    source_vertices: np.ndarray
+    target_vertices: np.ndarray
 
 
 class TargetSession:
@@ -340,6 +349,8 @@ class TargetSession:
             source_fields=np.vstack([s.feature_fields[s_nodes], src.fields]),
             target_fields=np.vstack([t.feature_fields[t_nodes], anchor_fields]),
             n_features=len(s_nodes),
+            source_vertices=np.concatenate([s.feature_vertices[s_nodes], src.vertices]),
+            target_vertices=np.concatenate([t.feature_vertices[t_nodes], target_vertices]),
         )
         self.timings["refine"] += time.perf_counter() - t0
         return self._anchors
@@ -395,7 +406,8 @@ class TargetSession:
         point = SurfacePoint.on(t.V, t.F, loc.face, loc.bary)
         residual = loc.residual / t.scale
         conf = confidence(residual, best.n_matched, len(plan.graph.nodes))
-        return LandmarkResult(label, point, conf, 0, "ok", s_nodes, t_nodes, residual)
+        return LandmarkResult(label, point, conf, 0, "ok", s_nodes, t_nodes, residual,
+                              self.source.feature_vertices[s_nodes], t.feature_vertices[t_nodes])
 
     def _transfer_refined(self, plan: LandmarkPlan) -> LandmarkResult:
         label = plan.landmark.label
@@ -421,7 +433,8 @@ class TargetSession:
         matched = self._chosen
         s_nodes, t_nodes = matched.pairs()
         conf = confidence(residual, matched.n_matched, s.n_features)
-        return LandmarkResult(label, point, conf, 0, "ok", s_nodes, t_nodes, residual)
+        return LandmarkResult(label, point, conf, 0, "ok", s_nodes, t_nodes, residual,
+                              anchors.source_vertices[nearest], anchors.target_vertices[nearest])
 
 
 def map_orientation(P_s: np.ndarray, P_t: np.ndarray, N_s: np.ndarray, N_t: np.ndarray,

@@ -1,0 +1,330 @@
+"""The session model: meshes, landmarks, results and parameters, with undo.
+
+It is the single source of truth the views observe. Every change of the landmarks goes through a
+``QUndoCommand`` on :attr:`SessionModel.undo_stack`, so add, move, rename, delete and import can be
+undone and redone; each landmark carries a version number that grows with every change, so a
+result computed for an older version is recognized as stale and dropped.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from qtpy import QtCore, QtGui
+
+from ltmg_core import Params
+from ltmg_core.landmarks_io import atomic_write_text
+from ltmg_core.surface import SurfacePoint
+from ltmg_core.transfer import LandmarkResult
+
+SESSION_VERSION = 1
+
+
+@dataclass(frozen=True)
+class MeshEntry:
+    """A loaded mesh (arrays are read-only)."""
+
+    key: str
+    path: str
+    V: np.ndarray
+    F: np.ndarray
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def name(self) -> str:
+        return os.path.basename(self.path)
+
+
+@dataclass(frozen=True)
+class LandmarkState:
+    """A landmark on the source."""
+
+    label: str
+    point: SurfacePoint
+    color: int
+    version: int = 0
+
+
+@dataclass
+class TargetState:
+    """What is known about one target."""
+
+    mesh: MeshEntry
+    prepared: bool = False
+    error: str | None = None
+    progress: float = 0.0
+    results: dict[str, LandmarkResult] = field(default_factory=dict)
+    versions: dict[str, int] = field(default_factory=dict)
+    feature_vertices: np.ndarray | None = None
+
+
+class SessionModel(QtCore.QObject):
+    """Landmarks, meshes, results and parameters; observers connect to the signals."""
+
+    landmarks_changed = QtCore.Signal()
+    selection_changed = QtCore.Signal(str)
+    meshes_changed = QtCore.Signal()
+    target_changed = QtCore.Signal(int)
+    params_changed = QtCore.Signal()
+    landmarks_edited = QtCore.Signal(object)  # tuple of labels whose position changed (added/moved)
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self.source: MeshEntry | None = None
+        self.source_prepared = False
+        self.source_error: str | None = None
+        self.source_features: np.ndarray | None = None
+        self.targets: list[TargetState] = []
+        self.landmarks: list[LandmarkState] = []
+        self.selected: str = ""
+        self.params = Params()
+        self.undo_stack = QtGui.QUndoStack(self)
+        self._next_color = 0
+        self._version = 0
+
+    # -- queries ---------------------------------------------------------------------------
+
+    def labels(self) -> list[str]:
+        return [lm.label for lm in self.landmarks]
+
+    def landmark(self, label: str) -> LandmarkState | None:
+        return next((lm for lm in self.landmarks if lm.label == label), None)
+
+    def index_of(self, label: str) -> int:
+        return next((i for i, lm in enumerate(self.landmarks) if lm.label == label), -1)
+
+    def next_free_label(self) -> str:
+        used = set(self.labels())
+        k = 1
+        while f"L{k}" in used:
+            k += 1
+        return f"L{k}"
+
+    # -- landmark edits (undoable) ---------------------------------------------------------
+
+    def add_landmark(self, point: SurfacePoint, label: str | None = None) -> str:
+        label = label or self.next_free_label()
+        state = LandmarkState(label, point, self._take_color())
+        self.undo_stack.push(_AddCommand(self, state, len(self.landmarks)))
+        return label
+
+    def move_landmark(self, label: str, point: SurfacePoint) -> None:
+        old = self.landmark(label)
+        if old is not None:
+            self.undo_stack.push(_MoveCommand(self, label, old.point, point))
+
+    def rename_landmark(self, label: str, new: str) -> bool:
+        new = new.strip()
+        if not new or new == label or new in self.labels() or self.landmark(label) is None:
+            return False
+        self.undo_stack.push(_RenameCommand(self, label, new))
+        return True
+
+    def delete_landmark(self, label: str) -> None:
+        i = self.index_of(label)
+        if i >= 0:
+            self.undo_stack.push(_DeleteCommand(self, self.landmarks[i], i))
+
+    def replace_landmarks(self, points: list[tuple[str, SurfacePoint]], text: str = "Import landmarks") -> None:
+        """Replace every landmark at once (one undo step)."""
+        self.undo_stack.beginMacro(text)
+        for lm in list(reversed(self.landmarks)):
+            self.delete_landmark(lm.label)
+        for label, point in points:
+            self.add_landmark(point, label)
+        self.undo_stack.endMacro()
+
+    def select(self, label: str) -> None:
+        if label != self.selected:
+            self.selected = label
+            self.selection_changed.emit(label)
+
+    # -- raw mutations, used by the undo commands only ------------------------------------
+
+    def _take_color(self) -> int:
+        c = self._next_color
+        self._next_color += 1
+        return c
+
+    def _bump(self, state: LandmarkState) -> LandmarkState:
+        self._version += 1
+        return replace(state, version=self._version)
+
+    def _insert(self, state: LandmarkState, index: int) -> None:
+        state = self._bump(state)
+        self.landmarks.insert(index, state)
+        self.landmarks_changed.emit()
+        self.landmarks_edited.emit((state.label,))
+
+    def _remove(self, label: str) -> None:
+        i = self.index_of(label)
+        if i < 0:
+            return
+        del self.landmarks[i]
+        for t in self.targets:
+            t.results.pop(label, None)
+            t.versions.pop(label, None)
+        if self.selected == label:
+            self.select("")
+        self.landmarks_changed.emit()
+
+    def _set_point(self, label: str, point: SurfacePoint) -> None:
+        i = self.index_of(label)
+        if i < 0:
+            return
+        self.landmarks[i] = self._bump(replace(self.landmarks[i], point=point))
+        self.landmarks_changed.emit()
+        self.landmarks_edited.emit((label,))
+
+    def _rename(self, old: str, new: str) -> None:
+        i = self.index_of(old)
+        if i < 0:
+            return
+        self.landmarks[i] = replace(self.landmarks[i], label=new)
+        for t in self.targets:
+            if old in t.results:
+                res = t.results.pop(old)
+                t.results[new] = replace(res, label=new)
+            if old in t.versions:
+                t.versions[new] = t.versions.pop(old)
+        if self.selected == old:
+            self.selected = new
+        self.landmarks_changed.emit()
+
+    # -- meshes, results, parameters ------------------------------------------------------
+
+    def set_source(self, mesh: MeshEntry) -> None:
+        self.source = mesh
+        self.source_prepared = False
+        self.source_error = None
+        self.source_features = None
+        self.landmarks = []
+        self.undo_stack.clear()
+        for t in self.targets:
+            t.results.clear()
+            t.versions.clear()
+        self.select("")
+        self.meshes_changed.emit()
+        self.landmarks_changed.emit()
+
+    def add_target(self, mesh: MeshEntry) -> int:
+        self.targets.append(TargetState(mesh))
+        self.meshes_changed.emit()
+        return len(self.targets) - 1
+
+    def remove_target(self, index: int) -> None:
+        del self.targets[index]
+        self.meshes_changed.emit()
+
+    def target_index(self, key: str) -> int:
+        return next((i for i, t in enumerate(self.targets) if t.mesh.key == key), -1)
+
+    def set_target_results(self, index: int, batch: list[tuple[int, LandmarkResult]], error: str | None) -> None:
+        """Store results, dropping those computed for a landmark version that is no longer current."""
+        t = self.targets[index]
+        t.error = error
+        current = {lm.label: lm.version for lm in self.landmarks}
+        for version, res in batch:
+            if current.get(res.label) == version:
+                t.results[res.label] = res
+                t.versions[res.label] = version
+        self.target_changed.emit(index)
+
+    def set_params(self, params: Params) -> None:
+        if params != self.params:
+            self.params = params
+            self.source_prepared = False
+            for t in self.targets:
+                t.prepared = False
+                t.results.clear()
+                t.versions.clear()
+                t.error = None
+            self.params_changed.emit()
+
+    def stale_labels(self, index: int) -> tuple[str, ...]:
+        """Landmarks whose result on target ``index`` is missing or out of date."""
+        t = self.targets[index]
+        return tuple(lm.label for lm in self.landmarks if t.versions.get(lm.label) != lm.version)
+
+    # -- sessions ---------------------------------------------------------------------------
+
+    def to_json(self) -> dict:
+        return {
+            "ltmg_session": SESSION_VERSION,
+            "source": self.source.path if self.source else None,
+            "targets": [t.mesh.path for t in self.targets],
+            "landmarks": [
+                {"label": lm.label, "face": lm.point.face, "bary": [float(b) for b in lm.point.bary],
+                 "xyz": [float(c) for c in lm.point.xyz]}
+                for lm in self.landmarks
+            ],
+            "params": self.params.to_dict(),
+        }
+
+    def save(self, path: str) -> None:
+        atomic_write_text(path, json.dumps(self.to_json(), indent=2) + "\n")
+
+
+def read_session(path: str) -> dict:
+    """Load and check a session file; raises ValueError with a message for a bad one."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = json.load(fh)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{os.path.basename(path)}: not a readable session ({exc.__class__.__name__})") from None
+    if not isinstance(data, dict) or data.get("ltmg_session") != SESSION_VERSION:
+        raise ValueError(f"{os.path.basename(path)}: not an ltmg session file")
+    if not isinstance(data.get("targets", []), list) or not isinstance(data.get("landmarks", []), list):
+        raise ValueError(f"{os.path.basename(path)}: malformed session")
+    return data
+
+
+class _AddCommand(QtGui.QUndoCommand):
+    def __init__(self, model: SessionModel, state: LandmarkState, index: int):
+        super().__init__(f"Add {state.label}")
+        self.model, self.state, self.index = model, state, index
+
+    def redo(self):
+        self.model._insert(self.state, self.index)
+
+    def undo(self):
+        self.model._remove(self.state.label)
+
+
+class _DeleteCommand(QtGui.QUndoCommand):
+    def __init__(self, model: SessionModel, state: LandmarkState, index: int):
+        super().__init__(f"Delete {state.label}")
+        self.model, self.state, self.index = model, state, index
+
+    def redo(self):
+        self.model._remove(self.state.label)
+
+    def undo(self):
+        self.model._insert(self.state, self.index)
+
+
+class _MoveCommand(QtGui.QUndoCommand):
+    def __init__(self, model: SessionModel, label: str, old: SurfacePoint, new: SurfacePoint):
+        super().__init__(f"Move {label}")
+        self.model, self.label, self.old, self.new = model, label, old, new
+
+    def redo(self):
+        self.model._set_point(self.label, self.new)
+
+    def undo(self):
+        self.model._set_point(self.label, self.old)
+
+
+class _RenameCommand(QtGui.QUndoCommand):
+    def __init__(self, model: SessionModel, old: str, new: str):
+        super().__init__(f"Rename {old} to {new}")
+        self.model, self.old, self.new = model, old, new
+
+    def redo(self):
+        self.model._rename(self.old, self.new)
+
+    def undo(self):
+        self.model._rename(self.new, self.old)

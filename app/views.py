@@ -1,0 +1,301 @@
+"""3D viewports: a mesh with landmark markers, graphs and messages painted on it (GUI thread only)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyvista as pv
+from pyvistaqt import QtInteractor
+from qtpy import QtCore, QtWidgets
+from vtkmodules.vtkInteractionStyle import vtkInteractorStyleTrackballCamera
+from vtkmodules.vtkRenderingCore import vtkCellPicker
+
+from ltmg_core.surface import SurfacePoint, closest_points_on_triangles
+
+# Distinct colours for landmark labels (Glasbey-like), cycled by creation order.
+PALETTE = np.array([
+    [230, 25, 75], [60, 180, 75], [0, 130, 200], [245, 130, 48], [145, 30, 180], [70, 240, 240],
+    [240, 50, 230], [210, 245, 60], [250, 190, 212], [0, 128, 128], [220, 190, 255], [170, 110, 40],
+    [255, 250, 200], [128, 0, 0], [170, 255, 195], [128, 128, 0], [255, 215, 180], [0, 0, 128],
+    [255, 225, 25], [128, 128, 128],
+], dtype=float) / 255.0
+
+MESH_COLOR = (0.86, 0.84, 0.80)
+GRAPH_COLOR = (0.15, 0.35, 0.95)
+FEATURE_COLOR = (0.95, 0.2, 0.2)
+
+
+def label_color(index: int) -> np.ndarray:
+    return PALETTE[index % len(PALETTE)]
+
+
+def _faces_array(F: np.ndarray) -> np.ndarray:
+    return np.hstack([np.full((len(F), 1), 3, dtype=np.int64), F.astype(np.int64)]).ravel()
+
+
+class MeshView(QtWidgets.QFrame):
+    """One mesh in a pyvistaqt viewport, with its name, progress and errors shown in place."""
+
+    def __init__(self, title: str = "", parent=None, min_size=(280, 220), fixed_height: int | None = None):
+        super().__init__(parent)
+        self.setFrameShape(QtWidgets.QFrame.StyledPanel)
+        self.setMinimumSize(*min_size)
+        if fixed_height:
+            self.setFixedHeight(fixed_height)
+        layout = QtWidgets.QVBoxLayout(self)
+        layout.setContentsMargins(1, 1, 1, 1)
+        self.plotter = QtInteractor(self)
+        self.plotter.set_background("white")
+        layout.addWidget(self.plotter.interactor)
+        self.title = QtWidgets.QLabel(title, self)
+        self.title.setStyleSheet("background: rgba(255,255,255,180); color: #222; padding: 1px 4px;")
+        self.title.move(6, 4)
+        self.progress = QtWidgets.QProgressBar(self)
+        self.progress.setRange(0, 100)
+        self.progress.setTextVisible(False)
+        self.progress.setFixedHeight(6)
+        self.progress.hide()
+        self.message = QtWidgets.QLabel("", self)
+        self.message.setWordWrap(True)
+        self.message.setAlignment(QtCore.Qt.AlignCenter)
+        self.message.setStyleSheet("background: rgba(255,235,235,230); color: #a00000; padding: 6px;")
+        self.message.hide()
+        self.V = self.F = None
+        self.mesh_actor = None
+        self._marker_actor = None
+        self._label_actor = None
+        self._line_actor = None
+        self._feature_actor = None
+        self._ghost_actor = None
+        self.marker_points = np.zeros((0, 3))
+        self.marker_labels: list[str] = []
+        self.marker_radius = 1.0
+
+    # -- layout of the overlays -------------------------------------------------------------
+
+    def resizeEvent(self, event):  # noqa: N802 - Qt override
+        super().resizeEvent(event)
+        w, h = self.width(), self.height()
+        self.progress.setGeometry(4, h - 10, w - 8, 6)
+        self.message.setGeometry(10, h // 2 - 40, w - 20, 80)
+        self.title.adjustSize()
+
+    def set_title(self, text: str) -> None:
+        self.title.setText(text)
+        self.title.adjustSize()
+
+    def set_progress(self, fraction: float | None) -> None:
+        if fraction is None or fraction >= 1.0:
+            self.progress.hide()
+        else:
+            self.progress.setValue(int(100 * max(0.0, fraction)))
+            self.progress.show()
+            self.progress.raise_()
+
+    def set_error(self, text: str | None) -> None:
+        if text:
+            self.message.setText(text)
+            self.message.show()
+            self.message.raise_()
+        else:
+            self.message.hide()
+
+    # -- painting -------------------------------------------------------------------------------
+
+    def set_mesh(self, V: np.ndarray, F: np.ndarray) -> None:
+        for name in ("mesh", "markers", "labels", "graph", "features", "ghosts"):
+            self.plotter.remove_actor(name, render=False)
+        self._marker_actor = self._label_actor = self._line_actor = self._feature_actor = None
+        self._ghost_actor = None
+        self.V, self.F = V, F
+        mesh = pv.PolyData(np.asarray(V, dtype=float), _faces_array(F))
+        self.mesh_actor = self.plotter.add_mesh(mesh, color=MESH_COLOR, smooth_shading=True,
+                                                split_sharp_edges=False, pickable=True, name="mesh")
+        self.marker_radius = 0.015 * float(np.linalg.norm(np.ptp(V, axis=0)))
+        self.plotter.reset_camera()
+        self.plotter.render()
+
+    def set_markers(self, points: np.ndarray, colors: np.ndarray, labels: list[str], sizes: np.ndarray | None = None,
+                    selected: int = -1, show_labels: bool = True) -> None:
+        """Landmark spheres coloured per label, scaled by ``sizes`` (1 = nominal)."""
+        for name in ("markers", "labels"):
+            self.plotter.remove_actor(name, render=False)
+        self.marker_points = np.asarray(points, dtype=float).reshape(-1, 3)
+        self.marker_labels = list(labels)
+        if len(self.marker_points):
+            sizes = np.ones(len(self.marker_points)) if sizes is None else np.asarray(sizes, dtype=float)
+            sizes = sizes.copy()
+            if 0 <= selected < len(sizes):
+                sizes[selected] *= 1.6
+            cloud = pv.PolyData(self.marker_points)
+            cloud["size"] = sizes * self.marker_radius
+            cloud["rgb"] = (np.asarray(colors) * 255).astype(np.uint8)
+            glyphs = cloud.glyph(geom=pv.Sphere(radius=1.0, theta_resolution=12, phi_resolution=12),
+                                 scale="size", orient=False)
+            self._marker_actor = self.plotter.add_mesh(glyphs, scalars="rgb", rgb=True, name="markers",
+                                                       pickable=False, render=False)
+            if show_labels:
+                self._label_actor = self.plotter.add_point_labels(
+                    self.marker_points, self.marker_labels, font_size=11, point_size=1, shape_opacity=0.5,
+                    always_visible=True, name="labels", render=False, show_points=False, pickable=False)
+        self.plotter.render()
+
+    def set_ghosts(self, points: np.ndarray, colors: np.ndarray) -> None:
+        """Alternative positions, drawn as translucent spheres."""
+        self.plotter.remove_actor("ghosts", render=False)
+        if len(points):
+            cloud = pv.PolyData(np.asarray(points, dtype=float).reshape(-1, 3))
+            cloud["rgb"] = (np.asarray(colors) * 255).astype(np.uint8)
+            glyphs = cloud.glyph(geom=pv.Sphere(radius=self.marker_radius * 0.9), orient=False, scale=False)
+            self._ghost_actor = self.plotter.add_mesh(glyphs, scalars="rgb", rgb=True, opacity=0.35,
+                                                      name="ghosts", pickable=False, render=False)
+        self.plotter.render()
+
+    def set_lines(self, polylines, color=GRAPH_COLOR) -> None:
+        self.plotter.remove_actor("graph", render=False)
+        polylines = [np.asarray(p, dtype=float) for p in polylines if len(p) >= 2]
+        if polylines:
+            pts = np.vstack(polylines)
+            cells, start = [], 0
+            for p in polylines:
+                cells.append(np.r_[len(p), np.arange(start, start + len(p))])
+                start += len(p)
+            lines = pv.PolyData(pts, lines=np.concatenate(cells))
+            self._line_actor = self.plotter.add_mesh(lines, color=color, line_width=3, name="graph",
+                                                     pickable=False, render=False)
+        self.plotter.render()
+
+    def set_features(self, points: np.ndarray | None) -> None:
+        self.plotter.remove_actor("features", render=False)
+        if points is not None and len(points):
+            self._feature_actor = self.plotter.add_points(
+                np.asarray(points, dtype=float).reshape(-1, 3), color=FEATURE_COLOR, point_size=9,
+                render_points_as_spheres=True, name="features", pickable=False, render=False)
+        self.plotter.render()
+
+    def reset_camera(self) -> None:
+        self.plotter.reset_camera()
+        self.plotter.render()
+
+    # -- screen geometry (used by picking and by tests) --------------------------------------
+
+    def display_position(self, xyz) -> tuple[float, float]:
+        """VTK display coordinates (origin bottom-left, device pixels) of a world point."""
+        ren = self.plotter.renderer
+        ren.SetWorldPoint(*np.asarray(xyz, dtype=float), 1.0)
+        ren.WorldToDisplay()
+        x, y, _ = ren.GetDisplayPoint()
+        return x, y
+
+    def widget_position(self, xyz) -> QtCore.QPoint:
+        """Qt widget coordinates (origin top-left, logical pixels) of a world point."""
+        x, y = self.display_position(xyz)
+        ratio = self.plotter.interactor.devicePixelRatioF()
+        h = self.plotter.interactor.height()
+        return QtCore.QPoint(int(round(x / ratio)), int(round(h - y / ratio)))
+
+    def pick_surface(self, x: float, y: float) -> SurfacePoint | None:
+        """The surface point under display position (x, y): exact face and barycentric coordinates."""
+        if self.mesh_actor is None:
+            return None
+        picker = vtkCellPicker()
+        picker.SetTolerance(1e-4)
+        picker.PickFromListOn()
+        picker.AddPickList(self.mesh_actor)
+        if not picker.Pick(x, y, 0, self.plotter.renderer):
+            return None
+        face = picker.GetCellId()
+        if face < 0 or face >= len(self.F):
+            return None
+        p = np.array(picker.GetPickPosition())
+        tri = self.V[self.F[face]]
+        bary, _ = closest_points_on_triangles(p[None], tri[None, 0], tri[None, 1], tri[None, 2])
+        return SurfacePoint.on(self.V, self.F, face, bary[0])
+
+    def marker_at(self, x: float, y: float, pixels: float = 10.0) -> int:
+        """Index of the marker drawn nearest to display position (x, y), or -1."""
+        if not len(self.marker_points):
+            return -1
+        ratio = self.plotter.interactor.devicePixelRatioF()
+        pos = np.array([self.display_position(p) for p in self.marker_points])
+        d = np.hypot(pos[:, 0] - x, pos[:, 1] - y)
+        i = int(np.argmin(d))
+        return i if d[i] <= pixels * ratio else -1
+
+
+class _SourceStyle(vtkInteractorStyleTrackballCamera):
+    """Trackball camera, except: a click (press and release without moving) picks the surface,
+    and a press on a landmark drags it along the surface."""
+
+    CLICK_TOLERANCE = 4  # pixels between press and release for a click
+
+    def __init__(self, view: SourceView):
+        super().__init__()
+        self.view = view
+        self.press = None
+        self.dragging = -1
+        self.AddObserver("LeftButtonPressEvent", self._on_press)
+        self.AddObserver("MouseMoveEvent", self._on_move)
+        self.AddObserver("LeftButtonReleaseEvent", self._on_release)
+
+    def _pos(self):
+        return self.GetInteractor().GetEventPosition()
+
+    def _on_press(self, obj, event):
+        x, y = self._pos()
+        i = self.view.marker_at(x, y)
+        if i >= 0:
+            self.dragging = i
+            self.view.marker_pressed.emit(self.view.marker_labels[i])
+            return
+        self.press = (x, y)
+        self.OnLeftButtonDown()
+
+    def _on_move(self, obj, event):
+        if self.dragging >= 0:
+            x, y = self._pos()
+            point = self.view.pick_surface(x, y)
+            if point is not None:
+                self.view.drag_preview(self.dragging, point)
+            return
+        self.OnMouseMove()
+
+    def _on_release(self, obj, event):
+        x, y = self._pos()
+        if self.dragging >= 0:
+            i, self.dragging = self.dragging, -1
+            point = self.view.pick_surface(x, y)
+            if point is not None:
+                self.view.marker_dropped.emit(self.view.marker_labels[i], point)
+            return
+        self.OnLeftButtonUp()
+        if self.press is not None and abs(x - self.press[0]) + abs(y - self.press[1]) <= self.CLICK_TOLERANCE:
+            point = self.view.pick_surface(x, y)
+            if point is not None:
+                self.view.surface_clicked.emit(point)
+        self.press = None
+
+
+class SourceView(MeshView):
+    """The source mesh: click to place a landmark, drag a landmark to slide it on the surface."""
+
+    surface_clicked = QtCore.Signal(object)          # SurfacePoint
+    marker_pressed = QtCore.Signal(str)              # label
+    marker_dropped = QtCore.Signal(str, object)      # label, SurfacePoint
+
+    def __init__(self, parent=None):
+        super().__init__("source", parent, min_size=(420, 360))
+        self.style = _SourceStyle(self)
+        self.plotter.iren.style = self.style
+
+    def drag_preview(self, index: int, point: SurfacePoint) -> None:
+        """Move a marker while it is dragged, without touching the model (one undo step on drop)."""
+        if self._marker_actor is None:
+            return
+        pts = self.marker_points.copy()
+        pts[index] = point.xyz
+        colors = self._last_colors if hasattr(self, "_last_colors") else np.tile(PALETTE[0], (len(pts), 1))
+        self.set_markers(pts, colors, self.marker_labels, self._last_sizes, index, self._last_show_labels)
+
+    def set_markers(self, points, colors, labels, sizes=None, selected=-1, show_labels=True):
+        self._last_colors, self._last_sizes, self._last_show_labels = np.asarray(colors), sizes, show_labels
+        super().set_markers(points, colors, labels, sizes, selected, show_labels)

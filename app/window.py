@@ -1,0 +1,754 @@
+"""The main window: source viewport and landmark table on the left, target viewports on the right."""
+
+from __future__ import annotations
+
+import logging
+import os
+import uuid
+
+import numpy as np
+from qtpy import QtCore, QtGui, QtWidgets
+
+from ltmg_core import LandmarkFileError, MeshError, Progress, read_landmarks, read_mesh
+from ltmg_core.inputs import snap_landmarks
+from ltmg_core.landmarks_io import (
+    EXPORT_COLUMNS,
+    LANDMARK_EXTENSIONS,
+    NamedPoint,
+    atomic_write_text,
+    format_rows,
+    write_landmarks,
+)
+from ltmg_core.mesh import MESH_EXTENSIONS
+from ltmg_core.params import Params
+from ltmg_core.surface import SurfacePoint
+
+from .model import MeshEntry, SessionModel, read_session
+from .params_dialog import ParamsDialog
+from .table import LandmarkTable
+from .views import MeshView, SourceView, label_color
+from .worker import EngineWorker, MeshData, Paths, PathsJob, PreparedInfo, PrepareJob, TransferBatch, TransferJob, frozen
+
+log = logging.getLogger(__name__)
+
+MESH_FILTER = "Meshes (*.obj *.off *.ply *.stl)"
+LANDMARK_FILTER = "Landmarks (*.csv *.fcsv *.mrk.json *.json *.pp)"
+TARGET_COLUMNS = 3
+TARGET_HEIGHT = 300  # three columns of 300-pixel views: nine visible at once in a 1000-pixel window
+
+
+def default_autosave_path() -> str:
+    base = QtCore.QStandardPaths.writableLocation(QtCore.QStandardPaths.AppDataLocation) or os.path.expanduser(
+        "~/.ltmg")
+    return os.path.join(base, "autosave.json")
+
+
+class MainWindow(QtWidgets.QMainWindow):
+    """``ltmg-app``: place landmarks on the source, see them transferred on every target."""
+
+    def __init__(self, autosave_path: str | None = None, restore_prompt: bool = True, parent=None):
+        super().__init__(parent)
+        self.setWindowTitle("ltmg — landmark transfer")
+        self.resize(1600, 1000)
+        self.setAcceptDrops(True)
+        self.model = SessionModel(self)
+        self.worker = EngineWorker(self)
+        self.worker.event.connect(self._on_worker_event)
+        self.worker.failed.connect(self._on_worker_failed)
+        self.worker.finished_job.connect(self._on_job_finished)
+        self.worker.start()
+        self.autosave_path = autosave_path if autosave_path is not None else default_autosave_path()
+        self.show_labels = True
+        self.show_features = False
+        self.show_full_graph = False
+        self.linked_cameras = True
+        self._target_views: list[MeshView] = []
+        self._pending_jobs: set = set()
+        self._build_ui()
+        self._build_menus()
+        self._connect_model()
+        if restore_prompt:
+            QtCore.QTimer.singleShot(0, self._offer_restore)
+
+    # -- construction ------------------------------------------------------------------------
+
+    def _build_ui(self) -> None:
+        self.source_view = SourceView(self)
+        self.source_view.surface_clicked.connect(self._on_surface_clicked)
+        self.source_view.marker_pressed.connect(self.model.select)
+        self.source_view.marker_dropped.connect(self._on_marker_dropped)
+        self.table = LandmarkTable(self.model, self)
+        left = QtWidgets.QSplitter(QtCore.Qt.Vertical)
+        left.addWidget(self.source_view)
+        left.addWidget(self.table)
+        left.setStretchFactor(0, 3)
+        left.setStretchFactor(1, 1)
+        self.target_grid = QtWidgets.QGridLayout()
+        self.target_grid.setSpacing(4)
+        grid_host = QtWidgets.QWidget()
+        grid_host.setLayout(self.target_grid)
+        self.target_scroll = QtWidgets.QScrollArea()
+        self.target_scroll.setWidgetResizable(True)
+        self.target_scroll.setWidget(grid_host)
+        self.empty_hint = QtWidgets.QLabel("Add target meshes (File > Add targets, or drop files here)")
+        self.empty_hint.setAlignment(QtCore.Qt.AlignCenter)
+        self.target_grid.addWidget(self.empty_hint, 0, 0)
+        splitter = QtWidgets.QSplitter(QtCore.Qt.Horizontal)
+        splitter.addWidget(left)
+        splitter.addWidget(self.target_scroll)
+        splitter.setStretchFactor(0, 2)
+        splitter.setStretchFactor(1, 3)
+        splitter.setSizes([640, 960])
+        self.setCentralWidget(splitter)
+        self.status_text = QtWidgets.QLabel("")
+        self.status_progress = QtWidgets.QProgressBar()
+        self.status_progress.setRange(0, 100)
+        self.status_progress.setMaximumWidth(220)
+        self.status_progress.hide()
+        self.cancel_button = QtWidgets.QPushButton("Cancel")
+        self.cancel_button.clicked.connect(self.cancel)
+        self.cancel_button.hide()
+        sb = self.statusBar()
+        sb.addWidget(self.status_text, 1)
+        sb.addPermanentWidget(self.status_progress)
+        sb.addPermanentWidget(self.cancel_button)
+
+    def _action(self, menu, text, slot, shortcut=None, checkable=False, checked=False):
+        act = QtGui.QAction(text, self)
+        if shortcut:
+            act.setShortcut(QtGui.QKeySequence(shortcut))
+        act.setCheckable(checkable)
+        if checkable:
+            act.setChecked(checked)
+            act.toggled.connect(slot)
+        else:
+            act.triggered.connect(slot)
+        menu.addAction(act)
+        return act
+
+    def _build_menus(self) -> None:
+        mb = self.menuBar()
+        f = mb.addMenu("&File")
+        self._action(f, "Open source...", self._ask_source, "Ctrl+O")
+        self._action(f, "Add targets...", self._ask_targets, "Ctrl+T")
+        f.addSeparator()
+        self._action(f, "Import landmarks...", self._ask_import, "Ctrl+I")
+        self._action(f, "Export landmarks...", self._ask_export, "Ctrl+E")
+        f.addSeparator()
+        self._action(f, "Open session...", self._ask_open_session)
+        self._action(f, "Save session...", self._ask_save_session, "Ctrl+S")
+        self._action(f, "Save screenshot...", self._ask_screenshot)
+        f.addSeparator()
+        self._action(f, "Quit", self.close, "Ctrl+Q")
+        e = mb.addMenu("&Edit")
+        undo = self.model.undo_stack.createUndoAction(self, "Undo")
+        undo.setShortcut(QtGui.QKeySequence("Ctrl+Z"))
+        redo = self.model.undo_stack.createRedoAction(self, "Redo")
+        redo.setShortcuts([QtGui.QKeySequence("Ctrl+Shift+Z"), QtGui.QKeySequence("Ctrl+Y")])
+        e.addAction(undo)
+        e.addAction(redo)
+        self.undo_action, self.redo_action = undo, redo
+        e.addSeparator()
+        self._action(e, "Delete landmark", self.delete_selected, "Del")
+        self._action(e, "Rename landmark", self._rename_selected, "F2")
+        v = mb.addMenu("&View")
+        self._action(v, "Landmark labels", self._toggle_labels, checkable=True, checked=True)
+        self._action(v, "Feature points", self._toggle_features, checkable=True)
+        self._action(v, "Full graph", self._toggle_full_graph, checkable=True)
+        self._action(v, "Link cameras", self._toggle_link, checkable=True, checked=True)
+        self._action(v, "Reset view", self.reset_views, "R")
+        t = mb.addMenu("&Transfer")
+        self._action(t, "Run now", self.run_transfers, "F5")
+        self._action(t, "Cancel", self.cancel, "Esc")
+        self._action(t, "Parameters...", self._ask_params)
+
+    def _connect_model(self) -> None:
+        m = self.model
+        m.landmarks_changed.connect(self._repaint_all_markers)
+        m.selection_changed.connect(self._on_selection)
+        m.target_changed.connect(self._repaint_target)
+        m.landmarks_edited.connect(self._transfer_labels)
+        m.undo_stack.indexChanged.connect(self.autosave)
+
+    # -- loading -----------------------------------------------------------------------------------
+
+    def _read(self, path: str) -> MeshEntry | None:
+        try:
+            V, F, rep = read_mesh(path)
+        except MeshError as exc:
+            self.report_error(str(exc))
+            return None
+        for w in rep.warnings:
+            self.status_text.setText(f"{os.path.basename(path)}: {w}")
+        return MeshEntry(uuid.uuid4().hex, os.path.abspath(path), frozen(V), frozen(F), rep.warnings)
+
+    def load_source(self, path: str) -> bool:
+        mesh = self._read(path)
+        if mesh is None:
+            return False
+        self.worker.cancel_all()
+        self.model.set_source(mesh)
+        self.source_view.set_mesh(mesh.V, mesh.F)
+        self.source_view.set_title(f"source: {mesh.name}")
+        self._submit(PrepareJob(MeshData(mesh.key, mesh.name, mesh.V, mesh.F), self.model.params, None))
+        self._link_cameras()
+        self.autosave()
+        return True
+
+    def add_targets(self, paths) -> int:
+        added = 0
+        for path in paths:
+            mesh = self._read(path)
+            if mesh is None:
+                continue
+            i = self.model.add_target(mesh)
+            view = MeshView(mesh.name, self, fixed_height=TARGET_HEIGHT)
+            view.set_mesh(mesh.V, mesh.F)
+            self._target_views.append(view)
+            self._place_target_view(i, view)
+            self._submit(PrepareJob(MeshData(mesh.key, mesh.name, mesh.V, mesh.F), self.model.params, i))
+            view.set_progress(0.0)
+            added += 1
+        self.empty_hint.setVisible(not self._target_views)
+        self._link_cameras()
+        self.table.refresh()
+        self.autosave()
+        return added
+
+    def _place_target_view(self, i: int, view: MeshView) -> None:
+        self.target_grid.addWidget(view, i // TARGET_COLUMNS, i % TARGET_COLUMNS)
+        self.target_grid.setRowStretch(i // TARGET_COLUMNS, 0)
+        self.target_grid.setRowStretch(i // TARGET_COLUMNS + 1, 1)  # keep views at the top
+
+    def set_landmarks_from(self, points: list[NamedPoint], name: str) -> bool:
+        src = self.model.source
+        if src is None:
+            self.report_error("open a source mesh first")
+            return False
+        try:
+            landmarks = snap_landmarks(np.asarray(src.V), np.asarray(src.F), points, name)
+        except LandmarkFileError as exc:
+            self.report_error(str(exc))
+            return False
+        self.model.replace_landmarks([(lm.label, lm.point) for lm in landmarks])
+        return True
+
+    def import_landmarks(self, path: str) -> bool:
+        try:
+            points = read_landmarks(path, mesh=self.model.source.path if self.model.source else None)
+        except LandmarkFileError as exc:
+            self.report_error(str(exc))
+            return False
+        return self.set_landmarks_from(points, os.path.basename(path))
+
+    def open_session(self, path: str) -> bool:
+        try:
+            data = read_session(path)
+        except ValueError as exc:
+            self.report_error(str(exc))
+            return False
+        self.clear_targets()
+        if data.get("params"):
+            self.model.params = Params.from_dict(data["params"])
+        if not data.get("source") or not self.load_source(data["source"]):
+            return False
+        points = []
+        src = self.model.source
+        for entry in data.get("landmarks", []):
+            try:
+                face = int(entry["face"])
+                bary = np.asarray(entry["bary"], dtype=float)
+                if not (0 <= face < len(src.F)) or bary.shape != (3,) or not np.all(np.isfinite(bary)):
+                    raise ValueError
+                points.append((str(entry["label"]), SurfacePoint.on(np.asarray(src.V), np.asarray(src.F), face, bary)))
+            except (KeyError, ValueError, TypeError):
+                self.report_error(f"{os.path.basename(path)}: a landmark does not fit the source mesh; skipped")
+        if points:
+            self.model.replace_landmarks(points, "Open session")
+        self.add_targets(data.get("targets", []))
+        return True
+
+    def clear_targets(self) -> None:
+        self.worker.cancel_all()
+        for view in self._target_views:
+            self.target_grid.removeWidget(view)
+            view.plotter.close()
+            view.deleteLater()
+        self._target_views.clear()
+        while self.model.targets:
+            self.model.remove_target(len(self.model.targets) - 1)
+        self.empty_hint.setVisible(True)
+
+    # -- jobs --------------------------------------------------------------------------------------
+
+    def _submit(self, job) -> None:
+        self._pending_jobs.add(job)
+        self.worker.submit(job)
+        self._update_busy()
+
+    def _landmark_tuples(self, labels=None):
+        out = []
+        for lm in self.model.landmarks:
+            if labels is None or lm.label in labels:
+                out.append((lm.label, lm.version, lm.point.face, tuple(float(b) for b in lm.point.bary)))
+        return tuple(out)
+
+    def _transfer_labels(self, labels) -> None:
+        """Re-transfer only the landmarks that changed, on every prepared target."""
+        m = self.model
+        if m.source is None or not m.source_prepared:
+            return
+        items = self._landmark_tuples(set(labels))
+        if not items:
+            return
+        for i, t in enumerate(m.targets):
+            if t.prepared:
+                self._submit(TransferJob(m.source.key, t.mesh.key, i, m.params, items))
+
+    def run_transfers(self) -> None:
+        """Prepare what is not prepared and transfer every stale landmark."""
+        m = self.model
+        if m.source is None:
+            return
+        if not m.source_prepared:
+            self._submit(PrepareJob(MeshData(m.source.key, m.source.name, m.source.V, m.source.F), m.params, None))
+        for i, t in enumerate(m.targets):
+            if not t.prepared:
+                self._submit(PrepareJob(MeshData(t.mesh.key, t.mesh.name, t.mesh.V, t.mesh.F), m.params, i))
+            elif m.source_prepared:
+                stale = m.stale_labels(i)
+                if stale:
+                    self._submit(TransferJob(m.source.key, t.mesh.key, i, m.params, self._landmark_tuples(set(stale))))
+
+    def cancel(self) -> None:
+        self.worker.cancel_all()
+        self._pending_jobs.clear()
+        for v in self._target_views:
+            v.set_progress(None)
+        self.status_text.setText("cancelled")
+        self._update_busy()
+
+    def _update_busy(self) -> None:
+        busy = bool(self._pending_jobs)
+        self.status_progress.setVisible(busy)
+        self.cancel_button.setVisible(busy)
+        if not busy:
+            self.status_progress.setValue(0)
+
+    def _on_job_finished(self, job) -> None:
+        self._pending_jobs.discard(job)
+        if isinstance(job, PrepareJob | TransferJob):
+            i = self.model.target_index(getattr(job, "target_key", None) or job.mesh.key) if isinstance(
+                job, TransferJob) else self.model.target_index(job.mesh.key)
+            if 0 <= i < len(self._target_views) and not any(
+                    isinstance(j, TransferJob | PrepareJob) and self._job_target(j) == i for j in self._pending_jobs):
+                self._target_views[i].set_progress(None)
+        self._update_busy()
+        if not self._pending_jobs:
+            self.status_text.setText("ready")
+
+    def _job_target(self, job) -> int:
+        key = job.target_key if isinstance(job, TransferJob) else job.mesh.key
+        return self.model.target_index(key)
+
+    def _on_worker_failed(self, job, message: str) -> None:
+        if isinstance(job, PrepareJob):
+            i = self.model.target_index(job.mesh.key)
+            if i >= 0:
+                self.model.targets[i].error = message
+                self._target_views[i].set_error(message)
+                self.model.target_changed.emit(i)
+            elif self.model.source and job.mesh.key == self.model.source.key:
+                self.model.source_error = message
+                self.source_view.set_error(message)
+        elif isinstance(job, TransferJob):
+            i = self.model.target_index(job.target_key)
+            if i >= 0:
+                self._target_views[i].set_error(message)
+        self.status_text.setText(message)
+
+    def _on_worker_event(self, job, payload) -> None:
+        m = self.model
+        if isinstance(payload, Progress):
+            text = payload.message
+            i = self._job_target(job) if isinstance(job, PrepareJob | TransferJob) else -1
+            if 0 <= i < len(self._target_views):
+                self._target_views[i].set_progress(payload.fraction)
+            self.status_text.setText(text)
+            self.status_progress.setValue(int(100 * payload.fraction))
+        elif isinstance(payload, PreparedInfo):
+            if m.source is not None and payload.key == m.source.key:
+                m.source_prepared = True
+                m.source_features = payload.feature_vertices
+                if payload.n_features == 0:
+                    m.source_error = "no feature points on the source (a shape without tips, such as a sphere)"
+                    self.source_view.set_error(m.source_error)
+                self._paint_features()
+                self.run_transfers()
+            else:
+                i = m.target_index(payload.key)
+                if i < 0:
+                    return
+                t = m.targets[i]
+                t.prepared = True
+                t.feature_vertices = payload.feature_vertices
+                self._paint_features()
+                if m.source_prepared:
+                    self._submit(TransferJob(m.source.key, t.mesh.key, i, m.params, self._landmark_tuples()))
+        elif isinstance(payload, TransferBatch):
+            i = m.target_index(payload.target_key)
+            if i >= 0:
+                m.set_target_results(i, list(payload.results), payload.error)
+                if m.selected and any(res.label == m.selected for _, res in payload.results):
+                    self._request_graph_paths()
+        elif isinstance(payload, Paths):
+            self._paint_paths(payload)
+
+    # -- painting ----------------------------------------------------------------------------------
+
+    def _repaint_all_markers(self) -> None:
+        self._paint_source_markers()
+        for i in range(len(self._target_views)):
+            self._repaint_target(i)
+
+    def _paint_source_markers(self) -> None:
+        m = self.model
+        pts = np.array([lm.point.xyz for lm in m.landmarks]).reshape(-1, 3)
+        colors = np.array([label_color(lm.color) for lm in m.landmarks]).reshape(-1, 3)
+        self.source_view.set_markers(pts, colors, m.labels(), None, m.index_of(m.selected), self.show_labels)
+
+    def _repaint_target(self, i: int) -> None:
+        m = self.model
+        if not (0 <= i < len(self._target_views)):
+            return
+        view, t = self._target_views[i], m.targets[i]
+        pts, colors, labels, sizes = [], [], [], []
+        sel = -1
+        for lm in m.landmarks:
+            res = t.results.get(lm.label)
+            if res is None or res.point is None:
+                continue
+            if lm.label == m.selected:
+                sel = len(pts)
+            pts.append(res.point.xyz)
+            colors.append(label_color(lm.color))
+            labels.append(lm.label)
+            sizes.append(0.55 + 0.6 * res.confidence)  # confidence shown as marker size
+        view.set_markers(np.array(pts).reshape(-1, 3), np.array(colors).reshape(-1, 3), labels, np.array(sizes),
+                         sel, self.show_labels)
+        failed = [res for res in t.results.values() if res.point is None]
+        view.set_error(t.error or (failed[0].status if failed and len(failed) == len(t.results) else None))
+
+    def _on_selection(self, label: str) -> None:
+        self._repaint_all_markers()
+        self._request_graph_paths()
+
+    def _request_graph_paths(self) -> None:
+        """The minimal graph of the selected landmark, as geodesic paths, on the source and every target."""
+        m = self.model
+        label = m.selected
+        if not label or m.source is None:
+            for v in [self.source_view, *self._target_views]:
+                v.set_lines([])
+            return
+        source_nodes = None
+        for t in m.targets:
+            res = t.results.get(label)
+            if res is None or res.point is None:
+                continue
+            if source_nodes is None:
+                source_nodes = res.graph_source
+            pairs = _complete_pairs(res.graph_target)
+            self._submit(PathsJob(t.mesh.key, f"graph:{label}", t.mesh.V, t.mesh.F, pairs))
+        if source_nodes is not None:
+            self._submit(PathsJob(m.source.key, f"graph:{label}", m.source.V, m.source.F, _complete_pairs(source_nodes)))
+
+    def _paint_paths(self, paths: Paths) -> None:
+        m = self.model
+        if paths.tag.startswith("graph:") and paths.tag[6:] != m.selected:
+            return  # stale: the selection changed meanwhile
+        view = self._view_for(paths.mesh_key)
+        if view is None:
+            return
+        if paths.tag.startswith("full:"):
+            view.set_lines(paths.polylines, color=(0.9, 0.45, 0.1))
+        else:
+            view.set_lines(paths.polylines)
+
+    def _view_for(self, key: str):
+        if self.model.source is not None and key == self.model.source.key:
+            return self.source_view
+        i = self.model.target_index(key)
+        return self._target_views[i] if i >= 0 else None
+
+    def _paint_features(self) -> None:
+        m = self.model
+        meshes = [(self.source_view, m.source, m.source_features)] + [
+            (v, t.mesh, t.feature_vertices) for v, t in zip(self._target_views, m.targets, strict=True)]
+        for view, mesh, fv in meshes:
+            if mesh is None:
+                continue
+            show = self.show_features and fv is not None
+            view.set_features(np.asarray(mesh.V)[fv] if show else None)
+            if self.show_full_graph and fv is not None and not m.selected:
+                self._submit(PathsJob(mesh.key, "full:", mesh.V, mesh.F, _complete_pairs(fv)))
+
+    # -- user actions -----------------------------------------------------------------------------
+
+    def _on_surface_clicked(self, point: SurfacePoint) -> None:
+        label = self.model.add_landmark(point)
+        self.model.select(label)
+
+    def _on_marker_dropped(self, label: str, point: SurfacePoint) -> None:
+        self.model.move_landmark(label, point)
+
+    def delete_selected(self) -> None:
+        if self.model.selected:
+            self.model.delete_landmark(self.model.selected)
+
+    def _rename_selected(self) -> None:
+        r = self.model.index_of(self.model.selected)
+        if r >= 0:
+            self.table.editItem(self.table.item(r, 0))
+
+    def _toggle_labels(self, on: bool) -> None:
+        self.show_labels = on
+        self._repaint_all_markers()
+
+    def _toggle_features(self, on: bool) -> None:
+        self.show_features = on
+        self._paint_features()
+
+    def _toggle_full_graph(self, on: bool) -> None:
+        self.show_full_graph = on
+        if on:
+            self.model.select("")
+            self._paint_features()
+        else:
+            for v in [self.source_view, *self._target_views]:
+                v.set_lines([])
+
+    def _toggle_link(self, on: bool) -> None:
+        self.linked_cameras = on
+        self._link_cameras()
+
+    def _all_views(self) -> list[MeshView]:
+        return [self.source_view, *self._target_views]
+
+    def _link_cameras(self) -> None:
+        """Linked: every view looks from the same direction, each framing its own mesh."""
+        for v in self._all_views():
+            if not getattr(v, "_camera_linked_observer", None):
+                v._camera_linked_observer = True
+                iren = v.plotter.iren.interactor
+                iren.AddObserver("InteractionEvent", lambda *_, v=v: self._sync_from(v))
+                iren.AddObserver("MouseWheelForwardEvent", lambda *_, v=v: self._sync_later(v))
+                iren.AddObserver("MouseWheelBackwardEvent", lambda *_, v=v: self._sync_later(v))
+        if self.linked_cameras:
+            self._sync_from(self.source_view)
+
+    def _sync_later(self, leader: MeshView) -> None:
+        QtCore.QTimer.singleShot(0, lambda: self._sync_from(leader))
+
+    def _sync_from(self, leader: MeshView) -> None:
+        if not self.linked_cameras or leader.V is None:
+            return
+        cam = leader.plotter.renderer.GetActiveCamera()
+        c0, r0 = _bounding_sphere(leader.V)
+        direction = np.array(cam.GetDirectionOfProjection())
+        up = cam.GetViewUp()
+        zoom = cam.GetDistance() / max(r0, 1e-12)
+        offset = (np.array(cam.GetFocalPoint()) - c0) / max(r0, 1e-12)
+        for v in self._all_views():
+            if v is leader or v.V is None:
+                continue
+            c, r = _bounding_sphere(v.V)
+            other = v.plotter.renderer.GetActiveCamera()
+            focal = c + offset * r
+            other.SetFocalPoint(*focal)
+            other.SetPosition(*(focal - direction * zoom * r))
+            other.SetViewUp(*up)
+            other.SetViewAngle(cam.GetViewAngle())
+            v.plotter.renderer.ResetCameraClippingRange()
+            v.plotter.render()
+
+    def reset_views(self) -> None:
+        for v in self._all_views():
+            v.reset_camera()
+        if self.linked_cameras:
+            self._sync_from(self.source_view)
+
+    def showEvent(self, event):  # noqa: N802 - Qt override
+        super().showEvent(event)
+        if not getattr(self, "_shown_once", False):
+            self._shown_once = True
+            QtCore.QTimer.singleShot(0, self.reset_views)
+
+    def report_error(self, text: str) -> None:
+        self.status_text.setText(text)
+        if os.environ.get("LTMG_APP_NO_DIALOGS"):
+            log.warning(text)
+            self.last_error = text
+            return
+        QtWidgets.QMessageBox.warning(self, "ltmg", text)
+
+    # -- files ------------------------------------------------------------------------------------
+
+    def _ask_source(self) -> None:
+        path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Open source mesh", "", MESH_FILTER)
+        if path:
+            self.load_source(path)
+
+    def _ask_targets(self) -> None:
+        paths, _ = QtWidgets.QFileDialog.getOpenFileNames(self, "Add target meshes", "", MESH_FILTER)
+        if paths:
+            self.add_targets(paths)
+
+    def _ask_import(self) -> None:
+        path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Import landmarks", "", LANDMARK_FILTER)
+        if path:
+            self.import_landmarks(path)
+
+    def _ask_export(self) -> None:
+        path, _ = QtWidgets.QFileDialog.getSaveFileName(self, "Export landmarks", "landmarks.csv", "CSV (*.csv)")
+        if path:
+            self.export_landmarks(path)
+
+    def _ask_open_session(self) -> None:
+        path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Open session", "", "ltmg session (*.json)")
+        if path:
+            self.open_session(path)
+
+    def _ask_save_session(self) -> None:
+        path, _ = QtWidgets.QFileDialog.getSaveFileName(self, "Save session", "session.ltmg.json", "JSON (*.json)")
+        if path:
+            self.model.save(path)
+
+    def _ask_screenshot(self) -> None:
+        path, _ = QtWidgets.QFileDialog.getSaveFileName(self, "Save screenshot", "ltmg.png", "PNG (*.png)")
+        if path:
+            self.save_screenshot(path)
+
+    def _ask_params(self) -> None:
+        dlg = ParamsDialog(self.model.params, self)
+        if dlg.exec() == QtWidgets.QDialog.Accepted:
+            self.apply_params(dlg.params())
+
+    def apply_params(self, params: Params) -> None:
+        if params == self.model.params:
+            return
+        self.worker.cancel_all()
+        self._pending_jobs.clear()
+        self.model.set_params(params)
+        self._repaint_all_markers()
+        self.run_transfers()
+
+    def export_landmarks(self, path: str) -> list[str]:
+        """One CSV with every mesh, plus .fcsv, .mrk.json and .pp per mesh next to it."""
+        m = self.model
+        rows, written = [], []
+        per_mesh: list[tuple[MeshEntry, list[NamedPoint]]] = []
+        if m.source is not None:
+            pts = []
+            for lm in m.landmarks:
+                p = lm.point
+                rows.append({"mesh": m.source.path, "label": lm.label, "x": p.xyz[0], "y": p.xyz[1], "z": p.xyz[2],
+                             "face": p.face, "b0": p.bary[0], "b1": p.bary[1], "b2": p.bary[2], "confidence": 1.0})
+                pts.append(NamedPoint(lm.label, tuple(map(float, p.xyz))))
+            per_mesh.append((m.source, pts))
+        for t in m.targets:
+            pts = []
+            for lm in m.landmarks:
+                res = t.results.get(lm.label)
+                if res is None or res.point is None:
+                    continue
+                p = res.point
+                rows.append({"mesh": t.mesh.path, "label": lm.label, "x": p.xyz[0], "y": p.xyz[1], "z": p.xyz[2],
+                             "face": p.face, "b0": p.bary[0], "b1": p.bary[1], "b2": p.bary[2],
+                             "confidence": res.confidence})
+                pts.append(NamedPoint(lm.label, tuple(map(float, p.xyz))))
+            per_mesh.append((t.mesh, pts))
+        try:
+            atomic_write_text(path, format_rows(EXPORT_COLUMNS, rows))
+            written.append(path)
+            folder = os.path.dirname(os.path.abspath(path))
+            for mesh, pts in per_mesh:
+                if not pts:
+                    continue
+                stem = os.path.splitext(mesh.name)[0]
+                for ext in (".fcsv", ".mrk.json", ".pp"):
+                    out = os.path.join(folder, stem + ext)
+                    write_landmarks(out, pts, mesh_name=mesh.name)
+                    written.append(out)
+        except OSError as exc:
+            self.report_error(f"cannot write {path}: {exc.strerror or exc}")
+        self.status_text.setText(f"exported {len(rows)} landmarks to {len(written)} files")
+        return written
+
+    def save_screenshot(self, path: str) -> bool:
+        for v in [self.source_view, *self._target_views]:
+            v.plotter.render()
+        QtWidgets.QApplication.processEvents()
+        return self.centralWidget().grab().save(path, "PNG")
+
+    # -- autosave -----------------------------------------------------------------------------------
+
+    def autosave(self, *_) -> None:
+        if not self.autosave_path or self.model.source is None:
+            return
+        try:
+            os.makedirs(os.path.dirname(os.path.abspath(self.autosave_path)), exist_ok=True)
+            self.model.save(self.autosave_path)
+        except OSError as exc:
+            log.warning("autosave failed: %s", exc)
+
+    def _offer_restore(self) -> None:
+        if self.model.source is not None or not os.path.isfile(self.autosave_path):
+            return
+        try:
+            read_session(self.autosave_path)
+        except ValueError:
+            return
+        answer = QtWidgets.QMessageBox.question(
+            self, "ltmg", "Restore the session that was open last time?",
+            QtWidgets.QMessageBox.Yes | QtWidgets.QMessageBox.No)
+        if answer == QtWidgets.QMessageBox.Yes:
+            self.open_session(self.autosave_path)
+
+    # -- drag and drop -------------------------------------------------------------------------------
+
+    def dragEnterEvent(self, event):  # noqa: N802 - Qt override
+        if event.mimeData().hasUrls():
+            event.acceptProposedAction()
+
+    def dropEvent(self, event):  # noqa: N802 - Qt override
+        paths = [u.toLocalFile() for u in event.mimeData().urls() if u.isLocalFile()]
+        self.open_paths(paths)
+
+    def open_paths(self, paths) -> None:
+        meshes = [p for p in paths if p.lower().endswith(MESH_EXTENSIONS)]
+        marks = [p for p in paths if p.lower().endswith((*LANDMARK_EXTENSIONS, ".json"))]
+        if meshes and self.model.source is None:
+            if self.load_source(meshes[0]):
+                meshes = meshes[1:]
+        if meshes:
+            self.add_targets(meshes)
+        for p in marks:
+            self.import_landmarks(p)
+
+    def closeEvent(self, event):  # noqa: N802 - Qt override
+        self.autosave()
+        self.worker.stop()
+        for v in [self.source_view, *self._target_views]:
+            v.plotter.close()
+        super().closeEvent(event)
+
+
+def _bounding_sphere(V) -> tuple[np.ndarray, float]:
+    lo, hi = np.min(V, axis=0), np.max(V, axis=0)
+    return 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
+
+
+def _complete_pairs(vertices) -> tuple[tuple[int, int], ...]:
+    v = [int(x) for x in np.asarray(vertices).ravel()]
+    return tuple((v[i], v[j]) for i in range(len(v)) for j in range(i + 1, len(v)))
