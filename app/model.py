@@ -54,6 +54,7 @@ class TargetState:
 
     mesh: MeshEntry
     prepared: bool = False
+    ready: bool = False  # matched to the source and refined: a new landmark is only a localization
     error: str | None = None
     progress: float = 0.0
     results: dict[str, LandmarkResult] = field(default_factory=dict)
@@ -204,6 +205,7 @@ class SessionModel(QtCore.QObject):
         self.landmarks = []
         self.undo_stack.clear()
         for t in self.targets:
+            t.ready = False
             t.results.clear()
             t.versions.clear()
         self.select("")
@@ -226,6 +228,7 @@ class SessionModel(QtCore.QObject):
         """Store results, dropping those computed for a landmark version that is no longer current."""
         t = self.targets[index]
         t.error = error
+        t.ready = True
         current = {lm.label: lm.version for lm in self.landmarks}
         for version, res in batch:
             if current.get(res.label) == version:
@@ -238,7 +241,7 @@ class SessionModel(QtCore.QObject):
             self.params = params
             self.source_prepared = False
             for t in self.targets:
-                t.prepared = False
+                t.prepared = t.ready = False
                 t.results.clear()
                 t.versions.clear()
                 t.error = None

@@ -43,17 +43,25 @@ class MeshView(QtWidgets.QFrame):
             self.setFixedHeight(fixed_height)
         layout = QtWidgets.QVBoxLayout(self)
         layout.setContentsMargins(1, 1, 1, 1)
-        self.plotter = QtInteractor(self)
-        self.plotter.set_background("white")
-        layout.addWidget(self.plotter.interactor)
+        layout.setSpacing(1)
+        # The header (name, progress) sits outside the 3D area: updating it must not re-render VTK.
+        header = QtWidgets.QHBoxLayout()
+        header.setContentsMargins(4, 0, 4, 0)
         self.title = QtWidgets.QLabel(title, self)
-        self.title.setStyleSheet("background: rgba(255,255,255,180); color: #222; padding: 1px 4px;")
-        self.title.move(6, 4)
+        self.title.setStyleSheet("color: #222;")
         self.progress = QtWidgets.QProgressBar(self)
         self.progress.setRange(0, 100)
         self.progress.setTextVisible(False)
-        self.progress.setFixedHeight(6)
-        self.progress.hide()
+        self.progress.setFixedSize(90, 8)
+        self.progress.setVisible(False)
+        header.addWidget(self.title, 1)
+        header.addWidget(self.progress, 0)
+        layout.addLayout(header)
+        # No periodic re-render (pyvistaqt renders every view 5 times a second by default, which
+        # saturates the GUI thread with nine software-rendered views): we render on change.
+        self.plotter = QtInteractor(self, auto_update=False)
+        self.plotter.set_background("white")
+        layout.addWidget(self.plotter.interactor, 1)
         self.message = QtWidgets.QLabel("", self)
         self.message.setWordWrap(True)
         self.message.setAlignment(QtCore.Qt.AlignCenter)
@@ -70,26 +78,45 @@ class MeshView(QtWidgets.QFrame):
         self.marker_labels: list[str] = []
         self.marker_radius = 1.0
 
+    def showEvent(self, event):
+        super().showEvent(event)
+        # After the first paint, when the OpenGL context exists.
+        QtCore.QTimer.singleShot(150, self._warm_up)
+
+    def _warm_up(self) -> None:
+        """Draw a marker, a label and a line once, as soon as the view is on screen: the first draw
+        of each compiles its shaders (a few hundred milliseconds in software rendering), which
+        would otherwise stall the window when the first results arrive."""
+        if getattr(self, "_warmed", True) or self.V is None or not self.isVisible():
+            return
+        self._warmed = True
+        keep = (self.marker_points, self.marker_labels)
+        if len(keep[0]):
+            return  # already drawing markers: nothing left to warm
+        p = np.asarray(self.V[:2], dtype=float)
+        self.set_markers(p[:1], np.ones((1, 3)), [" "])
+        self.set_lines([p])
+        self.set_features(p[:1])
+        self.set_markers(np.zeros((0, 3)), np.zeros((0, 3)), [])
+        self.set_lines([])
+        self.set_features(None)
+
     # -- layout of the overlays -------------------------------------------------------------
 
-    def resizeEvent(self, event):  # noqa: N802 - Qt override
+    def resizeEvent(self, event):
         super().resizeEvent(event)
         w, h = self.width(), self.height()
-        self.progress.setGeometry(4, h - 10, w - 8, 6)
         self.message.setGeometry(10, h // 2 - 40, w - 20, 80)
-        self.title.adjustSize()
 
     def set_title(self, text: str) -> None:
         self.title.setText(text)
-        self.title.adjustSize()
 
     def set_progress(self, fraction: float | None) -> None:
         if fraction is None or fraction >= 1.0:
-            self.progress.hide()
+            self.progress.setVisible(False)
         else:
             self.progress.setValue(int(100 * max(0.0, fraction)))
-            self.progress.show()
-            self.progress.raise_()
+            self.progress.setVisible(True)
 
     def set_error(self, text: str | None) -> None:
         if text:
@@ -112,6 +139,9 @@ class MeshView(QtWidgets.QFrame):
                                                 split_sharp_edges=False, pickable=True, name="mesh")
         self.marker_radius = 0.015 * float(np.linalg.norm(np.ptp(V, axis=0)))
         self.plotter.reset_camera()
+        self._warmed = False
+        if self.isVisible():
+            QtCore.QTimer.singleShot(150, self._warm_up)
         self.plotter.render()
 
     def set_markers(self, points: np.ndarray, colors: np.ndarray, labels: list[str], sizes: np.ndarray | None = None,
@@ -165,7 +195,10 @@ class MeshView(QtWidgets.QFrame):
         self.plotter.render()
 
     def set_features(self, points: np.ndarray | None) -> None:
+        if self._feature_actor is None and (points is None or not len(points)):
+            return  # nothing shown, nothing to show: no re-render
         self.plotter.remove_actor("features", render=False)
+        self._feature_actor = None
         if points is not None and len(points):
             self._feature_actor = self.plotter.add_points(
                 np.asarray(points, dtype=float).reshape(-1, 3), color=FEATURE_COLOR, point_size=9,
@@ -191,7 +224,7 @@ class MeshView(QtWidgets.QFrame):
         x, y = self.display_position(xyz)
         ratio = self.plotter.interactor.devicePixelRatioF()
         h = self.plotter.interactor.height()
-        return QtCore.QPoint(int(round(x / ratio)), int(round(h - y / ratio)))
+        return QtCore.QPoint(round(x / ratio), round(h - y / ratio))
 
     def pick_surface(self, x: float, y: float) -> SurfacePoint | None:
         """The surface point under display position (x, y): exact face and barycentric coordinates."""

@@ -23,11 +23,12 @@ from ltmg_core.mesh import MESH_EXTENSIONS
 from ltmg_core.params import Params
 from ltmg_core.surface import SurfacePoint
 
+from .jobs import MeshData, Paths, PathsJob, PreparedInfo, PrepareJob, TransferBatch, TransferJob, frozen
 from .model import MeshEntry, SessionModel, read_session
 from .params_dialog import ParamsDialog
 from .table import LandmarkTable
 from .views import MeshView, SourceView, label_color
-from .worker import EngineWorker, MeshData, Paths, PathsJob, PreparedInfo, PrepareJob, TransferBatch, TransferJob, frozen
+from .worker import EngineWorker
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +57,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.worker.event.connect(self._on_worker_event)
         self.worker.failed.connect(self._on_worker_failed)
         self.worker.finished_job.connect(self._on_job_finished)
+        self.worker.restarted.connect(self._on_worker_restarted)
         self.worker.start()
         self.autosave_path = autosave_path if autosave_path is not None else default_autosave_path()
         self.show_labels = True
@@ -64,6 +66,9 @@ class MainWindow(QtWidgets.QMainWindow):
         self.linked_cameras = True
         self._target_views: list[MeshView] = []
         self._pending_jobs: set = set()
+        self._paint_queue: dict = {}
+        self._paint_timer = QtCore.QTimer(self)
+        self._paint_timer.timeout.connect(self._paint_next)
         self._build_ui()
         self._build_menus()
         self._connect_model()
@@ -317,7 +322,7 @@ class MainWindow(QtWidgets.QMainWindow):
                 self._submit(PrepareJob(MeshData(t.mesh.key, t.mesh.name, t.mesh.V, t.mesh.F), m.params, i))
             elif m.source_prepared:
                 stale = m.stale_labels(i)
-                if stale:
+                if stale or not t.ready:  # an empty transfer still matches and refines the target
                     self._submit(TransferJob(m.source.key, t.mesh.key, i, m.params, self._landmark_tuples(set(stale))))
 
     def cancel(self) -> None:
@@ -344,14 +349,24 @@ class MainWindow(QtWidgets.QMainWindow):
                     isinstance(j, TransferJob | PrepareJob) and self._job_target(j) == i for j in self._pending_jobs):
                 self._target_views[i].set_progress(None)
         self._update_busy()
-        if not self._pending_jobs:
+        if not self._pending_jobs and not job.cancelled.is_set():
             self.status_text.setText("ready")
 
     def _job_target(self, job) -> int:
         key = job.target_key if isinstance(job, TransferJob) else job.mesh.key
         return self.model.target_index(key)
 
+    def _on_worker_restarted(self) -> None:
+        """The worker process lost its state: prepare everything again."""
+        m = self.model
+        m.source_prepared = False
+        for t in m.targets:
+            t.prepared = t.ready = False
+        self.run_transfers()
+
     def _on_worker_failed(self, job, message: str) -> None:
+        if job.cancelled.is_set():
+            return
         if isinstance(job, PrepareJob):
             i = self.model.target_index(job.mesh.key)
             if i >= 0:
@@ -368,6 +383,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.status_text.setText(message)
 
     def _on_worker_event(self, job, payload) -> None:
+        if job.cancelled.is_set():
+            return  # queued before the cancel reached the worker: paint nothing
         m = self.model
         if isinstance(payload, Progress):
             text = payload.message
@@ -383,7 +400,7 @@ class MainWindow(QtWidgets.QMainWindow):
                 if payload.n_features == 0:
                     m.source_error = "no feature points on the source (a shape without tips, such as a sphere)"
                     self.source_view.set_error(m.source_error)
-                self._paint_features()
+                self._paint_features(payload.key)
                 self.run_transfers()
             else:
                 i = m.target_index(payload.key)
@@ -392,7 +409,7 @@ class MainWindow(QtWidgets.QMainWindow):
                 t = m.targets[i]
                 t.prepared = True
                 t.feature_vertices = payload.feature_vertices
-                self._paint_features()
+                self._paint_features(payload.key)
                 if m.source_prepared:
                     self._submit(TransferJob(m.source.key, t.mesh.key, i, m.params, self._landmark_tuples()))
         elif isinstance(payload, TransferBatch):
@@ -402,14 +419,32 @@ class MainWindow(QtWidgets.QMainWindow):
                 if m.selected and any(res.label == m.selected for _, res in payload.results):
                     self._request_graph_paths()
         elif isinstance(payload, Paths):
-            self._paint_paths(payload)
+            self._queue_paint(("paths", payload.mesh_key), lambda: self._paint_paths(payload))
 
     # -- painting ----------------------------------------------------------------------------------
 
     def _repaint_all_markers(self) -> None:
-        self._paint_source_markers()
+        self._queue_paint(("markers", "source"), self._paint_source_markers)
         for i in range(len(self._target_views)):
             self._repaint_target(i)
+
+    def _repaint_target(self, i: int) -> None:
+        """Queue a target view for repainting (see :meth:`_queue_paint`)."""
+        self._queue_paint(("markers", i), lambda: self._paint_target_now(i))
+
+    def _queue_paint(self, key, paint) -> None:
+        """Views are painted one per event-loop turn, the latest request per key winning, so that
+        painting many software-rendered views never blocks the event loop for long."""
+        self._paint_queue[key] = paint
+        if not self._paint_timer.isActive():
+            self._paint_timer.start(0)
+
+    def _paint_next(self) -> None:
+        if self._paint_queue:
+            key = next(iter(self._paint_queue))
+            self._paint_queue.pop(key)()
+        if not self._paint_queue:
+            self._paint_timer.stop()
 
     def _paint_source_markers(self) -> None:
         m = self.model
@@ -417,7 +452,7 @@ class MainWindow(QtWidgets.QMainWindow):
         colors = np.array([label_color(lm.color) for lm in m.landmarks]).reshape(-1, 3)
         self.source_view.set_markers(pts, colors, m.labels(), None, m.index_of(m.selected), self.show_labels)
 
-    def _repaint_target(self, i: int) -> None:
+    def _paint_target_now(self, i: int) -> None:
         m = self.model
         if not (0 <= i < len(self._target_views)):
             return
@@ -461,7 +496,8 @@ class MainWindow(QtWidgets.QMainWindow):
             pairs = _complete_pairs(res.graph_target)
             self._submit(PathsJob(t.mesh.key, f"graph:{label}", t.mesh.V, t.mesh.F, pairs))
         if source_nodes is not None:
-            self._submit(PathsJob(m.source.key, f"graph:{label}", m.source.V, m.source.F, _complete_pairs(source_nodes)))
+            pairs = _complete_pairs(source_nodes)
+            self._submit(PathsJob(m.source.key, f"graph:{label}", m.source.V, m.source.F, pairs))
 
     def _paint_paths(self, paths: Paths) -> None:
         m = self.model
@@ -481,12 +517,12 @@ class MainWindow(QtWidgets.QMainWindow):
         i = self.model.target_index(key)
         return self._target_views[i] if i >= 0 else None
 
-    def _paint_features(self) -> None:
+    def _paint_features(self, only_key: str | None = None) -> None:
         m = self.model
         meshes = [(self.source_view, m.source, m.source_features)] + [
             (v, t.mesh, t.feature_vertices) for v, t in zip(self._target_views, m.targets, strict=True)]
         for view, mesh, fv in meshes:
-            if mesh is None:
+            if mesh is None or (only_key is not None and mesh.key != only_key):
                 continue
             show = self.show_features and fv is not None
             view.set_features(np.asarray(mesh.V)[fv] if show else None)
@@ -578,7 +614,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if self.linked_cameras:
             self._sync_from(self.source_view)
 
-    def showEvent(self, event):  # noqa: N802 - Qt override
+    def showEvent(self, event):
         super().showEvent(event)
         if not getattr(self, "_shown_once", False):
             self._shown_once = True
@@ -717,26 +753,25 @@ class MainWindow(QtWidgets.QMainWindow):
 
     # -- drag and drop -------------------------------------------------------------------------------
 
-    def dragEnterEvent(self, event):  # noqa: N802 - Qt override
+    def dragEnterEvent(self, event):
         if event.mimeData().hasUrls():
             event.acceptProposedAction()
 
-    def dropEvent(self, event):  # noqa: N802 - Qt override
+    def dropEvent(self, event):
         paths = [u.toLocalFile() for u in event.mimeData().urls() if u.isLocalFile()]
         self.open_paths(paths)
 
     def open_paths(self, paths) -> None:
         meshes = [p for p in paths if p.lower().endswith(MESH_EXTENSIONS)]
         marks = [p for p in paths if p.lower().endswith((*LANDMARK_EXTENSIONS, ".json"))]
-        if meshes and self.model.source is None:
-            if self.load_source(meshes[0]):
-                meshes = meshes[1:]
+        if meshes and self.model.source is None and self.load_source(meshes[0]):
+            meshes = meshes[1:]
         if meshes:
             self.add_targets(meshes)
         for p in marks:
             self.import_landmarks(p)
 
-    def closeEvent(self, event):  # noqa: N802 - Qt override
+    def closeEvent(self, event):
         self.autosave()
         self.worker.stop()
         for v in [self.source_view, *self._target_views]:

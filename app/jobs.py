@@ -1,0 +1,235 @@
+"""Engine jobs and the worker process's loop (no Qt here: this module runs in the worker process).
+
+See :mod:`app.worker` for how the GUI talks to it.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import traceback
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from ltmg_core import Params, Progress
+from ltmg_core.errors import LtmgError
+from ltmg_core.prepare import PreparedMesh, iter_prepare
+from ltmg_core.surface import SurfacePoint
+from ltmg_core.transfer import Landmark, LandmarkResult, TargetSession, plan_landmark
+
+log = logging.getLogger(__name__)
+
+
+def frozen(a: np.ndarray) -> np.ndarray:
+    """A read-only copy: what the GUI hands to the worker is never written again."""
+    b = np.array(a, copy=True)
+    b.setflags(write=False)
+    return b
+
+
+@dataclass(frozen=True)
+class MeshData:
+    """A mesh as the worker receives it."""
+
+    key: str
+    name: str
+    V: np.ndarray
+    F: np.ndarray
+
+
+@dataclass(frozen=True)
+class PreparedInfo:
+    """What the GUI needs to show about a prepared mesh."""
+
+    key: str
+    feature_vertices: np.ndarray
+    n_features: int
+    timings: dict
+
+
+@dataclass(frozen=True)
+class TransferBatch:
+    """Results of some landmarks on one target."""
+
+    target_key: str
+    results: tuple[tuple[int, LandmarkResult], ...]  # (landmark version, result)
+    error: str | None = None
+
+
+@dataclass(frozen=True)
+class Paths:
+    """Geodesic polylines on one mesh, for drawing a graph."""
+
+    mesh_key: str
+    tag: str
+    polylines: tuple[np.ndarray, ...]
+
+
+class Job:
+    """A unit of work: ``run(state)`` is a generator of Progress and results (in the worker)."""
+
+    kind = "job"
+
+    def __init__(self):
+        self.id = -1
+        self.cancelled = threading.Event()  # GUI side only
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state.pop("cancelled", None)
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self.cancelled = threading.Event()
+
+    def run(self, state: WorkerState) -> Iterator[object]:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+class WorkerState:
+    """Engine objects owned by the worker thread."""
+
+    def __init__(self):
+        self.prepared: dict[str, PreparedMesh] = {}
+        self.failed: dict[str, str] = {}
+        self.sessions: dict[tuple[str, str], TargetSession] = {}
+        self.path_solvers: dict[str, object] = {}
+        self.params = Params()
+
+    def forget(self, key: str) -> None:
+        self.prepared.pop(key, None)
+        self.failed.pop(key, None)
+        self.path_solvers.pop(key, None)
+        for k in [k for k in self.sessions if key in k]:
+            del self.sessions[k]
+
+    def set_params(self, params: Params) -> None:
+        if params != self.params:
+            self.params = params
+            self.prepared.clear()
+            self.failed.clear()
+            self.sessions.clear()
+
+
+class PrepareJob(Job):
+    kind = "prepare"
+
+    def __init__(self, mesh: MeshData, params: Params, index: int | None):
+        super().__init__()
+        self.mesh, self.params, self.index = mesh, params, index
+
+    def run(self, state: WorkerState):
+        state.set_params(self.params)
+        if self.mesh.key in state.prepared or self.mesh.key in state.failed:
+            return
+        gen = iter_prepare(np.asarray(self.mesh.V), np.asarray(self.mesh.F), self.params, self.mesh.name, self.index)
+        while True:
+            try:
+                ev = next(gen)
+            except StopIteration as stop:
+                prepared = stop.value
+                break
+            yield ev
+        state.prepared[self.mesh.key] = prepared
+        yield PreparedInfo(self.mesh.key, frozen(prepared.feature_vertices), prepared.n_features,
+                           dict(prepared.timings))
+
+
+class TransferJob(Job):
+    """Transfer some source landmarks to one target (preparing the target session if needed)."""
+
+    kind = "transfer"
+
+    def __init__(self, source_key: str, target_key: str, target_index: int, params: Params,
+                 landmarks: tuple[tuple[str, int, int, tuple[float, float, float]], ...]):
+        super().__init__()
+        self.source_key, self.target_key, self.index = source_key, target_key, target_index
+        self.params = params
+        self.landmarks = landmarks  # (label, version, face, bary)
+
+    def run(self, state: WorkerState):
+        state.set_params(self.params)
+        source = state.prepared.get(self.source_key)
+        target = state.prepared.get(self.target_key)
+        if source is None or target is None:
+            return
+        if source.n_features == 0 or target.n_features == 0:
+            which = "source" if source.n_features == 0 else "target"
+            msg = f"no feature points on the {which} (a shape without tips, such as a sphere)"
+            yield TransferBatch(self.target_key, tuple(
+                (ver, LandmarkResult(lab, None, 0.0, status=msg)) for lab, ver, _, _ in self.landmarks), msg)
+            return
+        key = (self.source_key, self.target_key)
+        session = state.sessions.get(key)
+        if session is None:
+            yield Progress("refine", self.index, 0.5, f"{target.name}: matching and refining")
+            session = TargetSession(source, target, self.params)
+            session.anchors() if self.params.method == "refined" else None
+            state.sessions[key] = session
+        out = []
+        for label, version, face, bary in self.landmarks:
+            lm = Landmark(label, SurfacePoint.on(source.V, source.F, face, bary))
+            out.append((version, session.transfer(plan_landmark(source, lm, self.params))))
+        yield TransferBatch(self.target_key, tuple(out), None)
+
+
+class PathsJob(Job):
+    """Geodesic paths between vertex pairs on one mesh (edge-flip geodesics)."""
+
+    kind = "paths"
+
+    def __init__(self, mesh_key: str, tag: str, V: np.ndarray, F: np.ndarray, pairs: tuple[tuple[int, int], ...]):
+        super().__init__()
+        self.mesh_key, self.tag, self.V, self.F, self.pairs = mesh_key, tag, V, F, pairs
+
+    def run(self, state: WorkerState):
+        import potpourri3d as pp3d
+
+        solver = state.path_solvers.get(self.mesh_key)
+        if solver is None:
+            try:
+                solver = pp3d.EdgeFlipGeodesicSolver(np.asarray(self.V), np.asarray(self.F))
+            except RuntimeError:
+                solver = False  # non-manifold mesh: straight segments instead
+            state.path_solvers[self.mesh_key] = solver
+        lines = []
+        for a, b in self.pairs:
+            if a == b:
+                continue
+            if solver:
+                try:
+                    lines.append(np.asarray(solver.find_geodesic_path(int(a), int(b))))
+                    continue
+                except RuntimeError:
+                    pass
+            lines.append(np.asarray(self.V)[[a, b]])
+        yield Paths(self.mesh_key, self.tag, tuple(lines))
+
+
+def _worker_main(jobs, results, cancel_below) -> None:
+    """The worker process: run jobs until told to stop, skipping and interrupting cancelled ones."""
+    logging.basicConfig(level=logging.WARNING)
+    state = WorkerState()
+    while True:
+        job = jobs.get()
+        if job is None:
+            return
+        if job.id < cancel_below.value:
+            results.put(("done", job.id, None))
+            continue
+        try:
+            for payload in job.run(state):
+                if job.id < cancel_below.value:
+                    break
+                results.put(("event", job.id, payload))
+        except LtmgError as exc:
+            results.put(("failed", job.id, str(exc)))
+        except Exception as exc:  # a bug in one job must not kill the worker
+            log.error("job %s failed:\n%s", job.kind, traceback.format_exc())
+            results.put(("failed", job.id, f"internal error: {exc.__class__.__name__}: {exc}"))
+        results.put(("done", job.id, None))
+
+

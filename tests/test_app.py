@@ -1,0 +1,263 @@
+"""The desktop app, driven through its real window (pytest-qt, under Xvfb)."""
+
+from __future__ import annotations
+
+import csv
+import os
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pytestqt")
+if not os.environ.get("DISPLAY"):
+    pytest.skip("GUI tests need a display (scripts/test.sh starts Xvfb)", allow_module_level=True)
+if os.environ.get("QT_QPA_PLATFORM", "xcb") == "offscreen":
+    pytest.skip("pyvistaqt's viewport does not work with QT_QPA_PLATFORM=offscreen", allow_module_level=True)
+
+from conftest import SAMPLE
+from qtpy import QtCore, QtGui
+from shapes import icosphere, write_obj
+
+from app.jobs import TransferJob
+from app.main import build_window
+from ltmg_core import read_landmarks
+
+pytestmark = pytest.mark.gui
+TARGETS = [str(SAMPLE / n) for n in ("cat1.off", "cat10.off", "cat2.off")]
+WAIT = 120_000
+
+
+@pytest.fixture
+def window(qtbot, tmp_path, monkeypatch):
+    monkeypatch.setenv("LTMG_APP_NO_DIALOGS", "1")
+    windows = []
+
+    def make(source=str(SAMPLE / "cat0.off"), targets=(), landmarks=None):
+        win = build_window(source, list(targets), landmarks, sample=False,
+                           autosave_path=str(tmp_path / "autosave.json"), restore_prompt=False)
+        qtbot.addWidget(win)
+        win.resize(1500, 950)
+        win.show()
+        qtbot.waitExposed(win)
+        windows.append(win)
+        return win
+
+    yield make
+    for w in windows:
+        w.close()
+
+
+def idle(win) -> bool:
+    return not win._pending_jobs and not win.worker.busy()
+
+
+def surface_pixel(view, vertex: int) -> QtCore.QPoint:
+    """Widget pixel where a vertex facing the camera is drawn."""
+    return view.widget_position(view.V[vertex])
+
+
+def facing_vertex(view) -> int:
+    """A vertex near the middle of the screen whose normal faces the camera."""
+    cam = view.plotter.renderer.GetActiveCamera()
+    d = np.array(cam.GetDirectionOfProjection())
+    from ltmg_core.mesh import vertex_normals
+
+    n = vertex_normals(np.asarray(view.V), np.asarray(view.F))
+    fp = np.array(cam.GetFocalPoint())
+    score = -(n @ d) - 0.02 * np.linalg.norm(view.V - fp, axis=1) / np.ptp(view.V)
+    return int(np.argmax(score))
+
+
+def click(qtbot, view, pos: QtCore.QPoint):
+    qtbot.mouseClick(view.plotter.interactor, QtCore.Qt.LeftButton, pos=pos)
+
+
+def test_a_click_on_the_source_adds_a_surface_landmark_with_undo_and_redo(qtbot, window):
+    win = window()
+    view = win.source_view
+    win.reset_views()
+    v = facing_vertex(view)
+    click(qtbot, view, surface_pixel(view, v))
+    qtbot.waitUntil(lambda: len(win.model.landmarks) == 1, timeout=5000)
+    lm = win.model.landmarks[0]
+    assert lm.label == "L1"
+    # On the surface: barycentric point of a face, and close to the clicked vertex.
+    face_pts = view.V[view.F[lm.point.face]]
+    np.testing.assert_allclose(lm.point.xyz, lm.point.bary @ face_pts)
+    assert np.linalg.norm(lm.point.xyz - view.V[v]) < 0.03 * np.ptp(view.V)
+    assert abs(lm.point.bary.sum() - 1) < 1e-9
+    win.undo_action.trigger()
+    assert win.model.landmarks == []
+    win.redo_action.trigger()
+    assert [x.label for x in win.model.landmarks] == ["L1"]
+    np.testing.assert_allclose(win.model.landmarks[0].point.xyz, lm.point.xyz)
+
+
+def test_a_camera_drag_does_not_place_a_landmark(qtbot, window):
+    win = window()
+    view = win.source_view
+    w = view.plotter.interactor
+    start = surface_pixel(view, facing_vertex(view))
+    qtbot.mousePress(w, QtCore.Qt.LeftButton, pos=start)
+    for k in range(1, 6):
+        qtbot.mouseMove(w, start + QtCore.QPoint(12 * k, 5 * k))
+    qtbot.mouseRelease(w, QtCore.Qt.LeftButton, pos=start + QtCore.QPoint(60, 25))
+    qtbot.wait(50)
+    assert win.model.landmarks == []
+
+
+def test_transferred_markers_and_export_import_round_trip(qtbot, window, tmp_path):
+    win = window(targets=TARGETS[:2], landmarks=str(SAMPLE / "cat0_landmarks.csv"))
+    qtbot.waitUntil(lambda: idle(win) and all(len(t.results) == 12 for t in win.model.targets), timeout=WAIT)
+    for view, t in zip(win._target_views, win.model.targets, strict=True):
+        assert len(view.marker_points) == 12 and set(view.marker_labels) == set(win.model.labels())
+        for label, p in zip(view.marker_labels, view.marker_points, strict=True):
+            np.testing.assert_allclose(p, t.results[label].point.xyz)
+    out = tmp_path / "landmarks.csv"
+    written = win.export_landmarks(str(out))
+    with open(out, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert list(rows[0]) == ["mesh", "label", "x", "y", "z", "face", "b0", "b1", "b2", "confidence"]
+    for t in win.model.targets:
+        mine = {r["label"]: r for r in rows if r["mesh"] == t.mesh.path}
+        assert len(mine) == 12
+        for label, res in t.results.items():
+            r = mine[label]
+            np.testing.assert_allclose([float(r["x"]), float(r["y"]), float(r["z"])], res.point.xyz)
+            assert int(r["face"]) == res.point.face
+    stems = {os.path.basename(p) for p in written}
+    for stem in ("cat0", "cat1", "cat10"):
+        assert {f"{stem}.fcsv", f"{stem}.mrk.json", f"{stem}.pp"} <= stems
+    # Importing each exported format onto the source gives back the source landmarks.
+    before = {lm.label: lm.point.xyz for lm in win.model.landmarks}
+    for ext in (".fcsv", ".mrk.json", ".pp", ".csv"):
+        path = tmp_path / ("cat0" + ext) if ext != ".csv" else out
+        assert win.import_landmarks(str(path)), ext
+        after = {lm.label: lm.point.xyz for lm in win.model.landmarks}
+        assert set(after) == set(before)
+        for k in before:
+            np.testing.assert_allclose(after[k], before[k], atol=1e-9)
+    assert read_landmarks(tmp_path / "cat1.pp")[0].label in before
+
+
+def test_a_failing_target_shows_its_error_while_the_others_succeed(qtbot, window, tmp_path):
+    sphere = tmp_path / "sphere.obj"
+    write_obj(sphere, *icosphere(3))
+    win = window(targets=[str(sphere), TARGETS[1]], landmarks=str(SAMPLE / "cat0_landmarks.csv"))
+    qtbot.waitUntil(lambda: idle(win) and len(win.model.targets[1].results) == 12, timeout=WAIT)
+    bad, good = win._target_views
+    assert bad.message.isVisible() and "no feature points" in bad.message.text()
+    assert len(bad.marker_points) == 0
+    assert not good.message.isVisible() and len(good.marker_points) == 12
+
+
+def test_a_cancelled_job_paints_nothing(qtbot, window):
+    win = window(targets=TARGETS[:1], landmarks=str(SAMPLE / "cat0_landmarks.csv"))
+    qtbot.waitUntil(lambda: any(isinstance(j, TransferJob) for j in win._pending_jobs) or
+                    win.model.targets[0].prepared, timeout=WAIT)
+    win.cancel()
+    qtbot.waitUntil(lambda: not win.worker.busy(), timeout=WAIT)
+    qtbot.wait(300)
+    assert win.model.targets[0].results == {}
+    assert len(win._target_views[0].marker_points) == 0
+    assert "cancelled" in win.status_text.text()
+
+
+def test_gui_stays_responsive_and_a_new_landmark_is_painted_fast(qtbot, window):
+    win = window()
+    gaps, last = [], [time.perf_counter()]
+
+    def probe():
+        now = time.perf_counter()
+        gaps.append(now - last[0])
+        last[0] = now
+
+    timer = QtCore.QTimer()
+    timer.timeout.connect(probe)
+    win.add_targets([TARGETS[0], TARGETS[1], TARGETS[2], TARGETS[0]])  # loads and shows them (GUI thread)
+    for v in win._target_views:
+        qtbot.waitExposed(v)
+    qtbot.wait(100)  # the new views' first paint is part of adding them, not of preparing them
+    last[0] = time.perf_counter()
+    timer.start(10)  # from here on the four are prepared (and matched, refined) in the background
+    qtbot.waitUntil(lambda: idle(win) and all(t.ready for t in win.model.targets), timeout=WAIT)
+    timer.stop()
+    assert len(gaps) > 50 and max(gaps[1:]) < 0.100, f"event loop stalled {max(gaps):.3f} s"
+    view = win.source_view
+    for vertex in (facing_vertex(view), int(np.argmax(view.V[:, 1]))):
+        t0 = time.perf_counter()
+        win.model.add_landmark(_point(view, vertex))
+        label = win.model.landmarks[-1].label
+        qtbot.waitUntil(lambda label=label: all(label in tv.marker_labels for tv in win._target_views),
+                        timeout=5000)
+        elapsed = time.perf_counter() - t0
+        assert elapsed < 0.5, f"painted on 4 targets in {elapsed:.3f} s"
+
+
+def _point(view, v):
+    from ltmg_core.surface import SurfacePoint
+
+    f = int(np.flatnonzero((v == view.F).any(axis=1))[0])
+    return SurfacePoint.on(view.V, view.F, f, (view.F[f] == v).astype(float))
+
+
+def test_screenshot_of_the_sample_shows_four_viewports(qtbot, window, tmp_path):
+    win = window(targets=TARGETS, landmarks=str(SAMPLE / "cat0_landmarks.csv"))
+    qtbot.waitUntil(lambda: idle(win) and all(len(t.results) == 12 for t in win.model.targets), timeout=WAIT)
+    path = tmp_path / "shot.png"
+    assert win.save_screenshot(str(path))
+    img = QtGui.QImage(str(path))
+    assert img.width() > 800 and img.height() > 500
+    views = [win.source_view, *win._target_views]
+    assert len(views) == 4
+    for v in views:
+        # every viewport is on the picture and shows the mesh: not a blank white rectangle
+        r = v.geometry()
+        top_left = v.mapTo(win.centralWidget(), QtCore.QPoint(0, 0))
+        crop = img.copy(top_left.x(), top_left.y(), r.width(), r.height())
+        grey = np.array([[QtGui.QColor(crop.pixel(x, y)).lightness() for x in range(0, crop.width(), 7)]
+                         for y in range(0, crop.height(), 7)])
+        assert (grey < 235).mean() > 0.03, "viewport looks blank"
+
+
+@pytest.mark.parametrize("case", ["not_a_mesh", "nan_mesh", "empty_csv", "far_landmarks"])
+def test_bad_input_gives_a_message_and_loses_nothing(qtbot, window, tmp_path, case):
+    win = window(landmarks=str(SAMPLE / "cat0_landmarks.csv"))
+    before = [(lm.label, tuple(lm.point.xyz)) for lm in win.model.landmarks]
+    if case == "not_a_mesh":
+        p = tmp_path / "x.obj"
+        p.write_text("hello\n")
+        assert win.add_targets([str(p)]) == 0
+        assert "x.obj" in win.last_error
+    elif case == "nan_mesh":
+        p = tmp_path / "n.obj"
+        p.write_text("v 0 0 0\nv 1 nan 0\nv 0 1 0\nf 1 2 3\n")
+        assert not win.load_source(str(p))
+        assert "NaN" in win.last_error
+    elif case == "empty_csv":
+        p = tmp_path / "e.csv"
+        p.write_text("")
+        assert not win.import_landmarks(str(p))
+        assert "empty" in win.last_error
+    else:
+        p = tmp_path / "far.csv"
+        p.write_text("label,x,y,z\nA,1000,1000,1000\n")
+        assert not win.import_landmarks(str(p))
+        assert "another mesh" in win.last_error
+    assert [(lm.label, tuple(lm.point.xyz)) for lm in win.model.landmarks] == before
+    assert win.model.source is not None and win.model.source.name == "cat0.off"
+
+
+def test_session_save_and_restore(qtbot, window, tmp_path):
+    win = window(targets=TARGETS[:1], landmarks=str(SAMPLE / "cat0_landmarks.csv"))
+    win.model.rename_landmark("nose_tip", "nose")
+    path = tmp_path / "s.json"
+    win.model.save(str(path))
+    assert os.path.isfile(tmp_path / "autosave.json")
+    other = window(source=None)
+    assert other.open_session(str(path))
+    assert other.model.labels() == win.model.labels()
+    assert [t.mesh.path for t in other.model.targets] == [t.mesh.path for t in win.model.targets]
+    np.testing.assert_allclose([lm.point.xyz for lm in other.model.landmarks],
+                               [lm.point.xyz for lm in win.model.landmarks])
