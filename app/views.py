@@ -83,6 +83,10 @@ class MeshView(QtWidgets.QFrame):
         # After the first paint, when the OpenGL context exists.
         QtCore.QTimer.singleShot(150, self._warm_up)
 
+    def warm_up(self) -> None:
+        """See :meth:`_warm_up`; call once the view is on screen."""
+        self._warm_up()
+
     def _warm_up(self) -> None:
         """Draw a marker, a label and a line once, as soon as the view is on screen: the first draw
         of each compiles its shaders (a few hundred milliseconds in software rendering), which

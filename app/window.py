@@ -217,6 +217,12 @@ class MainWindow(QtWidgets.QMainWindow):
         self.empty_hint.setVisible(not self._target_views)
         self._link_cameras()
         self.table.refresh()
+        if added and self.isVisible():
+            # Show the new views now and compile their shaders while the user waits for the
+            # files to open, rather than later while results are painted.
+            QtWidgets.QApplication.processEvents()
+            for view in self._target_views[-added:]:
+                view.warm_up()
         self.autosave()
         return added
 
@@ -619,6 +625,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if not getattr(self, "_shown_once", False):
             self._shown_once = True
             QtCore.QTimer.singleShot(0, self.reset_views)
+            QtCore.QTimer.singleShot(0, lambda: [v.warm_up() for v in self._all_views()])
 
     def report_error(self, text: str) -> None:
         self.status_text.setText(text)
