@@ -80,8 +80,14 @@ class Params:
         Nodes (feature points and anchors) nearest to a landmark used to localize it.
     coarse_k : int
         Basis size of the coarse maps that decide between the best few matchings.
+    matchings_kept : int
+        How many of the best-scored matchings of the full graph the refined method considers.
+    n_screen_probes : int
+        Probe points of the cheap screening of those matchings.
     max_candidate_maps : int
-        How many of the best matchings are tried as starts of the refinement.
+        How many matchings are tried as starts of the refinement...
+    screened_maps : int
+        ... of which this many are the best-screened ones, the rest the best-scored.
     bump_widths : tuple of float
         Widths (relative to sqrt(area)) of the geodesic bumps around matched feature points whose
         preservation gives the second initial map.
@@ -103,7 +109,7 @@ class Params:
     enclose_radius: float = 0.05
     edge_tolerance: float = 0.25
     edge_tolerance_abs: float = 0.02
-    max_unmatched_fraction: float = 0.34
+    max_unmatched_fraction: float = 0.5
     max_matchings_counted: int = 64
     search_budget: int = 20_000
     idw_powers: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0)
@@ -122,7 +128,10 @@ class Params:
     n_anchors: int = 128
     anchor_neighbors: int = 8
     coarse_k: int = 30
+    matchings_kept: int = 16
+    n_screen_probes: int = 12
     max_candidate_maps: int = 4
+    screened_maps: int = 2
     bump_widths: tuple[float, ...] = (0.1, 0.2, 0.4)
     bump_map_k: int = 20
     n_probes: int = 24

@@ -284,7 +284,7 @@ class TargetSession:
         result = match_graphs(
             Ws, Wt, tol, max_unmatched=max_unmatched, node_cost=self._node_cost[nodes],
             orientation_penalty=p.orientation_penalty, unmatched_penalty=p.unmatched_penalty,
-            keep=8, budget=p.search_budget, **orient,
+            keep=p.matchings_kept, budget=p.search_budget, **orient,
         )
         self._matchings[key] = result
         self.timings["match"] += time.perf_counter() - t0
@@ -310,12 +310,18 @@ class TargetSession:
     def anchors(self) -> TargetAnchors | None:
         """Refined map and its anchors on this target (computed on first use).
 
-        Coarse maps are built from each of the best few matchings of the full graph, each started
-        two ways (nearest neighbour in IDW-corrected geodesic coordinates, and a functional map
-        preserving geodesic bumps around the matched feature points). The map kept is the one
-        that best preserves geodesic distances between a few probe points (the near-isometry the
-        whole method assumes), among those that keep the turning sense of small triangles (a
-        mirror map does not); it is then refined to the full basis.
+        The best-scored matching of the full graph is not always the right one (large
+        deformations push some true edges out of tolerance, and a twisted pose blurs the
+        orientation signal), so the choice is made on maps, by the near-isometry the whole method
+        assumes: geodesic distances between a few probe points should be preserved.
+
+        1. Screening: the best-scored matchings go on, and of the others those whose probes,
+           placed by their IDW-corrected coordinates, keep their mutual distances best.
+        2. Coarse maps: each of those is started two ways (nearest neighbour in IDW coordinates,
+           and a functional map preserving geodesic bumps around the matched feature points) and
+           refined to a small basis; the map with the least probe distortion, among those that
+           keep the turning sense of small triangles (a mirror map does not), wins.
+        3. It is refined to the full basis and places the anchors.
         """
         if self._anchors is not None:
             return self._anchors
@@ -328,8 +334,13 @@ class TargetSession:
         tsamp = refinement_samples(t, p.zoomout_target_samples)
         Bs, Bt = s.basis[src.samples], t.basis[tsamp]
         k_coarse = min(p.coarse_k, p.spectral_k)
+        if len(matchings) > p.max_candidate_maps:
+            # The best-scored matchings, plus the best-screened ones among the others.
+            top = matchings[: p.max_candidate_maps - p.screened_maps]
+            rest = sorted(matchings[len(top):], key=lambda m: self._screen(src, m))
+            matchings = top + rest[: p.screened_maps]
         best = None
-        for m in matchings[: p.max_candidate_maps]:
+        for m in matchings:
             s_nodes, t_nodes = m.pairs()
             corrected = self.corrected_fields(s_nodes, t_nodes)
             for init, k_start in self._initial_maps(s_nodes, corrected, src.samples, tsamp):
@@ -374,11 +385,23 @@ class TargetSession:
         """Mean relative change of geodesic distances between probe anchors under the map C."""
         probes = np.arange(min(self.params.n_probes, len(src.vertices)))
         tv = map_points(self.source.basis[src.vertices[probes]], self.target.basis, C)
-        d_t = self.target.solver.from_vertices(tv)[:, tv]
+        return self._probe_distortion(src, probes, tv)
+
+    def _probe_distortion(self, src: SourceAnchors, probes: np.ndarray, images: np.ndarray) -> float:
+        d_t = self.target.solver.from_vertices(images)[:, images]
         d_t = 0.5 * (d_t + d_t.T)
         d_s = self.kappa * src.fields[np.ix_(probes, src.vertices[probes])]
         iu = np.triu_indices(len(probes), 1)
         return float(np.mean(np.abs(d_t[iu] - d_s[iu]) / np.maximum(d_s[iu], 1e-12)))
+
+    def _screen(self, src: SourceAnchors, m: Matching) -> float:
+        """Probe distortion of a matching's IDW coordinates alone (no refinement): a cheap first cut."""
+        s_nodes, t_nodes = m.pairs()
+        corrected = self.corrected_fields(s_nodes, t_nodes)
+        probes = np.arange(min(self.params.n_screen_probes, len(src.vertices)))
+        coords = self.kappa * s_nodes_fields(self.source, s_nodes, src.vertices[probes])
+        _, images = cKDTree(corrected.T).query(coords.T)
+        return self._probe_distortion(src, probes, np.asarray(images))
 
     def transfer(self, plan: LandmarkPlan) -> LandmarkResult:
         """One landmark on this target."""
@@ -435,6 +458,11 @@ class TargetSession:
         conf = confidence(residual, matched.n_matched, s.n_features)
         return LandmarkResult(label, point, conf, 0, "ok", s_nodes, t_nodes, residual,
                               anchors.source_vertices[nearest], anchors.target_vertices[nearest])
+
+
+def s_nodes_fields(mesh: PreparedMesh, nodes: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """Geodesic distances from feature points ``nodes`` to ``vertices``, (len(nodes), len(vertices))."""
+    return mesh.feature_fields[np.ix_(nodes, vertices)]
 
 
 def map_orientation(P_s: np.ndarray, P_t: np.ndarray, N_s: np.ndarray, N_t: np.ndarray,
