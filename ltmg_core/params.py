@@ -78,6 +78,8 @@ class Params:
         Anchors spread on the source by farthest-point sampling and placed by the refined map.
     anchor_neighbors : int
         Nodes (feature points and anchors) nearest to a landmark used to localize it.
+    anchor_cycle_tolerance : float
+        An anchor whose image maps back farther than this from it is not used.
     coarse_k : int
         Basis size of the coarse maps that decide between the best few matchings.
     matchings_kept : int
@@ -127,6 +129,7 @@ class Params:
     zoomout_target_samples: int = 1_000_000
     n_anchors: int = 128
     anchor_neighbors: int = 8
+    anchor_cycle_tolerance: float = 0.03
     coarse_k: int = 30
     matchings_kept: int = 16
     n_screen_probes: int = 12

@@ -37,7 +37,7 @@ from .matching import Matching, match_graphs
 from .minimal_graph import MinimalGraph, minimal_graph
 from .params import Params
 from .prepare import PreparedMesh, Progress, iter_prepare
-from .spectral import fmap_from_functions, map_points, zoomout
+from .spectral import fmap_from_functions, map_points, nearest_rows, zoomout
 from .surface import SurfacePoint
 
 log = logging.getLogger(__name__)
@@ -237,6 +237,7 @@ class TargetAnchors:
     n_features: int
     source_vertices: np.ndarray
     target_vertices: np.ndarray
+    reliable: np.ndarray
 
 
 class TargetSession:
@@ -355,6 +356,11 @@ class TargetSession:
         self._chosen = m
         C, _ = zoomout(Bs, Bt, coarse, k_coarse + p.zoomout_step, p.spectral_k, p.zoomout_step)
         target_vertices = map_points(s.basis[src.vertices], t.basis, C)
+        # Cycle check: an anchor whose image maps back far from it sits where the map is unsure.
+        k = C.shape[0]
+        back = nearest_rows(t.basis[target_vertices, :k], s.basis[:, :k] @ C)
+        drift = src.fields[np.arange(len(src.vertices)), back] / s.scale
+        reliable = drift <= p.anchor_cycle_tolerance
         anchor_fields = t.solver.from_vertices(target_vertices)
         self._anchors = TargetAnchors(
             source_fields=np.vstack([s.feature_fields[s_nodes], src.fields]),
@@ -362,6 +368,7 @@ class TargetSession:
             n_features=len(s_nodes),
             source_vertices=np.concatenate([s.feature_vertices[s_nodes], src.vertices]),
             target_vertices=np.concatenate([t.feature_vertices[t_nodes], target_vertices]),
+            reliable=np.concatenate([np.ones(len(s_nodes), dtype=bool), reliable]),
         )
         self.timings["refine"] += time.perf_counter() - t0
         return self._anchors
@@ -441,6 +448,7 @@ class TargetSession:
         s, t, p = self.source, self.target, self.params
         lm = plan.landmark.point
         coords_all = interpolate_at(anchors.source_fields, s.F, [lm.face], [lm.bary])[:, 0]
+        coords_all = np.where(anchors.reliable, coords_all, np.inf)
         nearest = np.argsort(coords_all, kind="stable")[: p.anchor_neighbors]
         coords = self.kappa * coords_all[nearest]
         weights = 1.0 / np.maximum(coords, 0.02 * t.scale) ** 2
