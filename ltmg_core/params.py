@@ -74,6 +74,9 @@ class Params:
         Source vertices the map is refined on.
     zoomout_target_samples : int
         Target vertices they may map to during the refinement (anchors then map to any vertex).
+    zoomout_neighbours : int
+        After the coarse stage, each sample looks for its new image only among this many target
+        points around its current one (0: everywhere).
     n_anchors : int
         Anchors spread on the source by farthest-point sampling and placed by the refined map.
     anchor_neighbors : int
@@ -127,6 +130,7 @@ class Params:
     zoomout_step: int = 5
     zoomout_samples: int = 1000
     zoomout_target_samples: int = 1_000_000
+    zoomout_neighbours: int = 64
     n_anchors: int = 128
     anchor_neighbors: int = 8
     anchor_cycle_tolerance: float = 0.03

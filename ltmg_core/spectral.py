@@ -100,6 +100,7 @@ def zoomout(
     k_start: int,
     k_end: int,
     step: int,
+    neighbours: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """ZoomOut refinement of a map from source samples to target samples.
 
@@ -113,6 +114,10 @@ def zoomout(
         Index (into the target samples) of the image of each source sample.
     k_start, k_end, step : int
         Basis sizes visited.
+    neighbours : (q, c) int, optional
+        For each target sample, the samples around it. When given, each source sample looks for
+        its new image only around its current one (c candidates instead of q): a refinement of
+        a map that is already right at a coarse scale, much cheaper on large meshes.
 
     Returns
     -------
@@ -126,13 +131,25 @@ def zoomout(
     ks = list(range(k_start, k_end + 1, step))
     if not ks or ks[-1] != k_end:
         ks.append(k_end)
+    # One QR of the source basis serves every size: the leading k columns of Q R are Q_k R_kk.
+    Q, R = np.linalg.qr(basis_s[:, :k_end])
+
+    def fit(k, p2p):
+        return np.linalg.solve(R[:k, :k], Q[:, :k].T @ basis_t[p2p, :k])
+
     for k in ks:
-        C = fit_functional_map(basis_s[:, :k], basis_t[p2p, :k])
+        C = fit(k, p2p)
         # Adjoint recovery: compare each source point with the target points pulled back by C.
         # It is markedly more robust than pushing the source points forward (measured on TOSCA).
-        p2p = nearest_rows(basis_s[:, :k], basis_t[:, :k] @ C.T)
-    C = fit_functional_map(basis_s[:, :k_end], basis_t[p2p, :k_end])
-    return C, p2p
+        pulled = (basis_t[:, :k] @ C.T).astype(np.float32)
+        if neighbours is None:
+            p2p = nearest_rows(basis_s[:, :k], pulled)
+        else:
+            cand = neighbours[p2p]  # (p, c)
+            sq = np.einsum("ij,ij->i", pulled, pulled)
+            dots = np.einsum("pck,pk->pc", pulled[cand], basis_s[:, :k].astype(np.float32))
+            p2p = cand[np.arange(len(cand)), np.argmin(sq[cand] - 2.0 * dots, axis=1)]
+    return fit(k_end, p2p), p2p
 
 
 def fmap_from_functions(

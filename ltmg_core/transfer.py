@@ -256,6 +256,7 @@ class TargetSession:
         self._idw: dict[tuple, np.ndarray] = {}
         self._anchors: TargetAnchors | None = None
         self._chosen: Matching | None = None
+        self._field_cache: dict[int, np.ndarray] = {}
         self._node_cost = descriptor_cost(source, target) if target.n_features and source.n_features else None
         # Source lengths are compared with target lengths in units of sqrt(area): the method
         # assumes isometry up to a global scale, so a target scanned in other units (or a bigger
@@ -354,14 +355,16 @@ class TargetSession:
         _, m, coarse = best
         s_nodes, t_nodes = m.pairs()
         self._chosen = m
-        C, _ = zoomout(Bs, Bt, coarse, k_coarse + p.zoomout_step, p.spectral_k, p.zoomout_step)
+        C, _ = zoomout(Bs, Bt, coarse, k_coarse + p.zoomout_step, p.spectral_k, p.zoomout_step,
+                       neighbours=spatial_neighbours(t, tsamp, p.zoomout_neighbours))
         target_vertices = map_points(s.basis[src.vertices], t.basis, C)
         # Cycle check: an anchor whose image maps back far from it sits where the map is unsure.
         k = C.shape[0]
         back = nearest_rows(t.basis[target_vertices, :k], s.basis[:, :k] @ C)
         drift = src.fields[np.arange(len(src.vertices)), back] / s.scale
         reliable = drift <= p.anchor_cycle_tolerance
-        anchor_fields = t.solver.from_vertices(target_vertices)
+        anchor_fields = self._target_fields(target_vertices)
+        self._field_cache.clear()
         self._anchors = TargetAnchors(
             source_fields=np.vstack([s.feature_fields[s_nodes], src.fields]),
             target_fields=np.vstack([t.feature_fields[t_nodes], anchor_fields]),
@@ -394,8 +397,18 @@ class TargetSession:
         tv = map_points(self.source.basis[src.vertices[probes]], self.target.basis, C)
         return self._probe_distortion(src, probes, tv)
 
+    def _target_fields(self, vertices: np.ndarray) -> np.ndarray:
+        """Target distance fields of some vertices; candidate maps share most probe images."""
+        out = np.empty((len(vertices), len(self.target.V)))
+        for i, v in enumerate(vertices):
+            v = int(v)
+            if v not in self._field_cache:
+                self._field_cache[v] = self.target.solver.from_vertex(v)
+            out[i] = self._field_cache[v]
+        return out
+
     def _probe_distortion(self, src: SourceAnchors, probes: np.ndarray, images: np.ndarray) -> float:
-        d_t = self.target.solver.from_vertices(images)[:, images]
+        d_t = self._target_fields(images)[:, images]
         d_t = 0.5 * (d_t + d_t.T)
         d_s = self.kappa * src.fields[np.ix_(probes, src.vertices[probes])]
         iu = np.triu_indices(len(probes), 1)
@@ -466,6 +479,18 @@ class TargetSession:
         conf = confidence(residual, matched.n_matched, s.n_features)
         return LandmarkResult(label, point, conf, 0, "ok", s_nodes, t_nodes, residual,
                               anchors.source_vertices[nearest], anchors.target_vertices[nearest])
+
+
+def spatial_neighbours(mesh: PreparedMesh, samples: np.ndarray, count: int) -> np.ndarray | None:
+    """For each sample, the ``count`` samples nearest to it in space (itself included), cached."""
+    if count <= 0 or count >= len(samples):
+        return None
+    key = ("neighbours", len(samples), count)
+    if key not in mesh.cache:
+        P = mesh.V[samples]
+        _, nb = cKDTree(P).query(P, k=count)
+        mesh.cache[key] = nb.astype(np.int32)
+    return mesh.cache[key]
 
 
 def s_nodes_fields(mesh: PreparedMesh, nodes: np.ndarray, vertices: np.ndarray) -> np.ndarray:
