@@ -15,6 +15,9 @@ class Params:
 
     Attributes
     ----------
+    proxy_vertices : int
+        Meshes with more than 1.25 times this many vertices are prepared on a simplified proxy
+        of this size (see :mod:`ltmg_core.proxy`).
     n_isocurves : int
         Isocurves of the intrinsic wave descriptor (4.2: 16, as Tevs et al.).
     descriptor_radius : float
@@ -102,6 +105,7 @@ class Params:
         Anchors whose mutual geodesic distances judge the candidate maps.
     """
 
+    proxy_vertices: int = 12_000
     n_isocurves: int = 16
     descriptor_radius: float = 0.2
     descriptor_max_samples: int = 1000

@@ -22,7 +22,9 @@ from .idw import quantile_function, quantile_levels
 from .mesh import face_normals, vertex_adjacency, vertex_areas, vertex_normals
 from .orientation import face_gradient_basis, triple_orientation, vertex_gradient_operator
 from .params import Params
+from .proxy import ProxyLink, simplify
 from .spectral import laplacian_eigenbasis
+from .surface import SurfacePoint
 
 
 @dataclass(frozen=True)
@@ -78,6 +80,10 @@ class PreparedMesh:
         Hat-function gradients per face (:func:`~ltmg_core.orientation.face_gradient_basis`).
     basis : (n, k) float or None
         Laplace-Beltrami eigenvectors, for the spectral refinement (``Params.method == "refined"``).
+    proxy : ProxyLink or None
+        Set when ``V, F`` are a simplified working proxy of a larger mesh (see
+        :mod:`ltmg_core.proxy`): points are carried to and from the full mesh by
+        :meth:`working_point` and :meth:`full_point`.
     timings : dict of str to float
         Seconds per stage.
     """
@@ -101,8 +107,22 @@ class PreparedMesh:
     gradient_operator: object
     face_gradients: np.ndarray
     basis: np.ndarray | None
+    proxy: ProxyLink | None = None
     timings: dict = field(default_factory=dict)
     cache: dict = field(default_factory=dict)
+
+    def working_point(self, point: SurfacePoint) -> SurfacePoint:
+        """A point of the mesh as given, on the mesh the engine works on (itself or its proxy)."""
+        return self.proxy.to_proxy(point) if self.proxy is not None else point
+
+    def full_point(self, point: SurfacePoint) -> SurfacePoint:
+        """A point of the working mesh, on the mesh as given."""
+        return self.proxy.to_full(point) if self.proxy is not None else point
+
+    def full_vertices(self, vertices: np.ndarray) -> np.ndarray:
+        """Working-mesh vertex indices as indices of the mesh as given."""
+        v = np.asarray(vertices, dtype=np.int64)
+        return self.proxy.proxy_to_full[v] if self.proxy is not None else v
 
     @property
     def n_features(self) -> int:
@@ -139,6 +159,14 @@ def iter_prepare(
         As the generator's return value (``yield from`` gives it).
     """
     timings: dict[str, float] = {}
+    link = None
+    if len(V) > 1.25 * params.proxy_vertices:
+        t0 = time.perf_counter()
+        yield Progress("simplify", mesh_index, 0.0, f"{name}: working proxy of {len(V)} vertices")
+        Vp, Fp = simplify(V, F, params.proxy_vertices)
+        link = ProxyLink.build(V, F, Vp, Fp)
+        V, F = Vp, Fp
+        timings["simplify"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     yield Progress("geodesics", mesh_index, 0.0, f"{name}: factoring the heat method")
     solver = GeodesicSolver(V, F)
@@ -191,7 +219,7 @@ def iter_prepare(
         descriptor=D, cluster_labels=labels, feature_vertices=features, feature_fields=fields,
         weights=W, quantiles=quantiles, vertex_normals=normals, face_normals=face_normals(V, F),
         orientation=orientation, gradient_operator=grad_op, face_gradients=face_gradient_basis(V, F),
-        basis=basis, timings=timings,
+        basis=basis, proxy=link, timings=timings,
     )
 
 

@@ -18,7 +18,11 @@ import scipy.sparse.linalg as sla
 
 
 def laplacian_eigenbasis(V: np.ndarray, F: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """The k lowest eigenpairs of the cotan Laplacian with lumped mass, L phi = lambda M phi.
+    """The k lowest eigenpairs of the intrinsic-Delaunay cotan Laplacian, L phi = lambda M phi.
+
+    The plain cotan Laplacian has negative weights on obtuse or sliver triangles (thousands on a
+    simplified scan), which made the eigensolver stall; robust-laplacian (Sharp and Crane 2020)
+    builds it on an intrinsic Delaunay triangulation, where every weight is non-negative.
 
     Parameters
     ----------
@@ -33,12 +37,13 @@ def laplacian_eigenbasis(V: np.ndarray, F: np.ndarray, k: int) -> tuple[np.ndarr
         Orthonormal for the mass matrix normalized to unit total area, so that the basis (and
         every functional map built on it) does not depend on the units of the mesh.
     """
-    import potpourri3d as pp3d
+    import robust_laplacian
 
     n = len(V)
     k = int(min(k, n - 2))
-    L = pp3d.cotan_laplacian(V, F).tocsc()
-    area = np.asarray(pp3d.vertex_areas(V, F), dtype=float)
+    L, M0 = robust_laplacian.mesh_laplacian(np.asarray(V, dtype=float), np.asarray(F, dtype=np.int64))
+    L = L.tocsc()
+    area = np.asarray(M0.diagonal(), dtype=float)
     area = np.maximum(area, 1e-12 * area.mean())
     area = area / area.sum()
     M = sp.diags(area).tocsc()

@@ -66,6 +66,7 @@ class LandmarkPlan:
     landmark: Landmark
     coords: np.ndarray
     graph: MinimalGraph
+    point: SurfacePoint | None = None  # the landmark on the source's working mesh
 
 
 @dataclass(frozen=True)
@@ -146,7 +147,7 @@ def plan_landmark(source: PreparedMesh, landmark: Landmark, params: Params) -> L
     K = source.n_features
     if K == 0:
         raise TransferError("the source has no feature points (a shape without tips, such as a sphere)")
-    p = landmark.point
+    p = source.working_point(landmark.point)
     coords = interpolate_at(source.feature_fields, source.F, [p.face], [p.bary])[:, 0]
     if params.dense or params.method == "refined":
         graph = MinimalGraph(np.arange(K), 0, 0.0, True)
@@ -159,7 +160,7 @@ def plan_landmark(source: PreparedMesh, landmark: Landmark, params: Params) -> L
             params.enclose_radius * source.scale, params.max_matchings_counted, params.search_budget,
             orient,
         )
-    return LandmarkPlan(landmark=landmark, coords=coords, graph=graph)
+    return LandmarkPlan(landmark=landmark, coords=coords, graph=graph, point=p)
 
 
 def edge_tolerance(W: np.ndarray, params: Params, scale: float) -> np.ndarray:
@@ -446,11 +447,12 @@ class TargetSession:
         loc = localize(fields, t.F, self.kappa * plan.coords[s_nodes], self.params.interval,
                        slack=self.params.epsilon * t.scale)
         self.timings["localize"] += time.perf_counter() - t0
-        point = SurfacePoint.on(t.V, t.F, loc.face, loc.bary)
+        point = t.full_point(SurfacePoint.on(t.V, t.F, loc.face, loc.bary))
         residual = loc.residual / t.scale
         conf = confidence(residual, best.n_matched, len(plan.graph.nodes))
         return LandmarkResult(label, point, conf, 0, "ok", s_nodes, t_nodes, residual,
-                              self.source.feature_vertices[s_nodes], t.feature_vertices[t_nodes])
+                              self.source.full_vertices(self.source.feature_vertices[s_nodes]),
+                              t.full_vertices(t.feature_vertices[t_nodes]))
 
     def _transfer_refined(self, plan: LandmarkPlan) -> LandmarkResult:
         label = plan.landmark.label
@@ -459,7 +461,7 @@ class TargetSession:
             return LandmarkResult(label, None, 0.0, status="feature points not matched on target")
         t0 = time.perf_counter()
         s, t, p = self.source, self.target, self.params
-        lm = plan.landmark.point
+        lm = plan.point if plan.point is not None else plan.landmark.point
         coords_all = interpolate_at(anchors.source_fields, s.F, [lm.face], [lm.bary])[:, 0]
         coords_all = np.where(anchors.reliable, coords_all, np.inf)
         nearest = np.argsort(coords_all, kind="stable")[: p.anchor_neighbors]
@@ -472,13 +474,14 @@ class TargetSession:
             weights=weights, orientation=(sig_s, t.face_gradients, t.face_normals),
         )
         self.timings["localize"] += time.perf_counter() - t0
-        point = SurfacePoint.on(t.V, t.F, loc.face, loc.bary)
+        point = t.full_point(SurfacePoint.on(t.V, t.F, loc.face, loc.bary))
         residual = loc.residual / t.scale
         matched = self._chosen
         s_nodes, t_nodes = matched.pairs()
         conf = confidence(residual, matched.n_matched, s.n_features)
         return LandmarkResult(label, point, conf, 0, "ok", s_nodes, t_nodes, residual,
-                              anchors.source_vertices[nearest], anchors.target_vertices[nearest])
+                              s.full_vertices(anchors.source_vertices[nearest]),
+                              t.full_vertices(anchors.target_vertices[nearest]))
 
 
 def spatial_neighbours(mesh: PreparedMesh, samples: np.ndarray, count: int) -> np.ndarray | None:

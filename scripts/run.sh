@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
-# Set everything up and run the main job on the bundled sample.
+# Set everything up and open the app on the bundled sample (a cat with twelve named landmarks and
+# three cats in other poses). Without a display, it runs on a virtual one (Xvfb); pass
+# --screenshot FILE.png to save the window once the landmarks are transferred and quit.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-S=resources/sample
-mkdir -p out
-.venv/bin/ltmg transfer "$S/cat0.off" "$S/cat0_landmarks.csv" "$S/cat1.off" "$S/cat10.off" "$S/cat2.off" \
-    -o out/sample_transfer.csv "$@"
-echo "wrote out/sample_transfer.csv"
+# shellcheck source=/dev/null
+source scripts/display.sh
+exec .venv/bin/ltmg-app "$@"

@@ -1,0 +1,81 @@
+"""Working proxies of large meshes.
+
+Every stage of the engine costs at least linear time in the vertex count and the heat method's
+solves grow faster, so a 100k-vertex scan would take minutes. Nothing the method measures needs
+that resolution: geodesic distances, feature points and the spectral basis are the same on a
+faithful simplification. Meshes larger than ``Params.proxy_vertices`` are therefore prepared on
+a quadric-error simplification (fast-simplification, the Garland-Heckbert algorithm), and surface
+points are carried between the mesh and its proxy by closest-point projection.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .mesh import clean_mesh
+from .surface import ClosestPointFinder, SurfacePoint
+
+
+def simplify(V: np.ndarray, F: np.ndarray, target_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric-error simplification to about ``target_vertices`` vertices, cleaned.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+    target_vertices : int
+
+    Returns
+    -------
+    V : (n', 3) float
+    F : (m', 3) int
+    """
+    import fast_simplification
+
+    reduction = float(np.clip(1.0 - target_vertices / max(len(V), 1), 0.0, 0.99))
+    Vs, Fs = fast_simplification.simplify(np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64),
+                                          target_reduction=reduction)
+    Vs, Fs, _ = clean_mesh(Vs, Fs)
+    return Vs, Fs
+
+
+@dataclass
+class ProxyLink:
+    """How a full-resolution mesh and its working proxy correspond.
+
+    Attributes
+    ----------
+    V, F : full-resolution mesh
+    proxy_to_full : (n_proxy,) int
+        Nearest full-resolution vertex of each proxy vertex.
+    """
+
+    V: np.ndarray
+    F: np.ndarray
+    proxy_V: np.ndarray
+    proxy_F: np.ndarray
+    proxy_to_full: np.ndarray
+    _full_finder: ClosestPointFinder | None = None
+    _proxy_finder: ClosestPointFinder | None = None
+
+    @classmethod
+    def build(cls, V, F, proxy_V, proxy_F) -> ProxyLink:
+        _, nearest = cKDTree(V).query(proxy_V)
+        return cls(V, F, proxy_V, proxy_F, np.asarray(nearest, dtype=np.int64))
+
+    def to_proxy(self, point: SurfacePoint) -> SurfacePoint:
+        """A full-resolution surface point carried onto the proxy."""
+        if self._proxy_finder is None:
+            self._proxy_finder = ClosestPointFinder(self.proxy_V, self.proxy_F)
+        f, b, _ = self._proxy_finder.query(point.xyz[None])
+        return SurfacePoint.on(self.proxy_V, self.proxy_F, int(f[0]), b[0])
+
+    def to_full(self, point: SurfacePoint) -> SurfacePoint:
+        """A proxy surface point carried onto the full-resolution mesh."""
+        if self._full_finder is None:
+            self._full_finder = ClosestPointFinder(self.V, self.F)
+        f, b, _ = self._full_finder.query(point.xyz[None])
+        return SurfacePoint.on(self.V, self.F, int(f[0]), b[0])
