@@ -40,6 +40,8 @@ class Localization:
     bary: np.ndarray
     residual: float
     n_candidates: int
+    others: tuple = ()  # (face, bary, residual) of the best answers elsewhere, mirror side first
+    has_mirror: bool = False  # whether others[0] is the best candidate on the mirror side
 
 
 def candidate_faces(fields: np.ndarray, F: np.ndarray, coords: np.ndarray, interval, slack: float):
@@ -178,7 +180,8 @@ def orientation_disagreement(sig_s: np.ndarray, sig_t: np.ndarray, weights: np.n
 
 def localize(fields: np.ndarray, F: np.ndarray, coords: np.ndarray, interval=(0.5, 1.5),
              slack: float = 0.0, weights: np.ndarray | None = None,
-             orientation: tuple | None = None) -> Localization:
+             orientation: tuple | None = None, n_others: int = 0, separation: float = 0.0,
+             V: np.ndarray | None = None, within: np.ndarray | None = None) -> Localization:
     """Locate a landmark from its feature-point coordinates (6.3 steps (1)-(3)).
 
     Parameters
@@ -195,22 +198,53 @@ def localize(fields: np.ndarray, F: np.ndarray, coords: np.ndarray, interval=(0.
     orientation : (sig_s, face_grad, face_normal), optional
         Keep the landmark's turning sense: the source signature from
         :func:`direction_signature` and the target's face gradient basis and normals.
+    n_others : int
+        Also return up to this many other plausible answers: the best candidate on the mirror side
+        (when orientation is used) first, then the best ones at least ``separation`` apart.
+    separation : float
+    V : (n, 3) float, optional
+        Vertex positions (needed for the separation of other answers).
+    within : (c,) int, optional
+        Only these faces are candidates (a neighbourhood already known to hold the answer).
 
     Returns
     -------
     Localization
     """
-    faces = candidate_faces(fields, F, coords, interval, slack)
+    faces = np.asarray(within) if within is not None else candidate_faces(fields, F, coords, interval, slack)
     n_cand = len(faces)
     if n_cand == 0:
         faces = np.arange(len(F))
     bary, res = fit_on_faces(fields, F, faces, coords, weights)
+    mirror = None
     if orientation is not None and len(coords) >= 2:
         sig_s, face_grad, face_normal = orientation
         sig_t = direction_signature(fields, F, faces, face_grad, face_normal)
         w = np.ones(len(coords)) if weights is None else weights
         keep = orientation_disagreement(sig_s, sig_t, w) <= 0.5
+        if np.any(keep) and not np.all(keep):
+            m = int(np.argmin(np.where(keep, np.inf, res)))
+            mirror = (int(faces[m]), bary[m], float(res[m]))
         if np.any(keep):
             res = np.where(keep, res, np.inf)
     j = int(np.argmin(res))
-    return Localization(face=int(faces[j]), bary=bary[j], residual=float(res[j]), n_candidates=n_cand)
+    others = (mirror,) if mirror is not None else ()
+    if V is not None and n_others > len(others):
+        taken = [(int(faces[j]), bary[j]), *[(o[0], o[1]) for o in others]]
+        others = others + _other_minima(V, F, faces, bary, res, taken, n_others - len(others), separation)
+    return Localization(face=int(faces[j]), bary=bary[j], residual=float(res[j]), n_candidates=n_cand,
+                        others=others[:n_others] if n_others else others, has_mirror=mirror is not None)
+
+
+def _other_minima(V, F, faces, bary, res, taken, count, separation):
+    """The best remaining candidates, each at least ``separation`` (straight line) from the others."""
+    xyz = np.einsum("cj,cjd->cd", bary, V[F[faces]])
+    picked = [np.einsum("j,jd->d", b, V[F[f]]) for f, b in taken]
+    out = []
+    for c in np.argsort(res):
+        if not np.isfinite(res[c]) or len(out) >= count:
+            break
+        if all(np.linalg.norm(xyz[c] - q) >= separation for q in picked):
+            out.append((int(faces[c]), bary[c], float(res[c])))
+            picked.append(xyz[c])
+    return tuple(out)

@@ -86,6 +86,12 @@ class Params:
         Nodes (feature points and anchors) nearest to a landmark used to localize it.
     anchor_cycle_tolerance : float
         An anchor whose image maps back farther than this from it is not used.
+    alternatives : int
+        Other plausible positions returned per landmark (the mirror-side one first).
+    alternative_separation : float
+        Alternatives other than the mirror one lie at least this far from each other.
+    bootstrap_draws : int
+        Localizations from random subsets of a landmark's nodes, whose spread enters its confidence.
     coarse_k : int
         Basis size of the coarse maps that decide between the best few matchings.
     matchings_kept : int
@@ -138,6 +144,9 @@ class Params:
     n_anchors: int = 128
     anchor_neighbors: int = 8
     anchor_cycle_tolerance: float = 0.03
+    alternatives: int = 0
+    bootstrap_draws: int = 6
+    alternative_separation: float = 0.05
     coarse_k: int = 30
     matchings_kept: int = 16
     n_screen_probes: int = 12
