@@ -26,8 +26,9 @@ from .inputs import load_landmarks
 from .landmarks_io import TRANSFER_COLUMNS, atomic_write_text, format_rows
 from .mesh import read_mesh
 from .params import Params
-from .prepare import PreparedMesh, Progress, iter_prepare
-from .transfer import TargetResult, TargetSession, plan_landmark
+from .prepare import PreparedMesh, Progress, iter_prepare, prepare_mesh
+from .surface import SurfacePoint
+from .transfer import Landmark, TargetResult, TargetSession, plan_landmark
 
 EXIT_OK, EXIT_USAGE, EXIT_PARTIAL = 0, 2, 3
 
@@ -72,6 +73,10 @@ class _Reporter:
 
 def _params_from(args) -> Params:
     p = Params.paper(dense=args.dense) if args.method == "paper" else Params()
+    if getattr(args, "alternatives", 0):
+        if args.method == "paper":
+            raise _UsageError("--alternatives needs the refined method")
+        p = p.replace(alternatives=args.alternatives)
     return p
 
 
@@ -86,21 +91,116 @@ def _run_prepare(gen, reporter: _Reporter) -> PreparedMesh:
 
 
 def transfer_rows(target_name: str, result: TargetResult) -> list[dict]:
-    """CSV rows of one target's result (see the module docstring for the columns)."""
+    """CSV rows of one target's result (see the module docstring for the columns): each
+    landmark's answer (rank 0), then its alternatives (rank 1, 2, ...; the mirror one first)."""
     rows = []
     for lm in result.landmarks:
         row = {"target": target_name, "label": lm.label, "rank": lm.rank, "status": lm.status}
         if lm.point is not None:
-            x, y, z = lm.point.xyz
-            b0, b1, b2 = lm.point.bary
-            row.update(x=float(x), y=float(y), z=float(z), face=lm.point.face, b0=float(b0), b1=float(b1),
-                       b2=float(b2), confidence=float(lm.confidence))
+            row.update(_point_cells(lm.point), confidence=float(lm.confidence))
         rows.append(row)
+        for k, (point, conf, _kind) in enumerate(lm.alternatives, start=1):
+            rows.append({"target": target_name, "label": lm.label, "rank": k, "status": "ok",
+                         **_point_cells(point), "confidence": float(conf)})
     return rows
+
+
+def _point_cells(point) -> dict:
+    x, y, z = point.xyz
+    b0, b1, b2 = point.bary
+    return dict(x=float(x), y=float(y), z=float(z), face=int(point.face), b0=float(b0), b1=float(b1),
+                b2=float(b2))
 
 
 def _failed_rows(target_name: str, labels, reason: str) -> list[dict]:
     return [{"target": target_name, "label": lab, "rank": 0, "status": reason} for lab in labels]
+
+
+@dataclass
+class _TargetOutcome:
+    rows: list
+    failed: bool
+    messages: list
+
+
+def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, params: Params,
+                     reporter: _Reporter | None = None) -> _TargetOutcome:
+    """Load, prepare and transfer one target; never raises (failures become rows)."""
+    name = os.path.basename(target_path)
+    messages = []
+    try:
+        if reporter:
+            reporter.stage(f"{name}: loading")
+        Vt, Ft, trep = read_mesh(target_path)
+        messages += [f"ltmg: warning: {name}: {w}" for w in trep.warnings]
+        gen = iter_prepare(Vt, Ft, params, name)
+        target = _run_prepare(gen, reporter or _Reporter(True))
+        if target.n_features == 0:
+            raise LtmgError("no feature points on this mesh (a shape without tips, such as a sphere)")
+        if reporter:
+            reporter.stage(f"{name}: transferring")
+        session = TargetSession(source, target, params)
+        results = [session.transfer(p) for p in plans]
+        rows = transfer_rows(target_path, TargetResult(index=0, name=name, landmarks=results))
+        return _TargetOutcome(rows, any(r["status"] != "ok" for r in rows), messages)
+    except LtmgError as exc:
+        reason = str(exc)
+        messages.append(f"ltmg: {reason}" if reason.startswith(name) else f"ltmg: {name}: {reason}")
+        return _TargetOutcome(_failed_rows(target_path, labels, _short(reason, name)), True, messages)
+    except Exception as exc:  # a bug must not lose the other targets
+        log.exception("unexpected error on %s", target_path)
+        return _TargetOutcome(_failed_rows(target_path, labels, f"internal error: {exc.__class__.__name__}"), True,
+                              messages)
+
+
+# -- parallel preparation (--jobs N): each worker process prepares the source once ------------------
+
+_WORKER: dict = {}
+
+
+def _init_worker(source_path: str, landmarks: list, params: Params) -> None:
+    Vs, Fs, _ = read_mesh(source_path)
+    source = prepare_mesh(Vs, Fs, params, os.path.basename(source_path))
+    lms = [Landmark(lab, SurfacePoint.on(Vs, Fs, face, bary)) for lab, face, bary in landmarks]
+    _WORKER.update(source=source, plans=[plan_landmark(source, lm, params) for lm in lms],
+                   labels=[lm.label for lm in lms], params=params)
+
+
+def _worker_target(target_path: str) -> _TargetOutcome:
+    w = _WORKER
+    return _transfer_target(w["source"], w["plans"], w["labels"], target_path, w["params"])
+
+
+def _run_parallel(args, landmarks, params, reporter) -> list[_TargetOutcome]:
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    lm_data = [(lm.label, lm.point.face, tuple(map(float, lm.point.bary))) for lm in landmarks]
+    # One BLAS thread per worker process: the processes are the parallelism.
+    saved = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+    os.environ.update({k: "1" for k in saved})
+    try:
+        pool = cf.ProcessPoolExecutor(max_workers=args.jobs, mp_context=mp.get_context("spawn"),
+                                      initializer=_init_worker, initargs=(args.source, lm_data, params))
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    outcomes: list[_TargetOutcome | None] = [None] * len(args.targets)
+    with pool:
+        futures = {pool.submit(_worker_target, path): i for i, path in enumerate(args.targets)}
+        for fut in cf.as_completed(futures):
+            i = futures[fut]
+            try:
+                outcomes[i] = fut.result()
+            except Exception as exc:  # a worker died
+                outcomes[i] = _TargetOutcome(_failed_rows(args.targets[i], [lm.label for lm in landmarks],
+                                                          f"internal error: {exc.__class__.__name__}"), True, [])
+            reporter.stage(os.path.basename(args.targets[i]))
+            reporter.advance()
+    return outcomes
 
 
 def cmd_transfer(args) -> int:
@@ -109,6 +209,8 @@ def cmd_transfer(args) -> int:
     out_dir = os.path.dirname(os.path.abspath(args.output))
     if not os.path.isdir(out_dir):
         raise _UsageError(f"{args.output}: the folder {out_dir} does not exist")
+    if args.jobs < 1:
+        raise _UsageError("--jobs must be at least 1")
     try:
         Vs, Fs, rep = read_mesh(args.source)
     except MeshError as exc:
@@ -133,44 +235,29 @@ def cmd_transfer(args) -> int:
             "cannot be handled by this method)"
         )
     plans = [plan_landmark(source, lm, params) for lm in landmarks]
-
-    rows: list[dict] = []
-    failed = False
+    outcomes: list[_TargetOutcome] = []
     try:
-        for target_path in args.targets:
-            name = os.path.basename(target_path)
-            reporter.stage(f"{name}: loading")
-            try:
-                Vt, Ft, trep = read_mesh(target_path)
-                for w in trep.warnings:
-                    reporter.say(f"ltmg: warning: {name}: {w}")
-                target = _run_prepare(iter_prepare(Vt, Ft, params, name), reporter)
-                if target.n_features == 0:
-                    raise LtmgError("no feature points on this mesh (a shape without tips, such as a sphere)")
-                reporter.stage(f"{name}: transferring")
-                session = TargetSession(source, target, params)
-                results = [session.transfer(p) for p in plans]
-                res = TargetResult(index=0, name=name, landmarks=results)
-                target_rows = transfer_rows(target_path, res)
-                if any(r["status"] != "ok" for r in target_rows):
-                    failed = True
-                rows.extend(target_rows)
-            except LtmgError as exc:
-                failed = True
-                reason = str(exc)
-                reporter.say(f"ltmg: {reason}" if reason.startswith(name) else f"ltmg: {name}: {reason}")
-                rows.extend(_failed_rows(target_path, labels, _short(reason, name)))
-            except Exception as exc:  # a bug must not lose the other targets
-                failed = True
-                log.exception("unexpected error on %s", target_path)
-                rows.extend(_failed_rows(target_path, labels, f"internal error: {exc.__class__.__name__}"))
-            reporter.advance()
+        if args.jobs > 1 and len(args.targets) > 1:
+            outcomes = _run_parallel(args, landmarks, params, reporter)
+        else:
+            for target_path in args.targets:
+                outcomes.append(_transfer_target(source, plans, labels, target_path, params, reporter))
+                for m in outcomes[-1].messages:
+                    reporter.say(m)
+                reporter.advance()
     finally:
+        rows = [r for o in outcomes if o is not None for r in o.rows]
         atomic_write_text(args.output, format_rows(TRANSFER_COLUMNS, rows))
         reporter.close()
-    n_ok = sum(r["status"] == "ok" for r in rows)
+    if args.jobs > 1:
+        for o in outcomes:
+            for m in o.messages:
+                reporter.say(m)
+    failed = any(o.failed for o in outcomes)
+    n_ok = sum(r["status"] == "ok" and r["rank"] == 0 for r in rows)
+    n_all = sum(r["rank"] == 0 for r in rows)
     reporter.say(
-        f"ltmg: {n_ok}/{len(rows)} landmarks transferred to {len(args.targets)} target(s) in "
+        f"ltmg: {n_ok}/{n_all} landmarks transferred to {len(args.targets)} target(s) in "
         f"{time.perf_counter() - t0:.1f} s -> {args.output}"
     )
     return EXIT_PARTIAL if failed else EXIT_OK
@@ -200,6 +287,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--method", choices=("refined", "paper"), default="refined",
                    help="'paper': the published method; 'refined' (default): with orientation and refinement")
     t.add_argument("--dense", action="store_true", help="with --method paper: one full-graph matching per target")
+    t.add_argument("--alternatives", type=int, default=0, metavar="K",
+                   help="also write up to K other plausible positions per landmark (rank 1..K, the mirror one first)")
+    t.add_argument("--jobs", type=int, default=1, metavar="N", help="prepare targets in N processes")
     t.set_defaults(func=cmd_transfer)
 
     from .evaluate import add_evaluate_parser
