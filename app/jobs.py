@@ -6,6 +6,7 @@ See :mod:`app.worker` for how the GUI talks to it.
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import traceback
 from collections.abc import Iterator
@@ -212,6 +213,10 @@ class PathsJob(Job):
 def _worker_main(jobs, results, cancel_below) -> None:
     """The worker process: run jobs until told to stop, skipping and interrupting cancelled ones."""
     logging.basicConfig(level=logging.WARNING)
+    if hasattr(os, "nice"):
+        # On a machine with few cores the engine would otherwise compete with the window for the CPU;
+        # at a lower priority it still gets every idle cycle, and the event loop never waits for it.
+        os.nice(10)
     state = WorkerState()
     while True:
         job = jobs.get()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pyvista as pv
 from pyvistaqt import QtInteractor
-from qtpy import QtCore, QtWidgets
+from qtpy import QtCore, QtGui, QtWidgets
 from vtkmodules.vtkInteractionStyle import vtkInteractorStyleTrackballCamera
 from vtkmodules.vtkRenderingCore import vtkCellPicker
 
@@ -32,6 +32,38 @@ def _faces_array(F: np.ndarray) -> np.ndarray:
     return np.hstack([np.full((len(F), 1), 3, dtype=np.int64), F.astype(np.int64)]).ravel()
 
 
+class ProgressBar(QtWidgets.QWidget):
+    """A plain progress bar. ``QProgressBar.setValue`` repaints synchronously, which flushes the
+    whole window (with its OpenGL children) and costs ~10 ms per call in software rendering; this
+    one only schedules a repaint, so a burst of progress reports costs one paint."""
+
+    def __init__(self, height: int = 8, parent=None):
+        super().__init__(parent)
+        self._value = 0
+        self.setFixedHeight(height)
+        self.setMinimumWidth(60)
+
+    def value(self) -> int:
+        return self._value
+
+    def setValue(self, value: int) -> None:  # the QProgressBar name
+        value = int(min(100, max(0, value)))
+        if value != self._value:
+            self._value = value
+            self.update()
+
+    def paintEvent(self, event):
+        p = QtGui.QPainter(self)
+        r = self.rect().adjusted(0, 0, -1, -1)
+        p.setPen(QtGui.QColor("#9a9a9a"))
+        p.setBrush(QtGui.QColor("#ececec"))
+        p.drawRect(r)
+        p.setPen(QtCore.Qt.NoPen)
+        p.setBrush(QtGui.QColor("#3a7bd5"))
+        p.drawRect(QtCore.QRect(r.left() + 1, r.top() + 1, int((r.width() - 1) * self._value / 100), r.height() - 1))
+        p.end()
+
+
 class MeshView(QtWidgets.QFrame):
     """One mesh in a pyvistaqt viewport, with its name, progress and errors shown in place."""
 
@@ -49,10 +81,8 @@ class MeshView(QtWidgets.QFrame):
         header.setContentsMargins(4, 0, 4, 0)
         self.title = QtWidgets.QLabel(title, self)
         self.title.setStyleSheet("color: #222;")
-        self.progress = QtWidgets.QProgressBar(self)
-        self.progress.setRange(0, 100)
-        self.progress.setTextVisible(False)
-        self.progress.setFixedSize(90, 8)
+        self.progress = ProgressBar(8, self)
+        self.progress.setFixedWidth(90)
         self.progress.setVisible(False)
         header.addWidget(self.title, 1)
         header.addWidget(self.progress, 0)
@@ -74,6 +104,7 @@ class MeshView(QtWidgets.QFrame):
         self._line_actor = None
         self._feature_actor = None
         self._ghost_actor = None
+        self._warm_kinds: set[str] = set()
         self.marker_points = np.zeros((0, 3))
         self.marker_labels: list[str] = []
         self.marker_radius = 1.0
@@ -88,22 +119,41 @@ class MeshView(QtWidgets.QFrame):
         self._warm_up()
 
     def _warm_up(self) -> None:
-        """Draw a marker, a label and a line once, as soon as the view is on screen: the first draw
-        of each compiles its shaders (a few hundred milliseconds in software rendering), which
-        would otherwise stall the window when the first results arrive."""
-        if getattr(self, "_warmed", True) or self.V is None or not self.isVisible():
+        """Draw a marker, a label, a line, a feature point and a ghost once, as soon as the view is
+        on screen: the first draw of each compiles its shaders (a few hundred milliseconds in
+        software rendering), which would otherwise stall the window when the first results arrive.
+        One render with all of them, and the clean-up render one event-loop turn later."""
+        if getattr(self, "_warmed", True) or self._warm_kinds or self.V is None or not self.isVisible():
             return
-        self._warmed = True
-        keep = (self.marker_points, self.marker_labels)
-        if len(keep[0]):
+        if len(self.marker_points):
+            self._warmed = True
             return  # already drawing markers: nothing left to warm
         p = np.asarray(self.V[:2], dtype=float)
-        self.set_markers(p[:1], np.ones((1, 3)), [" "])
-        self.set_lines([p])
-        self.set_features(p[:1])
-        self.set_markers(np.zeros((0, 3)), np.zeros((0, 3)), [])
-        self.set_lines([])
-        self.set_features(None)
+        self.set_markers(p[:1], np.ones((1, 3)), [" "], render=False)
+        self.set_lines([p], render=False)
+        self.set_features(p[:1], render=False)
+        self.set_ghosts(p[:1], np.ones((1, 3)), render=False)
+        self._warm_kinds = {"markers", "lines", "features", "ghosts"}  # a real paint takes its kind out
+        self.plotter.render()
+        QtCore.QTimer.singleShot(0, self._end_warm_up)
+
+    def _end_warm_up(self) -> None:
+        kinds, self._warm_kinds = self._warm_kinds, set()
+        if "markers" in kinds:
+            self.set_markers(np.zeros((0, 3)), np.zeros((0, 3)), [], render=False)
+        if "lines" in kinds:
+            self.set_lines([], render=False)
+        if "features" in kinds:
+            self.set_features(None, render=False)
+        if "ghosts" in kinds:
+            self.set_ghosts(np.zeros((0, 3)), np.zeros((0, 3)), render=False)
+        self._warmed = True
+        self.plotter.render()
+
+    @property
+    def warmed(self) -> bool:
+        """Whether the first draw (shader compilation) is behind this view."""
+        return getattr(self, "_warmed", True)
 
     # -- layout of the overlays -------------------------------------------------------------
 
@@ -149,8 +199,9 @@ class MeshView(QtWidgets.QFrame):
         self.plotter.render()
 
     def set_markers(self, points: np.ndarray, colors: np.ndarray, labels: list[str], sizes: np.ndarray | None = None,
-                    selected: int = -1, show_labels: bool = True) -> None:
+                    selected: int = -1, show_labels: bool = True, render: bool = True) -> None:
         """Landmark spheres coloured per label, scaled by ``sizes`` (1 = nominal)."""
+        self._warm_kinds.discard("markers")
         for name in ("markers", "labels"):
             self.plotter.remove_actor(name, render=False)
         self.marker_points = np.asarray(points, dtype=float).reshape(-1, 3)
@@ -171,10 +222,12 @@ class MeshView(QtWidgets.QFrame):
                 self._label_actor = self.plotter.add_point_labels(
                     self.marker_points, self.marker_labels, font_size=11, point_size=1, shape_opacity=0.5,
                     always_visible=True, name="labels", render=False, show_points=False, pickable=False)
-        self.plotter.render()
+        if render:
+            self.plotter.render()
 
-    def set_ghosts(self, points: np.ndarray, colors: np.ndarray) -> None:
+    def set_ghosts(self, points: np.ndarray, colors: np.ndarray, render: bool = True) -> None:
         """Alternative positions, drawn as translucent spheres."""
+        self._warm_kinds.discard("ghosts")
         self.plotter.remove_actor("ghosts", render=False)
         if len(points):
             cloud = pv.PolyData(np.asarray(points, dtype=float).reshape(-1, 3))
@@ -182,9 +235,11 @@ class MeshView(QtWidgets.QFrame):
             glyphs = cloud.glyph(geom=pv.Sphere(radius=self.marker_radius * 0.9), orient=False, scale=False)
             self._ghost_actor = self.plotter.add_mesh(glyphs, scalars="rgb", rgb=True, opacity=0.35,
                                                       name="ghosts", pickable=False, render=False)
-        self.plotter.render()
+        if render:
+            self.plotter.render()
 
-    def set_lines(self, polylines, color=GRAPH_COLOR) -> None:
+    def set_lines(self, polylines, color=GRAPH_COLOR, render: bool = True) -> None:
+        self._warm_kinds.discard("lines")
         self.plotter.remove_actor("graph", render=False)
         polylines = [np.asarray(p, dtype=float) for p in polylines if len(p) >= 2]
         if polylines:
@@ -196,9 +251,11 @@ class MeshView(QtWidgets.QFrame):
             lines = pv.PolyData(pts, lines=np.concatenate(cells))
             self._line_actor = self.plotter.add_mesh(lines, color=color, line_width=3, name="graph",
                                                      pickable=False, render=False)
-        self.plotter.render()
+        if render:
+            self.plotter.render()
 
-    def set_features(self, points: np.ndarray | None) -> None:
+    def set_features(self, points: np.ndarray | None, render: bool = True) -> None:
+        self._warm_kinds.discard("features")
         if self._feature_actor is None and (points is None or not len(points)):
             return  # nothing shown, nothing to show: no re-render
         self.plotter.remove_actor("features", render=False)
@@ -207,7 +264,8 @@ class MeshView(QtWidgets.QFrame):
             self._feature_actor = self.plotter.add_points(
                 np.asarray(points, dtype=float).reshape(-1, 3), color=FEATURE_COLOR, point_size=9,
                 render_points_as_spheres=True, name="features", pickable=False, render=False)
-        self.plotter.render()
+        if render:
+            self.plotter.render()
 
     def reset_camera(self) -> None:
         self.plotter.reset_camera()
@@ -333,6 +391,6 @@ class SourceView(MeshView):
         colors = self._last_colors if hasattr(self, "_last_colors") else np.tile(PALETTE[0], (len(pts), 1))
         self.set_markers(pts, colors, self.marker_labels, self._last_sizes, index, self._last_show_labels)
 
-    def set_markers(self, points, colors, labels, sizes=None, selected=-1, show_labels=True):
+    def set_markers(self, points, colors, labels, sizes=None, selected=-1, show_labels=True, render=True):
         self._last_colors, self._last_sizes, self._last_show_labels = np.asarray(colors), sizes, show_labels
-        super().set_markers(points, colors, labels, sizes, selected, show_labels)
+        super().set_markers(points, colors, labels, sizes, selected, show_labels, render)

@@ -27,7 +27,7 @@ from .jobs import MeshData, Paths, PathsJob, PreparedInfo, PrepareJob, TransferB
 from .model import MeshEntry, SessionModel, read_session
 from .params_dialog import ParamsDialog
 from .table import LandmarkTable
-from .views import MeshView, SourceView, label_color
+from .views import MeshView, ProgressBar, SourceView, label_color
 from .worker import EngineWorker
 
 log = logging.getLogger(__name__)
@@ -69,6 +69,13 @@ class MainWindow(QtWidgets.QMainWindow):
         self._paint_queue: dict = {}
         self._paint_timer = QtCore.QTimer(self)
         self._paint_timer.timeout.connect(self._paint_next)
+        # Progress is shown at most ~6 times a second: each change of a widget re-composites the
+        # whole window with its OpenGL views, which is slow in software rendering.
+        self._progress_pending: dict[int, float] = {}
+        self._progress_timer = QtCore.QTimer(self)
+        self._progress_timer.setSingleShot(True)
+        self._progress_timer.setInterval(150)
+        self._progress_timer.timeout.connect(self._show_progress)
         self._build_ui()
         self._build_menus()
         self._connect_model()
@@ -106,9 +113,8 @@ class MainWindow(QtWidgets.QMainWindow):
         splitter.setSizes([640, 960])
         self.setCentralWidget(splitter)
         self.status_text = QtWidgets.QLabel("")
-        self.status_progress = QtWidgets.QProgressBar()
-        self.status_progress.setRange(0, 100)
-        self.status_progress.setMaximumWidth(220)
+        self.status_progress = ProgressBar(12)
+        self.status_progress.setFixedWidth(220)
         self.status_progress.hide()
         self.cancel_button = QtWidgets.QPushButton("Cancel")
         self.cancel_button.clicked.connect(self.cancel)
@@ -351,8 +357,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if isinstance(job, PrepareJob | TransferJob):
             i = self.model.target_index(getattr(job, "target_key", None) or job.mesh.key) if isinstance(
                 job, TransferJob) else self.model.target_index(job.mesh.key)
-            if 0 <= i < len(self._target_views) and not any(
-                    isinstance(j, TransferJob | PrepareJob) and self._job_target(j) == i for j in self._pending_jobs):
+            if 0 <= i < len(self._target_views) and not self._pending_for(i):
                 self._target_views[i].set_progress(None)
         self._update_busy()
         if not self._pending_jobs and not job.cancelled.is_set():
@@ -393,12 +398,11 @@ class MainWindow(QtWidgets.QMainWindow):
             return  # queued before the cancel reached the worker: paint nothing
         m = self.model
         if isinstance(payload, Progress):
-            text = payload.message
             i = self._job_target(job) if isinstance(job, PrepareJob | TransferJob) else -1
-            if 0 <= i < len(self._target_views):
-                self._target_views[i].set_progress(payload.fraction)
-            self.status_text.setText(text)
-            self.status_progress.setValue(int(100 * payload.fraction))
+            self._progress_pending[i] = payload.fraction
+            self._progress_pending["status"] = (payload.message, payload.fraction)
+            if not self._progress_timer.isActive():
+                self._progress_timer.start()
         elif isinstance(payload, PreparedInfo):
             if m.source is not None and payload.key == m.source.key:
                 m.source_prepared = True
@@ -426,6 +430,19 @@ class MainWindow(QtWidgets.QMainWindow):
                     self._request_graph_paths()
         elif isinstance(payload, Paths):
             self._queue_paint(("paths", payload.mesh_key), lambda: self._paint_paths(payload))
+
+    def _show_progress(self) -> None:
+        pending, self._progress_pending = self._progress_pending, {}
+        message, fraction = pending.pop("status", (None, 0.0))
+        for i, f in pending.items():
+            if 0 <= i < len(self._target_views):  # a report that arrives after its job finished shows nothing
+                self._target_views[i].set_progress(f if self._pending_for(i) else None)
+        if message is not None and self._pending_jobs:
+            self.status_text.setText(message)
+            self.status_progress.setValue(int(100 * fraction))
+
+    def _pending_for(self, i: int) -> bool:
+        return any(isinstance(j, TransferJob | PrepareJob) and self._job_target(j) == i for j in self._pending_jobs)
 
     # -- painting ----------------------------------------------------------------------------------
 

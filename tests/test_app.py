@@ -178,7 +178,8 @@ def test_gui_stays_responsive_and_a_new_landmark_is_painted_fast(qtbot, window):
     win.add_targets([TARGETS[0], TARGETS[1], TARGETS[2], TARGETS[0]])  # loads and shows them (GUI thread)
     for v in win._target_views:
         qtbot.waitExposed(v)
-    qtbot.wait(100)  # the new views' first paint is part of adding them, not of preparing them
+    # the new views' first paint and shader warm-up are part of adding them, not of preparing them
+    qtbot.waitUntil(lambda: all(v.warmed for v in win._target_views), timeout=5000)
     last[0] = time.perf_counter()
     timer.start(10)  # from here on the four are prepared (and matched, refined) in the background
     qtbot.waitUntil(lambda: idle(win) and all(t.ready for t in win.model.targets), timeout=WAIT)
