@@ -216,7 +216,7 @@ def _worker_main(jobs, results, cancel_below) -> None:
     if hasattr(os, "nice"):
         # On a machine with few cores the engine would otherwise compete with the window for the CPU;
         # at a lower priority it still gets every idle cycle, and the event loop never waits for it.
-        os.nice(10)
+        os.nice(5)
     state = WorkerState()
     while True:
         job = jobs.get()

@@ -60,6 +60,9 @@ class TargetState:
     results: dict[str, LandmarkResult] = field(default_factory=dict)
     versions: dict[str, int] = field(default_factory=dict)
     feature_vertices: np.ndarray | None = None
+    # Alternatives the user accepted: label -> (landmark version, result). They win over what the
+    # engine computes for the same version of the landmark; moving the landmark drops them.
+    accepted: dict[str, tuple[int, LandmarkResult]] = field(default_factory=dict)
 
 
 class SessionModel(QtCore.QObject):
@@ -189,6 +192,9 @@ class SessionModel(QtCore.QObject):
             if old in t.results:
                 res = t.results.pop(old)
                 t.results[new] = replace(res, label=new)
+            if old in t.accepted:
+                version, res = t.accepted.pop(old)
+                t.accepted[new] = (version, replace(res, label=new))
             if old in t.versions:
                 t.versions[new] = t.versions.pop(old)
         if self.selected == old:
@@ -208,6 +214,7 @@ class SessionModel(QtCore.QObject):
             t.ready = False
             t.results.clear()
             t.versions.clear()
+            t.accepted.clear()
         self.select("")
         self.meshes_changed.emit()
         self.landmarks_changed.emit()
@@ -232,8 +239,32 @@ class SessionModel(QtCore.QObject):
         current = {lm.label: lm.version for lm in self.landmarks}
         for version, res in batch:
             if current.get(res.label) == version:
-                t.results[res.label] = res
+                chosen = t.accepted.get(res.label)
+                t.results[res.label] = chosen[1] if chosen and chosen[0] == version else res
                 t.versions[res.label] = version
+        self.target_changed.emit(index)
+
+    def accept_alternative(self, index: int, label: str, k: int) -> bool:
+        """Take alternative ``k`` of ``label`` on target ``index`` as its answer (undoable)."""
+        t = self.targets[index] if 0 <= index < len(self.targets) else None
+        res = t.results.get(label) if t else None
+        lm = self.landmark(label)
+        if res is None or lm is None or not 0 <= k < len(res.alternatives):
+            return False
+        self.undo_stack.push(_AcceptCommand(self, index, label, lm.version, res, res.with_alternative(k)))
+        return True
+
+    def _apply_choice(self, index: int, label: str, version: int, result: LandmarkResult,
+                      accepted: tuple[int, LandmarkResult] | None) -> None:
+        t = self.targets[index]
+        lm = self.landmark(label)
+        if lm is None or lm.version != version:
+            return  # the landmark changed since: the choice no longer applies
+        t.results[label] = result
+        if accepted is None:
+            t.accepted.pop(label, None)
+        else:
+            t.accepted[label] = accepted
         self.target_changed.emit(index)
 
     def set_params(self, params: Params) -> None:
@@ -319,6 +350,26 @@ class _MoveCommand(QtGui.QUndoCommand):
 
     def undo(self):
         self.model._set_point(self.label, self.old)
+
+
+class _AcceptCommand(QtGui.QUndoCommand):
+    def __init__(self, model: SessionModel, index: int, label: str, version: int,
+                 old: LandmarkResult, new: LandmarkResult):
+        super().__init__(f"Accept alternative of {label} on {model.targets[index].mesh.name}")
+        self.model, self.index, self.label, self.version, self.old, self.new = model, index, label, version, old, new
+        self.target_key = model.targets[index].mesh.key
+        self.was_accepted = model.targets[index].accepted.get(label)
+
+    def _index(self) -> int:
+        return self.model.target_index(self.target_key)
+
+    def redo(self):
+        if (i := self._index()) >= 0:
+            self.model._apply_choice(i, self.label, self.version, self.new, (self.version, self.new))
+
+    def undo(self):
+        if (i := self._index()) >= 0:
+            self.model._apply_choice(i, self.label, self.version, self.old, self.was_accepted)
 
 
 class _RenameCommand(QtGui.QUndoCommand):

@@ -65,7 +65,14 @@ class ProgressBar(QtWidgets.QWidget):
 
 
 class MeshView(QtWidgets.QFrame):
-    """One mesh in a pyvistaqt viewport, with its name, progress and errors shown in place."""
+    """One mesh in a pyvistaqt viewport, with its name, progress and errors shown in place.
+
+    A click (no camera drag) on a ghost marker emits :attr:`ghost_clicked`, on a landmark marker
+    :attr:`marker_clicked`.
+    """
+
+    ghost_clicked = QtCore.Signal(str, int)  # label, alternative index
+    marker_clicked = QtCore.Signal(str)      # label
 
     def __init__(self, title: str = "", parent=None, min_size=(280, 220), fixed_height: int | None = None):
         super().__init__(parent)
@@ -91,6 +98,8 @@ class MeshView(QtWidgets.QFrame):
         # saturates the GUI thread with nine software-rendered views): we render on change.
         self.plotter = QtInteractor(self, auto_update=False)
         self.plotter.set_background("white")
+        self.style = _ClickStyle(self)
+        self.plotter.iren.style = self.style
         layout.addWidget(self.plotter.interactor, 1)
         self.message = QtWidgets.QLabel("", self)
         self.message.setWordWrap(True)
@@ -105,6 +114,8 @@ class MeshView(QtWidgets.QFrame):
         self._feature_actor = None
         self._ghost_actor = None
         self._warm_kinds: set[str] = set()
+        self.ghost_points = np.zeros((0, 3))
+        self.ghost_keys: list[tuple[str, int]] = []
         self.marker_points = np.zeros((0, 3))
         self.marker_labels: list[str] = []
         self.marker_radius = 1.0
@@ -132,7 +143,7 @@ class MeshView(QtWidgets.QFrame):
         self.set_markers(p[:1], np.ones((1, 3)), [" "], render=False)
         self.set_lines([p], render=False)
         self.set_features(p[:1], render=False)
-        self.set_ghosts(p[:1], np.ones((1, 3)), render=False)
+        self.set_ghosts(p[:1], np.ones((1, 3)), None, render=False)
         self._warm_kinds = {"markers", "lines", "features", "ghosts"}  # a real paint takes its kind out
         self.plotter.render()
         QtCore.QTimer.singleShot(0, self._end_warm_up)
@@ -146,7 +157,7 @@ class MeshView(QtWidgets.QFrame):
         if "features" in kinds:
             self.set_features(None, render=False)
         if "ghosts" in kinds:
-            self.set_ghosts(np.zeros((0, 3)), np.zeros((0, 3)), render=False)
+            self.set_ghosts(np.zeros((0, 3)), np.zeros((0, 3)), None, render=False)
         self._warmed = True
         self.plotter.render()
 
@@ -187,6 +198,7 @@ class MeshView(QtWidgets.QFrame):
             self.plotter.remove_actor(name, render=False)
         self._marker_actor = self._label_actor = self._line_actor = self._feature_actor = None
         self._ghost_actor = None
+        self.ghost_points, self.ghost_keys = np.zeros((0, 3)), []
         self.V, self.F = V, F
         mesh = pv.PolyData(np.asarray(V, dtype=float), _faces_array(F))
         self.mesh_actor = self.plotter.add_mesh(mesh, color=MESH_COLOR, smooth_shading=True,
@@ -225,12 +237,18 @@ class MeshView(QtWidgets.QFrame):
         if render:
             self.plotter.render()
 
-    def set_ghosts(self, points: np.ndarray, colors: np.ndarray, render: bool = True) -> None:
-        """Alternative positions, drawn as translucent spheres."""
+    def set_ghosts(self, points: np.ndarray, colors: np.ndarray, keys=None, render: bool = True) -> None:
+        """Alternative positions, drawn as translucent spheres; ``keys[i]`` is what a click on
+        ghost ``i`` reports (label, alternative index)."""
         self._warm_kinds.discard("ghosts")
+        if self._ghost_actor is None and not len(points):
+            return  # nothing shown, nothing to show
         self.plotter.remove_actor("ghosts", render=False)
+        self._ghost_actor = None
+        self.ghost_points = np.asarray(points, dtype=float).reshape(-1, 3)
+        self.ghost_keys = list(keys) if keys is not None else [("", i) for i in range(len(self.ghost_points))]
         if len(points):
-            cloud = pv.PolyData(np.asarray(points, dtype=float).reshape(-1, 3))
+            cloud = pv.PolyData(self.ghost_points)
             cloud["rgb"] = (np.asarray(colors) * 255).astype(np.uint8)
             glyphs = cloud.glyph(geom=pv.Sphere(radius=self.marker_radius * 0.9), orient=False, scale=False)
             self._ghost_actor = self.plotter.add_mesh(glyphs, scalars="rgb", rgb=True, opacity=0.35,
@@ -308,13 +326,54 @@ class MeshView(QtWidgets.QFrame):
 
     def marker_at(self, x: float, y: float, pixels: float = 10.0) -> int:
         """Index of the marker drawn nearest to display position (x, y), or -1."""
-        if not len(self.marker_points):
+        return self._nearest_drawn(self.marker_points, x, y, pixels)
+
+    def ghost_at(self, x: float, y: float, pixels: float = 10.0) -> int:
+        """Index of the ghost marker drawn nearest to display position (x, y), or -1."""
+        return self._nearest_drawn(self.ghost_points, x, y, pixels)
+
+    def _nearest_drawn(self, points: np.ndarray, x: float, y: float, pixels: float) -> int:
+        if not len(points):
             return -1
         ratio = self.plotter.interactor.devicePixelRatioF()
-        pos = np.array([self.display_position(p) for p in self.marker_points])
+        pos = np.array([self.display_position(p) for p in points])
         d = np.hypot(pos[:, 0] - x, pos[:, 1] - y)
         i = int(np.argmin(d))
         return i if d[i] <= pixels * ratio else -1
+
+    def clicked_at(self, x: float, y: float) -> None:
+        """A click without camera motion at display position (x, y)."""
+        g = self.ghost_at(x, y)
+        if g >= 0:
+            self.ghost_clicked.emit(*self.ghost_keys[g])
+            return
+        i = self.marker_at(x, y)
+        if i >= 0:
+            self.marker_clicked.emit(self.marker_labels[i])
+
+
+class _ClickStyle(vtkInteractorStyleTrackballCamera):
+    """Trackball camera that also reports clicks (press and release without moving)."""
+
+    CLICK_TOLERANCE = 4  # pixels between press and release for a click
+
+    def __init__(self, view: MeshView):
+        super().__init__()
+        self.view = view
+        self.press = None
+        self.AddObserver("LeftButtonPressEvent", self._on_press)
+        self.AddObserver("LeftButtonReleaseEvent", self._on_release)
+
+    def _on_press(self, obj, event):
+        self.press = self.GetInteractor().GetEventPosition()
+        self.OnLeftButtonDown()
+
+    def _on_release(self, obj, event):
+        x, y = self.GetInteractor().GetEventPosition()
+        self.OnLeftButtonUp()
+        if self.press is not None and abs(x - self.press[0]) + abs(y - self.press[1]) <= self.CLICK_TOLERANCE:
+            self.view.clicked_at(x, y)
+        self.press = None
 
 
 class _SourceStyle(vtkInteractorStyleTrackballCamera):

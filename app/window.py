@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import os
 import uuid
+from dataclasses import replace
 
 import numpy as np
 from qtpy import QtCore, QtGui, QtWidgets
@@ -35,6 +36,7 @@ log = logging.getLogger(__name__)
 MESH_FILTER = "Meshes (*.obj *.off *.ply *.stl)"
 LANDMARK_FILTER = "Landmarks (*.csv *.fcsv *.mrk.json *.json *.pp)"
 TARGET_COLUMNS = 3
+GHOST_ALTERNATIVES = 2  # alternatives per landmark drawn as ghost markers
 TARGET_HEIGHT = 300  # three columns of 300-pixel views: nine visible at once in a 1000-pixel window
 
 
@@ -63,6 +65,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.show_labels = True
         self.show_features = False
         self.show_full_graph = False
+        self.show_all_alternatives = False  # otherwise only the selected landmark's are drawn
         self.linked_cameras = True
         self._target_views: list[MeshView] = []
         self._pending_jobs: set = set()
@@ -166,6 +169,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self._action(v, "Landmark labels", self._toggle_labels, checkable=True, checked=True)
         self._action(v, "Feature points", self._toggle_features, checkable=True)
         self._action(v, "Full graph", self._toggle_full_graph, checkable=True)
+        self._action(v, "Alternatives of every landmark", self._toggle_all_alternatives, checkable=True)
         self._action(v, "Link cameras", self._toggle_link, checkable=True, checked=True)
         self._action(v, "Reset view", self.reset_views, "R")
         t = mb.addMenu("&Transfer")
@@ -201,7 +205,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.model.set_source(mesh)
         self.source_view.set_mesh(mesh.V, mesh.F)
         self.source_view.set_title(f"source: {mesh.name}")
-        self._submit(PrepareJob(MeshData(mesh.key, mesh.name, mesh.V, mesh.F), self.model.params, None))
+        self._submit(PrepareJob(MeshData(mesh.key, mesh.name, mesh.V, mesh.F), self._job_params(), None))
         self._link_cameras()
         self.autosave()
         return True
@@ -215,9 +219,11 @@ class MainWindow(QtWidgets.QMainWindow):
             i = self.model.add_target(mesh)
             view = MeshView(mesh.name, self, fixed_height=TARGET_HEIGHT)
             view.set_mesh(mesh.V, mesh.F)
+            view.ghost_clicked.connect(lambda label, k, key=mesh.key: self._accept_alternative(key, label, k))
+            view.marker_clicked.connect(self.model.select)
             self._target_views.append(view)
             self._place_target_view(i, view)
-            self._submit(PrepareJob(MeshData(mesh.key, mesh.name, mesh.V, mesh.F), self.model.params, i))
+            self._submit(PrepareJob(MeshData(mesh.key, mesh.name, mesh.V, mesh.F), self._job_params(), i))
             view.set_progress(0.0)
             added += 1
         self.empty_hint.setVisible(not self._target_views)
@@ -303,6 +309,13 @@ class MainWindow(QtWidgets.QMainWindow):
         self.worker.submit(job)
         self._update_busy()
 
+    def _job_params(self) -> Params:
+        """The model's parameters, plus the alternatives the app shows as ghost markers."""
+        p = self.model.params
+        if p.method == "refined" and p.alternatives < GHOST_ALTERNATIVES:
+            p = replace(p, alternatives=GHOST_ALTERNATIVES)
+        return p
+
     def _landmark_tuples(self, labels=None):
         out = []
         for lm in self.model.landmarks:
@@ -320,7 +333,7 @@ class MainWindow(QtWidgets.QMainWindow):
             return
         for i, t in enumerate(m.targets):
             if t.prepared:
-                self._submit(TransferJob(m.source.key, t.mesh.key, i, m.params, items))
+                self._submit(TransferJob(m.source.key, t.mesh.key, i, self._job_params(), items))
 
     def run_transfers(self) -> None:
         """Prepare what is not prepared and transfer every stale landmark."""
@@ -328,14 +341,14 @@ class MainWindow(QtWidgets.QMainWindow):
         if m.source is None:
             return
         if not m.source_prepared:
-            self._submit(PrepareJob(MeshData(m.source.key, m.source.name, m.source.V, m.source.F), m.params, None))
+            self._submit(PrepareJob(MeshData(m.source.key, m.source.name, m.source.V, m.source.F), self._job_params(), None))
         for i, t in enumerate(m.targets):
             if not t.prepared:
-                self._submit(PrepareJob(MeshData(t.mesh.key, t.mesh.name, t.mesh.V, t.mesh.F), m.params, i))
+                self._submit(PrepareJob(MeshData(t.mesh.key, t.mesh.name, t.mesh.V, t.mesh.F), self._job_params(), i))
             elif m.source_prepared:
                 stale = m.stale_labels(i)
                 if stale or not t.ready:  # an empty transfer still matches and refines the target
-                    self._submit(TransferJob(m.source.key, t.mesh.key, i, m.params, self._landmark_tuples(set(stale))))
+                    self._submit(TransferJob(m.source.key, t.mesh.key, i, self._job_params(), self._landmark_tuples(set(stale))))
 
     def cancel(self) -> None:
         self.worker.cancel_all()
@@ -421,7 +434,7 @@ class MainWindow(QtWidgets.QMainWindow):
                 t.feature_vertices = payload.feature_vertices
                 self._paint_features(payload.key)
                 if m.source_prepared:
-                    self._submit(TransferJob(m.source.key, t.mesh.key, i, m.params, self._landmark_tuples()))
+                    self._submit(TransferJob(m.source.key, t.mesh.key, i, self._job_params(), self._landmark_tuples()))
         elif isinstance(payload, TransferBatch):
             i = m.target_index(payload.target_key)
             if i >= 0:
@@ -481,17 +494,25 @@ class MainWindow(QtWidgets.QMainWindow):
             return
         view, t = self._target_views[i], m.targets[i]
         pts, colors, labels, sizes = [], [], [], []
+        ghosts, ghost_colors, ghost_keys = [], [], []
         sel = -1
         for lm in m.landmarks:
             res = t.results.get(lm.label)
             if res is None or res.point is None:
                 continue
+            if lm.label == m.selected or self.show_all_alternatives:
+                for k, (alt, _conf, _kind) in enumerate(res.alternatives):
+                    ghosts.append(alt.xyz)
+                    ghost_colors.append(label_color(lm.color))
+                    ghost_keys.append((lm.label, k))
             if lm.label == m.selected:
                 sel = len(pts)
             pts.append(res.point.xyz)
             colors.append(label_color(lm.color))
             labels.append(lm.label)
             sizes.append(0.55 + 0.6 * res.confidence)  # confidence shown as marker size
+        view.set_ghosts(np.array(ghosts).reshape(-1, 3), np.array(ghost_colors).reshape(-1, 3), ghost_keys,
+                        render=False)
         view.set_markers(np.array(pts).reshape(-1, 3), np.array(colors).reshape(-1, 3), labels, np.array(sizes),
                          sel, self.show_labels)
         failed = [res for res in t.results.values() if res.point is None]
@@ -586,6 +607,17 @@ class MainWindow(QtWidgets.QMainWindow):
         else:
             for v in [self.source_view, *self._target_views]:
                 v.set_lines([])
+
+    def _toggle_all_alternatives(self, on: bool) -> None:
+        self.show_all_alternatives = on
+        self._repaint_all_markers()
+
+    def _accept_alternative(self, target_key: str, label: str, k: int) -> None:
+        """A click on a ghost marker: that position becomes the answer on that target (undoable)."""
+        i = self.model.target_index(target_key)
+        if self.model.accept_alternative(i, label, k):
+            self.status_text.setText(f"{label} on {self.model.targets[i].mesh.name}: alternative accepted "
+                                     "(Ctrl+Z to undo)")
 
     def _toggle_link(self, on: bool) -> None:
         self.linked_cameras = on

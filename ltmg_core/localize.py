@@ -40,7 +40,7 @@ class Localization:
     bary: np.ndarray
     residual: float
     n_candidates: int
-    others: tuple = ()  # (face, bary, residual) of the best answers elsewhere, mirror side first
+    others: tuple = ()  # (face, bary, residual, disagreement) of the best answers elsewhere, mirror side first
     has_mirror: bool = False  # whether others[0] is the best candidate on the mirror side
 
 
@@ -217,26 +217,36 @@ def localize(fields: np.ndarray, F: np.ndarray, coords: np.ndarray, interval=(0.
         faces = np.arange(len(F))
     bary, res = fit_on_faces(fields, F, faces, coords, weights)
     mirror = None
+    dis = np.zeros(len(faces))
     if orientation is not None and len(coords) >= 2:
         sig_s, face_grad, face_normal = orientation
         sig_t = direction_signature(fields, F, faces, face_grad, face_normal)
         w = np.ones(len(coords)) if weights is None else weights
-        keep = orientation_disagreement(sig_s, sig_t, w) <= 0.5
-        if np.any(keep) and not np.all(keep):
-            m = int(np.argmin(np.where(keep, np.inf, res)))
-            mirror = (int(faces[m]), bary[m], float(res[m]))
+        dis = orientation_disagreement(sig_s, sig_t, w)
+        keep = dis <= 0.5
         if np.any(keep):
+            flipped = np.where(keep, np.inf, res)
             res = np.where(keep, res, np.inf)
+            if not np.all(keep):
+                if V is not None and separation > 0:
+                    # Near a tip the turning sense is ill-defined on a few faces around the answer:
+                    # a mirror answer has to lie elsewhere.
+                    xyz = np.einsum("cj,cjd->cd", bary, V[F[faces]])
+                    j0 = int(np.argmin(res))
+                    flipped = np.where(np.linalg.norm(xyz - xyz[j0], axis=1) >= separation, flipped, np.inf)
+                m = int(np.argmin(flipped))
+                if np.isfinite(flipped[m]):
+                    mirror = (int(faces[m]), bary[m], float(flipped[m]), float(dis[m]))
     j = int(np.argmin(res))
     others = (mirror,) if mirror is not None else ()
     if V is not None and n_others > len(others):
         taken = [(int(faces[j]), bary[j]), *[(o[0], o[1]) for o in others]]
-        others = others + _other_minima(V, F, faces, bary, res, taken, n_others - len(others), separation)
+        others = others + _other_minima(V, F, faces, bary, res, dis, taken, n_others - len(others), separation)
     return Localization(face=int(faces[j]), bary=bary[j], residual=float(res[j]), n_candidates=n_cand,
                         others=others[:n_others] if n_others else others, has_mirror=mirror is not None)
 
 
-def _other_minima(V, F, faces, bary, res, taken, count, separation):
+def _other_minima(V, F, faces, bary, res, dis, taken, count, separation):
     """The best remaining candidates, each at least ``separation`` (straight line) from the others."""
     xyz = np.einsum("cj,cjd->cd", bary, V[F[faces]])
     picked = [np.einsum("j,jd->d", b, V[F[f]]) for f, b in taken]
@@ -245,6 +255,6 @@ def _other_minima(V, F, faces, bary, res, taken, count, separation):
         if not np.isfinite(res[c]) or len(out) >= count:
             break
         if all(np.linalg.norm(xyz[c] - q) >= separation for q in picked):
-            out.append((int(faces[c]), bary[c], float(res[c])))
+            out.append((int(faces[c]), bary[c], float(res[c]), float(dis[c])))
             picked.append(xyz[c])
     return tuple(out)

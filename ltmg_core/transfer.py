@@ -23,7 +23,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -105,6 +105,21 @@ class LandmarkResult:
     graph_target: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     alternatives: tuple = ()  # (SurfacePoint, confidence, kind) with kind "mirror" or "other"
     diagnostics: dict = field(default_factory=dict)
+
+    def with_alternative(self, k: int) -> LandmarkResult:
+        """This result with alternative ``k`` taken as the answer (a user's choice).
+
+        The previous answer takes the alternative's place in :attr:`alternatives`, so choosing
+        ``k`` again gives back the original. ``diagnostics["chosen"]`` records the swap.
+        """
+        if self.point is None or not 0 <= k < len(self.alternatives):
+            raise IndexError(f"{self.label}: no alternative {k}")
+        point, conf, kind = self.alternatives[k]
+        alts = list(self.alternatives)
+        previous_kind = "mirror" if kind == "mirror" else "other"
+        alts[k] = (self.point, self.confidence, previous_kind)
+        diag = dict(self.diagnostics, chosen=kind)
+        return replace(self, point=point, confidence=conf, alternatives=tuple(alts), diagnostics=diag)
 
 
 @dataclass(frozen=True)
@@ -509,11 +524,13 @@ class TargetSession:
         mirror_ratio = np.inf
         alternatives = []
         drift = float(np.mean(anchors.drift[nearest]))
-        for k, (face, bary, res) in enumerate(loc.others):
+        for k, (face, bary, res, disagreement) in enumerate(loc.others):
             kind = "mirror" if (k == 0 and loc.has_mirror) else "other"
             if kind == "mirror":
                 mirror_ratio = res / max(loc.residual, 1e-12)
-            alt_conf = confidence_of(res / t.scale, boot, drift, self._map_distortion)
+            # Scaled by the share of node pairs that keep their turning sense there: a mirror image
+            # fits the distances as well as the answer, but turns the wrong way.
+            alt_conf = confidence_of(res / t.scale, boot, drift, self._map_distortion) * (1.0 - disagreement)
             alternatives.append((t.full_point(SurfacePoint.on(t.V, t.F, face, bary)), alt_conf, kind))
         conf = confidence_of(residual, boot, drift, self._map_distortion)
         diag = {"residual": residual, "bootstrap": boot, "drift": drift, "map_distortion": self._map_distortion,

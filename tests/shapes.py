@@ -112,3 +112,31 @@ def write_off(path, V, F) -> None:
             fh.write(f"{v[0]} {v[1]} {v[2]}\n")
         for f in F:
             fh.write(f"{len(f)} " + " ".join(map(str, f)) + "\n")
+
+
+def creature(subdivisions: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """A sphere with a head, a tail and four legs, mirror-symmetric across the plane y = 0.
+
+    Intrinsic distances cannot tell its left (y > 0) from its right: only the surface's
+    orientation can. The head is longer than the tail and the front legs than the back legs, so
+    the mirror is the only symmetry.
+    """
+    V, F = icosphere(subdivisions)
+    bumps = [((1.0, 0.0, 0.3), 1.3), ((-1.0, 0.0, 0.2), 0.7),
+             ((0.5, 0.6, -0.6), 1.0), ((0.5, -0.6, -0.6), 1.0),
+             ((-0.5, 0.6, -0.6), 0.8), ((-0.5, -0.6, -0.6), 0.8)]
+    r = np.ones(len(V))
+    for c, h in bumps:
+        c = np.asarray(c) / np.linalg.norm(c)
+        r += h * np.exp(-(1.0 - V @ c) / 0.03)
+    return V * r[:, None], F
+
+
+def bent(V: np.ndarray, angle: float = 0.5) -> np.ndarray:
+    """A smooth non-rigid pose change: the body bends about the y axis, more towards the ends,
+    then the whole is rotated (a rotation keeps left and right)."""
+    x, y, z = V.T
+    t = angle * np.tanh(x)
+    W = np.stack([x * np.cos(t) - z * np.sin(t), y, x * np.sin(t) + z * np.cos(t)], axis=1)
+    c, s = np.cos(2.0), np.sin(2.0)
+    return W @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]).T

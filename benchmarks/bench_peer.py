@@ -1,0 +1,175 @@
+"""Our engine and the best peer we know, on the same cases, in one run.
+
+The peer is automatic orientation-aware functional maps with ZoomOut refinement from pyFM
+(``pip install pyfmaps``, a benchmark-only dependency), with the settings of issue 4. Both map
+the same 100 farthest-point-sampled landmarks per pair (the cases of ``ltmg evaluate``) and are
+measured with the same exact geodesic errors. Each method runs in its own process, so its peak
+RSS is its own.
+
+    python benchmarks/bench_peer.py [DATA ...] [--landmarks 100] [--json OUT.json]
+
+DATA defaults to ``../shared/data/tosca-5k`` and ``../shared/data/sumner``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from ltmg_core import Params, read_mesh
+from ltmg_core.evaluate import ExactDistances, _truth_rows, detect_cases, fps_landmarks, summarize
+from ltmg_core.geodesics import GeodesicSolver
+from ltmg_core.mesh import mesh_area
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+DEFAULT_DATA = [os.path.join(HERE, "..", "..", "shared", "data", d) for d in ("tosca-5k", "sumner")]
+
+
+def _landmarks(case, Vs, Fs, target_path, n):
+    """Source landmark vertices and, per landmark, its truth and mirror truth on the target."""
+    vs, vt, st = _truth_rows(case, case.source, target_path, len(Vs))
+    first: dict[int, int] = {}
+    for k, v in enumerate(vs):
+        first.setdefault(int(v), k)
+    lm = fps_landmarks(GeodesicSolver(Vs, Fs), np.array(sorted(first)), n)
+    rows = np.array([first[int(v)] for v in lm])
+    return lm, vt[rows], (st[rows] if st is not None else None)
+
+
+def _errors(Vt, Ft, points, truth, mirror):
+    """Strict and flip-forgiven errors / sqrt(area) of (face, bary) points."""
+    exact = ExactDistances(Vt, Ft)
+    scale = np.sqrt(mesh_area(Vt, Ft))
+    strict, forgiven = [], []
+    for k, p in enumerate(points):
+        if p is None:
+            strict.append(np.inf)
+            forgiven.append(np.inf)
+            continue
+        e = exact.to_point(int(truth[k]), *p) / scale
+        em = exact.to_point(int(mirror[k]), *p) / scale if mirror is not None else e
+        strict.append(e)
+        forgiven.append(min(e, em))
+    return strict, forgiven
+
+
+def _vertex_point(F, v):
+    f = int(np.flatnonzero((F == v).any(axis=1))[0])
+    return f, (F[f] == v).astype(float)
+
+
+def run_ours(case, target_path, lm, Vs, Fs, source_prepared):
+    from ltmg_core.prepare import prepare_mesh
+    from ltmg_core.surface import SurfacePoint
+    from ltmg_core.transfer import Landmark, TargetSession, plan_landmark
+
+    params = Params()
+    t0 = time.perf_counter()
+    Vt, Ft, _ = read_mesh(target_path)
+    target = prepare_mesh(Vt, Ft, params, os.path.basename(target_path))
+    session = TargetSession(source_prepared, target, params)
+    points = []
+    for j, v in enumerate(lm):
+        f, b = _vertex_point(Fs, v)
+        res = session.transfer(plan_landmark(source_prepared, Landmark(f"L{j}", SurfacePoint.on(Vs, Fs, f, b)),
+                                             params))
+        points.append(None if res.point is None else (res.point.face, res.point.bary))
+    return Vt, Ft, points, time.perf_counter() - t0
+
+
+def run_peer(case, target_path, lm):
+    from pyFM.functional import FunctionalMapping
+    from pyFM.mesh import TriMesh
+    from pyFM.refine.zoomout import mesh_zoomout_refine
+
+    t0 = time.perf_counter()
+    # pyFM's p2p_21 gives, for each vertex of mesh2, a vertex of mesh1: mesh1 is the target.
+    mesh1 = TriMesh.load(target_path).process(k=150, intrinsic=True)
+    mesh2 = TriMesh.load(case.source).process(k=150, intrinsic=True)
+    model = FunctionalMapping(mesh1, mesh2)
+    model.preprocess(n_descr=100, subsample_step=5, descr_type="WKS")
+    model.fit(K=(30, 30), w_descr=1, w_lap=1e-2, w_dcomm=1e-1, w_orient=1)
+    _, p2p = mesh_zoomout_refine(model.FM_12, model.mesh1, model.mesh2, nit=16, step=5, return_p2p=True)
+    elapsed = time.perf_counter() - t0
+    Vt, Ft, _ = read_mesh(target_path)
+    return Vt, Ft, [_vertex_point(Ft, int(p2p[v])) for v in lm], elapsed
+
+
+def method_main(method: str, roots: list[str], n: int, out_path: str) -> None:
+    """One method over every case (runs in a child process)."""
+    from ltmg_core.prepare import prepare_mesh
+
+    rows = []
+    for root in roots:
+        for case in detect_cases(root):
+            Vs, Fs, _ = read_mesh(case.source)
+            source = prepare_mesh(Vs, Fs, Params(), os.path.basename(case.source)) if method == "ours" else None
+            for target_path in case.targets:
+                lm, truth, mirror = _landmarks(case, Vs, Fs, target_path, n)
+                if method == "ours":
+                    Vt, Ft, points, secs = run_ours(case, target_path, lm, Vs, Fs, source)
+                else:
+                    Vt, Ft, points, secs = run_peer(case, target_path, lm)
+                strict, forgiven = _errors(Vt, Ft, points, truth, mirror)
+                rows.append({"set": case.set_name, "target": os.path.basename(target_path), "seconds": secs,
+                             "strict": strict, "forgiven": forgiven})
+                print(f"{method:5s} {case.set_name:12s} {os.path.basename(target_path):14s} "
+                      f"strict<0.05 {np.mean(np.array(strict) <= 0.05):6.1%}  {secs:5.1f} s", file=sys.stderr)
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    with open(out_path, "w") as fh:
+        json.dump({"rows": rows, "peak_rss_mb": peak_mb}, fh)
+
+
+def table(results: dict) -> str:
+    lines = ["| method | cases | strict <0.05 | <0.10 | flip-forgiven <0.05 | mean | max | s/target | peak RSS |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for method, data in results.items():
+        sets = sorted({r["set"] for r in data["rows"]})
+        for name in [*sets, "all"]:
+            rows = [r for r in data["rows"] if name in ("all", r["set"])]
+            s = summarize(np.concatenate([r["strict"] for r in rows]))
+            f = summarize(np.concatenate([r["forgiven"] for r in rows]))
+            secs = np.mean([r["seconds"] for r in rows])
+            lines.append(f"| {method} | {name} ({len(rows)}) | {s['within_0.05']:.1%} | {s['within_0.1']:.1%} | "
+                         f"{f['within_0.05']:.1%} | {s['mean']:.3f} | {s['max']:.3f} | {secs:.1f} | "
+                         f"{data['peak_rss_mb']:.0f} MB |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("data", nargs="*", default=DEFAULT_DATA)
+    ap.add_argument("--landmarks", type=int, default=100)
+    ap.add_argument("--methods", default="ours,peer")
+    ap.add_argument("--json", help="write the per-target errors and times here")
+    ap.add_argument("--_child", help=argparse.SUPPRESS)
+    ap.add_argument("--_out", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args._child:
+        method_main(args._child, args.data, args.landmarks, args._out)
+        return 0
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for method in args.methods.split(","):
+            out = os.path.join(tmp, method + ".json")
+            subprocess.run([sys.executable, __file__, *args.data, "--landmarks", str(args.landmarks),
+                            "--_child", method, "--_out", out], check=True)
+            with open(out) as fh:
+                results[method] = json.load(fh)
+    print(table(results))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(results, fh)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,158 @@
+"""What goes beyond the paper: the right side, alternatives, confidence, large meshes."""
+
+import csv
+
+import numpy as np
+import pytest
+from conftest import SAMPLE
+from shapes import bent, creature, grid
+from test_pipeline import _errors, _landmarks_and_truth
+
+from ltmg_core import Landmark, Params, SurfacePoint, prepare_mesh, read_mesh
+from ltmg_core.cli import main as cli_main
+from ltmg_core.geodesics import GeodesicSolver
+from ltmg_core.localize import direction_signature, localize
+from ltmg_core.mesh import face_normals, subdivide_midpoint
+from ltmg_core.orientation import face_gradient_basis
+from ltmg_core.transfer import LandmarkResult, TargetSession, plan_landmark
+
+
+def _vertex_landmark(V, F, v, label):
+    f = int(np.flatnonzero((F == v).any(axis=1))[0])
+    return Landmark(label, SurfacePoint.on(V, F, f, (F[f] == v).astype(float)))
+
+
+def test_on_a_mirror_symmetric_shape_landmarks_land_on_their_own_side():
+    V, F = creature(4)
+    W = bent(V)
+    mirror = np.array([np.argmin(np.linalg.norm(V - v * [1, -1, 1], axis=1)) for v in V])
+    # The shape is intrinsically symmetric: the mirror keeps geodesic distances, so distances
+    # alone cannot tell a left leg from a right one.
+    solver = GeodesicSolver(V, F)
+    a = int(np.argmax(V[:, 1]))
+    np.testing.assert_allclose(solver.from_vertex(a)[mirror], solver.from_vertex(mirror[a]), atol=0.03 * 4.5)
+    params = Params()
+    source, target = prepare_mesh(V, F, params, "creature"), prepare_mesh(W, F, params, "bent")
+    session = TargetSession(source, target, params)
+    lateral = np.flatnonzero(np.abs(V[:, 1]) > 0.4)  # off the symmetry plane
+    chosen = np.random.default_rng(0).choice(lateral, 30, replace=False)
+    right_side, errors = 0, []
+    for j, v in enumerate(chosen):
+        res = session.transfer(plan_landmark(source, _vertex_landmark(V, F, v, f"L{j}"), params))
+        q = res.point.xyz
+        right_side += np.linalg.norm(q - W[v]) < np.linalg.norm(q - W[mirror[v]])
+        errors.append(np.linalg.norm(q - W[v]) / target.scale)
+    # Measured: 30 of 30 on the right side, median error 0.015, max 0.05 (units of sqrt(area)).
+    assert right_side >= 29
+    assert np.median(errors) < 0.03
+
+
+def test_the_mirror_alternative_is_the_other_side_and_marked_as_turning_the_wrong_way():
+    V, F = grid(41, size=2.0)
+    V = V - [1.0, 1.0, 0.0]
+    nodes = np.array([np.argmin(np.linalg.norm(V - [-0.8, 0, 0], axis=1)),
+                      np.argmin(np.linalg.norm(V - [0.8, 0, 0], axis=1))])
+    fields = np.linalg.norm(V[None] - V[nodes][:, None], axis=2)
+    G, N = face_gradient_basis(V, F), face_normals(V, F)
+    target = np.array([0.3, 0.5, 0.0])
+    face = int(np.argmin(np.linalg.norm(V[F].mean(axis=1) - target, axis=1)))
+    sig = direction_signature(fields, F, np.array([face]), G, N)[0]
+    coords = np.linalg.norm(V[nodes] - target, axis=1)
+    loc = localize(fields, F, coords, orientation=(sig, G, N), n_others=2, separation=0.2, V=V)
+    assert loc.has_mirror
+    m_face, m_bary, m_res, m_dis = loc.others[0]
+    m = m_bary @ V[F[m_face]]
+    assert np.linalg.norm(m - target * [1, -1, 1]) < 0.05      # the mirror image of the answer
+    assert m_dis > 0.5                                            # its node pairs turn the wrong way
+    assert np.linalg.norm(loc.bary @ V[F[loc.face]] - target) < 0.05
+    for face_k, bary_k, _, _ in loc.others:                        # every alternative is elsewhere
+        assert np.linalg.norm(bary_k @ V[F[face_k]] - target) >= 0.2
+
+
+def test_choosing_an_alternative_swaps_it_with_the_answer():
+    V, F = grid(5)
+    a, b = SurfacePoint.on(V, F, 0, [1, 0, 0]), SurfacePoint.on(V, F, 7, [0, 1, 0])
+    res = LandmarkResult("L1", a, 0.8, alternatives=((b, 0.3, "mirror"),))
+    chosen = res.with_alternative(0)
+    assert chosen.point == b and chosen.confidence == 0.3 and chosen.diagnostics["chosen"] == "mirror"
+    assert chosen.alternatives[0][0] == a and chosen.alternatives[0][1] == 0.8
+    back = chosen.with_alternative(0)
+    assert back.point == a and back.confidence == 0.8
+    with pytest.raises(IndexError):
+        res.with_alternative(1)
+
+
+def test_confidence_orders_landmarks_by_their_real_error(prepared_sample):
+    params, source, target = prepared_sample
+    lms, truth, _ = _landmarks_and_truth(source, 60)
+    session = TargetSession(source, target, params)
+    results = [session.transfer(plan_landmark(source, lm, params)) for lm in lms]
+    err = _errors(target, results, truth)
+    conf = np.array([r.confidence for r in results])
+    order = np.argsort(conf)
+    least, most = err[order[:20]], err[order[-20:]]
+    # Measured on this pair: mean error 0.032 for the 20 least confident, 0.015 for the 20 most;
+    # rank correlation 0.48.
+    assert least.mean() > 1.5 * most.mean()
+    rank = lambda x: np.argsort(np.argsort(x))  # noqa: E731
+    assert np.corrcoef(rank(1 - conf), rank(err))[0, 1] > 0.3
+
+
+def test_a_subdivided_target_gives_the_same_answers_on_its_finer_surface(prepared_sample):
+    params, source, target = prepared_sample
+    V, F = target.V, target.F
+    for _ in range(2):                    # ~75k vertices: worked on through a simplified proxy
+        V, F = subdivide_midpoint(V, F)
+    assert len(V) > 60_000
+    fine = prepare_mesh(V, F, params, "cat1-fine")
+    lms = [lm for lm in _landmarks_and_truth(source, 12)[0]]
+    coarse_session, fine_session = TargetSession(source, target, params), TargetSession(source, fine, params)
+    moved = []
+    for lm in lms:
+        plan = plan_landmark(source, lm, params)
+        a, b = coarse_session.transfer(plan), fine_session.transfer(plan)
+        assert b.point is not None and 0 <= b.point.face < len(F)
+        np.testing.assert_allclose(b.point.xyz, b.point.bary @ V[F[b.point.face]], atol=1e-9)
+        moved.append(np.linalg.norm(a.point.xyz - b.point.xyz) / target.scale)
+    # Measured: median 0.017; one of the 12 moved 0.19 (the proxy's map differs there).
+    assert np.median(moved) < 0.03
+
+
+def test_cli_alternatives_follow_each_answer_and_jobs_change_nothing(tmp_path):
+    out1, out2 = tmp_path / "a.csv", tmp_path / "b.csv"
+    args = [str(SAMPLE / "cat0.off"), str(SAMPLE / "cat0_landmarks.csv"), str(SAMPLE / "cat1.off"),
+            str(SAMPLE / "cat10.off")]
+    assert cli_main(["transfer", *args, "-o", str(out1), "--quiet", "--alternatives", "2"]) == 0
+    assert cli_main(["transfer", *args, "-o", str(out2), "--quiet", "--alternatives", "2", "--jobs", "2"]) == 0
+    rows = list(csv.DictReader(open(out1)))
+    assert rows == list(csv.DictReader(open(out2)))
+    by_key: dict = {}
+    for r in rows:
+        by_key.setdefault((r["target"], r["label"]), []).append(r)
+    assert len(by_key) == 2 * 12
+    for group in by_key.values():
+        ranks = [int(r["rank"]) for r in group]
+        assert ranks == list(range(len(ranks))) and 1 <= len(ranks) <= 3   # answer, then up to 2
+        answer = np.array([float(group[0][c]) for c in "xyz"])
+        for alt in group[1:]:
+            assert 0.0 <= float(alt["confidence"]) <= 1.0
+            assert np.linalg.norm(np.array([float(alt[c]) for c in "xyz"]) - answer) > 1e-6
+
+
+def test_a_mesh_with_holes_and_two_components_still_transfers(tmp_path, prepared_sample):
+    params, source, _ = prepared_sample
+    Vt, Ft, _ = read_mesh(SAMPLE / "cat10.off")
+    keep = np.ones(len(Ft), bool)
+    keep[np.random.default_rng(1).choice(len(Ft), 40, replace=False)] = False   # 40 holes
+    F = Ft[keep]
+    V = np.vstack([Vt, Vt[:3] + [500.0, 0, 0]])                 # plus a separate little triangle
+    F = np.vstack([F, [[len(Vt), len(Vt) + 1, len(Vt) + 2]]])
+    from ltmg_core.mesh import clean_mesh
+
+    V, F, report = clean_mesh(V, F)
+    assert report.n_dropped_component_faces == 1 and report.warnings
+    target = prepare_mesh(V, F, params, "holes")
+    lms = _landmarks_and_truth(source, 12)[0]
+    session = TargetSession(source, target, params)
+    results = [session.transfer(plan_landmark(source, lm, params)) for lm in lms]
+    assert all(r.point is not None for r in results)
