@@ -262,3 +262,30 @@ def test_session_save_and_restore(qtbot, window, tmp_path):
     assert [t.mesh.path for t in other.model.targets] == [t.mesh.path for t in win.model.targets]
     np.testing.assert_allclose([lm.point.xyz for lm in other.model.landmarks],
                                [lm.point.xyz for lm in win.model.landmarks])
+
+
+def test_a_click_on_a_ghost_marker_accepts_that_alternative_with_undo(qtbot, window, tmp_path):
+    win = window(targets=TARGETS[:1], landmarks=str(SAMPLE / "cat0_landmarks.csv"))
+    qtbot.waitUntil(lambda: idle(win) and len(win.model.targets[0].results) == 12, timeout=WAIT)
+    results = win.model.targets[0].results
+    label = next(lab for lab, r in results.items() if r.alternatives)
+    before = results[label]
+    win.model.select(label)
+    view = win._target_views[0]
+    qtbot.waitUntil(lambda: len(view.ghost_points) == len(before.alternatives), timeout=5000)
+    assert all(key[0] == label for key in view.ghost_keys)
+    alt_point = before.alternatives[0][0]
+    click(qtbot, view, view.widget_position(view.ghost_points[0]))
+    qtbot.waitUntil(lambda: win.model.targets[0].results[label].point == alt_point, timeout=5000)
+    after = win.model.targets[0].results[label]
+    assert after.confidence == before.alternatives[0][1]
+    # painted where it now is, and exported there
+    qtbot.waitUntil(lambda: np.allclose(view.marker_points[view.marker_labels.index(label)], alt_point.xyz),
+                    timeout=5000)
+    win.export_landmarks(str(tmp_path / "all.csv"))
+    rows = [r for r in csv.DictReader(open(tmp_path / "all.csv")) if r["label"] == label and "cat1" in r["mesh"]]
+    assert len(rows) == 1 and np.allclose([float(rows[0][c]) for c in "xyz"], alt_point.xyz)
+    win.model.undo_stack.undo()
+    assert win.model.targets[0].results[label].point == before.point
+    win.model.undo_stack.redo()
+    assert win.model.targets[0].results[label].point == alt_point
