@@ -341,14 +341,16 @@ class MainWindow(QtWidgets.QMainWindow):
         if m.source is None:
             return
         if not m.source_prepared:
-            self._submit(PrepareJob(MeshData(m.source.key, m.source.name, m.source.V, m.source.F), self._job_params(), None))
+            src = MeshData(m.source.key, m.source.name, m.source.V, m.source.F)
+            self._submit(PrepareJob(src, self._job_params(), None))
         for i, t in enumerate(m.targets):
             if not t.prepared:
                 self._submit(PrepareJob(MeshData(t.mesh.key, t.mesh.name, t.mesh.V, t.mesh.F), self._job_params(), i))
             elif m.source_prepared:
                 stale = m.stale_labels(i)
                 if stale or not t.ready:  # an empty transfer still matches and refines the target
-                    self._submit(TransferJob(m.source.key, t.mesh.key, i, self._job_params(), self._landmark_tuples(set(stale))))
+                    self._submit(TransferJob(m.source.key, t.mesh.key, i, self._job_params(),
+                                             self._landmark_tuples(set(stale))))
 
     def cancel(self) -> None:
         self.worker.cancel_all()

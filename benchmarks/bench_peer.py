@@ -62,7 +62,7 @@ def _errors(Vt, Ft, points, truth, mirror):
 
 
 def _vertex_point(F, v):
-    f = int(np.flatnonzero((F == v).any(axis=1))[0])
+    f = int(np.flatnonzero((v == F).any(axis=1))[0])
     return f, (F[f] == v).astype(float)
 
 

@@ -25,6 +25,7 @@ unmatched, so a branch stops as soon as its score plus that forced penalty reach
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -86,23 +87,25 @@ class _Search:
         self.expansions = 0
         self.count = 0
         self.best: list[tuple[int, float, np.ndarray]] = []
+        self._kept_keys: list[bytes] = []
 
     def worst_kept(self) -> float:
         return self.best[-1][1] if len(self.best) >= self.keep else np.inf
 
     def offer(self, n_matched, score, assign):
-        for _, _, a in self.best:
-            if np.array_equal(a, assign):
-                return
+        key = assign.tobytes()
+        if any(key == k for k in self._kept_keys):
+            return
         self.best.append((n_matched, score, assign.copy()))
         self.best.sort(key=lambda t: t[1])
         del self.best[self.keep :]
+        self._kept_keys = [b[2].tobytes() for b in self.best]
 
     def orientation(self, i, matched, targets):
         """(m,) share of oriented triples (i, j, k), j, k matched, that disagree; None if none."""
         if self.orient_s is None or len(matched) < 2:
             return None
-        jj, kk = np.triu_indices(len(matched), 1)
+        jj, kk = _pairs(len(matched))
         os_ = self.orient_s[i][matched[jj], matched[kk]]
         reliable = os_ != 0
         if not np.any(reliable):
@@ -111,6 +114,14 @@ class _Search:
         ot = self.orient_t[:, targets[jj], targets[kk]]
         disagree = (np.sign(ot) * np.sign(os_)[None, :]) < 0
         return disagree.mean(axis=1)
+
+
+@functools.lru_cache(maxsize=64)
+def _pairs(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs j < k of ``k`` items (cached: the search asks for the same few sizes)."""
+    jj, kk = np.triu_indices(k, 1)
+    jj.flags.writeable = kk.flags.writeable = False
+    return jj, kk
 
 
 def match_graphs(

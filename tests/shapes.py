@@ -140,3 +140,25 @@ def bent(V: np.ndarray, angle: float = 0.5) -> np.ndarray:
     W = np.stack([x * np.cos(t) - z * np.sin(t), y, x * np.sin(t) + z * np.cos(t)], axis=1)
     c, s = np.cos(2.0), np.sin(2.0)
     return W @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]).T
+
+
+def mirror_ambiguous_plane(target) -> tuple:
+    """A 2 x 2 grid centred at the origin with two nodes on the x axis (Euclidean distance fields):
+    a point and its mirror image across the axis have the same distances to both nodes.
+
+    Returns V, F, fields (2, n), coords (2,) of ``target`` and the orientation tuple
+    (signature at ``target``, face gradient basis, face normals) for ``localize``.
+    """
+    from ltmg_core.localize import direction_signature
+    from ltmg_core.mesh import face_normals
+    from ltmg_core.orientation import face_gradient_basis
+
+    V, F = grid(41, size=2.0)
+    V = V - [1.0, 1.0, 0.0]
+    nodes = np.array([np.argmin(np.linalg.norm(V - [-0.8, 0, 0], axis=1)),
+                      np.argmin(np.linalg.norm(V - [0.8, 0, 0], axis=1))])
+    fields = np.linalg.norm(V[None] - V[nodes][:, None], axis=2)
+    G, N = face_gradient_basis(V, F), face_normals(V, F)
+    face = int(np.argmin(np.linalg.norm(V[F].mean(axis=1) - target, axis=1)))
+    sig = direction_signature(fields, F, np.array([face]), G, N)[0]
+    return V, F, fields, np.linalg.norm(V[nodes] - target, axis=1), (sig, G, N)

@@ -283,7 +283,8 @@ def test_a_click_on_a_ghost_marker_accepts_that_alternative_with_undo(qtbot, win
     qtbot.waitUntil(lambda: np.allclose(view.marker_points[view.marker_labels.index(label)], alt_point.xyz),
                     timeout=5000)
     win.export_landmarks(str(tmp_path / "all.csv"))
-    rows = [r for r in csv.DictReader(open(tmp_path / "all.csv")) if r["label"] == label and "cat1" in r["mesh"]]
+    with open(tmp_path / "all.csv") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["label"] == label and "cat1" in r["mesh"]]
     assert len(rows) == 1 and np.allclose([float(rows[0][c]) for c in "xyz"], alt_point.xyz)
     win.model.undo_stack.undo()
     assert win.model.targets[0].results[label].point == before.point

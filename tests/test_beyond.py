@@ -5,20 +5,19 @@ import csv
 import numpy as np
 import pytest
 from conftest import SAMPLE
-from shapes import bent, creature, grid
+from shapes import bent, creature, grid, mirror_ambiguous_plane
 from test_pipeline import _errors, _landmarks_and_truth
 
 from ltmg_core import Landmark, Params, SurfacePoint, prepare_mesh, read_mesh
 from ltmg_core.cli import main as cli_main
 from ltmg_core.geodesics import GeodesicSolver
-from ltmg_core.localize import direction_signature, localize
-from ltmg_core.mesh import face_normals, subdivide_midpoint
-from ltmg_core.orientation import face_gradient_basis
+from ltmg_core.localize import localize
+from ltmg_core.mesh import subdivide_midpoint
 from ltmg_core.transfer import LandmarkResult, TargetSession, plan_landmark
 
 
 def _vertex_landmark(V, F, v, label):
-    f = int(np.flatnonzero((F == v).any(axis=1))[0])
+    f = int(np.flatnonzero((v == F).any(axis=1))[0])
     return Landmark(label, SurfacePoint.on(V, F, f, (F[f] == v).astype(float)))
 
 
@@ -48,19 +47,11 @@ def test_on_a_mirror_symmetric_shape_landmarks_land_on_their_own_side():
 
 
 def test_the_mirror_alternative_is_the_other_side_and_marked_as_turning_the_wrong_way():
-    V, F = grid(41, size=2.0)
-    V = V - [1.0, 1.0, 0.0]
-    nodes = np.array([np.argmin(np.linalg.norm(V - [-0.8, 0, 0], axis=1)),
-                      np.argmin(np.linalg.norm(V - [0.8, 0, 0], axis=1))])
-    fields = np.linalg.norm(V[None] - V[nodes][:, None], axis=2)
-    G, N = face_gradient_basis(V, F), face_normals(V, F)
     target = np.array([0.3, 0.5, 0.0])
-    face = int(np.argmin(np.linalg.norm(V[F].mean(axis=1) - target, axis=1)))
-    sig = direction_signature(fields, F, np.array([face]), G, N)[0]
-    coords = np.linalg.norm(V[nodes] - target, axis=1)
-    loc = localize(fields, F, coords, orientation=(sig, G, N), n_others=2, separation=0.2, V=V)
+    V, F, fields, coords, orientation = mirror_ambiguous_plane(target)
+    loc = localize(fields, F, coords, orientation=orientation, n_others=2, separation=0.2, V=V)
     assert loc.has_mirror
-    m_face, m_bary, m_res, m_dis = loc.others[0]
+    m_face, m_bary, _, m_dis = loc.others[0]
     m = m_bary @ V[F[m_face]]
     assert np.linalg.norm(m - target * [1, -1, 1]) < 0.05      # the mirror image of the answer
     assert m_dis > 0.5                                            # its node pairs turn the wrong way
@@ -124,8 +115,9 @@ def test_cli_alternatives_follow_each_answer_and_jobs_change_nothing(tmp_path):
             str(SAMPLE / "cat10.off")]
     assert cli_main(["transfer", *args, "-o", str(out1), "--quiet", "--alternatives", "2"]) == 0
     assert cli_main(["transfer", *args, "-o", str(out2), "--quiet", "--alternatives", "2", "--jobs", "2"]) == 0
-    rows = list(csv.DictReader(open(out1)))
-    assert rows == list(csv.DictReader(open(out2)))
+    with open(out1) as a, open(out2) as b:
+        rows = list(csv.DictReader(a))
+        assert rows == list(csv.DictReader(b))
     by_key: dict = {}
     for r in rows:
         by_key.setdefault((r["target"], r["label"]), []).append(r)
@@ -145,7 +137,7 @@ def test_a_mesh_with_holes_and_two_components_still_transfers(tmp_path, prepared
     keep = np.ones(len(Ft), bool)
     keep[np.random.default_rng(1).choice(len(Ft), 40, replace=False)] = False   # 40 holes
     F = Ft[keep]
-    V = np.vstack([Vt, Vt[:3] + [500.0, 0, 0]])                 # plus a separate little triangle
+    V = np.vstack([Vt, Vt[:3] + np.array([500.0, 0, 0])])       # plus a separate little triangle
     F = np.vstack([F, [[len(Vt), len(Vt) + 1, len(Vt) + 2]]])
     from ltmg_core.mesh import clean_mesh
 

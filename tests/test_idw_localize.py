@@ -2,14 +2,12 @@
 
 import numpy as np
 import pytest
-from shapes import grid
+from shapes import grid, mirror_ambiguous_plane
 
 from ltmg_core.geodesics import GeodesicSolver
 from ltmg_core.idw import fit_idw, idw_fields, node_ratios, quantile_function, quantile_levels
-from ltmg_core.localize import direction_signature, localize
-from ltmg_core.mesh import face_normals
+from ltmg_core.localize import localize
 from ltmg_core.minimal_graph import is_enclosed, localization_error, minimal_graph
-from ltmg_core.orientation import face_gradient_basis
 
 
 def test_weighted_quantiles_of_a_known_distribution():
@@ -77,18 +75,10 @@ def test_localization_finds_a_known_point_from_three_distances():
 def test_orientation_keeps_the_right_side_when_distances_are_mirror_ambiguous():
     # Two nodes on the x axis: a point and its mirror image across the axis have the same
     # distances; only the turning sense tells them apart.
-    V, F = grid(41, size=2.0)
-    V = V - [1.0, 1.0, 0.0]
-    nodes = np.array([np.argmin(np.linalg.norm(V - [-0.8, 0, 0], axis=1)),
-                      np.argmin(np.linalg.norm(V - [0.8, 0, 0], axis=1))])
-    fields = np.linalg.norm(V[None] - V[nodes][:, None], axis=2)
-    G, N = face_gradient_basis(V, F), face_normals(V, F)
     for target in ([0.3, 0.5, 0], [0.3, -0.5, 0]):
         target = np.array(target)
-        face = int(np.argmin(np.linalg.norm(V[F].mean(axis=1) - target, axis=1)))
-        sig = direction_signature(fields, F, np.array([face]), G, N)[0]
-        coords = np.linalg.norm(V[nodes] - target, axis=1)
-        loc = localize(fields, F, coords, orientation=(sig, G, N))
+        V, F, fields, coords, orientation = mirror_ambiguous_plane(target)
+        loc = localize(fields, F, coords, orientation=orientation)
         q = loc.bary @ V[F[loc.face]]
         assert np.sign(q[1]) == np.sign(target[1])
         assert np.linalg.norm(q - target) < 0.05

@@ -1,0 +1,102 @@
+"""Per-stage times of a transfer, per target and per landmark (as the paper's Table 1).
+
+For every case of ``ltmg evaluate`` (100 farthest-point-sampled landmarks): the time of each
+stage of preparing the target (geodesics, wave descriptor, feature points, graph, spectrum),
+of matching it to the source (graph matching, IDW fields, map refinement) and of localizing
+the landmarks. Then the interactive case: one more landmark placed on the source of the first
+data set, transferred to all of its targets already prepared.
+
+    python benchmarks/bench_stages.py [DATA ...] [--landmarks 100]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+from ltmg_core import Landmark, Params, SurfacePoint, prepare_mesh, read_mesh
+from ltmg_core.evaluate import detect_cases, fps_landmarks
+from ltmg_core.transfer import TargetSession, plan_landmark
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+DEFAULT_DATA = [os.path.join(HERE, "..", "..", "shared", "data", d) for d in ("tosca-5k", "sumner")]
+PREPARE = ("load", "geodesics", "descriptor", "features", "graph", "spectrum", "simplify")
+SESSION = ("match", "idw", "refine", "localize")
+
+
+def _vertex_landmark(V, F, v, label):
+    f = int(np.flatnonzero((v == F).any(axis=1))[0])
+    return Landmark(label, SurfacePoint.on(V, F, f, (F[f] == v).astype(float)))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("data", nargs="*", default=DEFAULT_DATA)
+    ap.add_argument("--landmarks", type=int, default=100)
+    args = ap.parse_args(argv)
+    params = Params()
+    rows, interactive = [], None
+    for root in args.data:
+        for case in detect_cases(root):
+            Vs, Fs, _ = read_mesh(case.source)
+            source = prepare_mesh(Vs, Fs, params, os.path.basename(case.source))
+            lm_vertices = fps_landmarks(source.solver, np.arange(len(Vs)), args.landmarks)
+            landmarks = [_vertex_landmark(Vs, Fs, v, f"L{j}") for j, v in enumerate(lm_vertices)]
+            sessions = []
+            for target_path in case.targets:
+                t0 = time.perf_counter()
+                Vt, Ft, _ = read_mesh(target_path)
+                t_load = time.perf_counter() - t0
+                target = prepare_mesh(Vt, Ft, params, os.path.basename(target_path))
+                t1 = time.perf_counter()
+                session = TargetSession(source, target, params)
+                for lm in landmarks:
+                    session.transfer(plan_landmark(source, lm, params))
+                total = t_load + target.timings.get("total", sum(target.timings.values())) + (
+                    time.perf_counter() - t1)
+                times = {"load": t_load, **target.timings, **session.timings, "total": total}
+                rows.append((case.set_name, os.path.basename(target_path), len(Vt), times))
+                sessions.append(session)
+            if interactive is None:
+                interactive = (case, source, Vs, Fs)
+    cols = [c for c in (*PREPARE, *SESSION) if any(c in r[3] for r in rows)]
+    print("| set | target | vertices | " + " | ".join(cols) + " | total s | ms / landmark |")
+    print("|---|---|---|" + "---|" * len(cols) + "---|---|")
+    for name, target, n, t in rows:
+        per_lm = 1000 * t.get("localize", 0.0) / args.landmarks
+        print(f"| {name} | {target} | {n} | " + " | ".join(f"{t.get(c, 0.0):.2f}" for c in cols)
+              + f" | {t['total']:.2f} | {per_lm:.1f} |")
+    totals = np.array([r[3]["total"] for r in rows])
+    print(f"\nall-in per target: median {np.median(totals):.2f} s, max {totals.max():.2f} s ({len(rows)} targets)")
+    if interactive is not None:
+        case, source, Vs, Fs = interactive
+        # Eight targets of the same kind as the first source (its pose family or TOSCA class).
+        folder, base = os.path.split(case.source)
+        stem = os.path.splitext(base)[0].rstrip("0123456789")
+        others = sorted(f for f in os.listdir(folder) if f.startswith(stem) and f != base
+                        and f.endswith(os.path.splitext(base)[1]))[:8]
+        sessions = []
+        for name in others:
+            Vt, Ft, _ = read_mesh(os.path.join(folder, name))
+            session = TargetSession(source, prepare_mesh(Vt, Ft, params, name), params)
+            session.transfer(plan_landmark(source, _vertex_landmark(Vs, Fs, 0, "first"), params))
+            sessions.append(session)
+        rng = np.random.default_rng(0)
+        spent = []
+        for k, v in enumerate(rng.choice(len(Vs), 20, replace=False)):
+            t0 = time.perf_counter()
+            plan = plan_landmark(source, _vertex_landmark(Vs, Fs, int(v), f"new{k}"), params)
+            for s in sessions:
+                s.transfer(plan)
+            spent.append(time.perf_counter() - t0)
+        print(f"one more landmark on {len(sessions)} prepared targets: median {1000 * np.median(spent):.0f} ms, "
+              f"max {1000 * np.max(spent):.0f} ms (20 landmarks)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
