@@ -74,7 +74,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self._paint_timer.timeout.connect(self._paint_next)
         # Progress is shown at most ~6 times a second: each change of a widget re-composites the
         # whole window with its OpenGL views, which is slow in software rendering.
-        self._progress_pending: dict[int, float] = {}
+        self._progress_pending: dict = {}  # target index -> fraction, and "status" -> (message, fraction)
         self._progress_timer = QtCore.QTimer(self)
         self._progress_timer.setSingleShot(True)
         self._progress_timer.setInterval(150)
