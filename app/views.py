@@ -251,7 +251,7 @@ class MeshView(QtWidgets.QFrame):
             cloud = pv.PolyData(self.ghost_points)
             cloud["rgb"] = (np.asarray(colors) * 255).astype(np.uint8)
             glyphs = cloud.glyph(geom=pv.Sphere(radius=self.marker_radius * 0.9), orient=False, scale=False)
-            self._ghost_actor = self.plotter.add_mesh(glyphs, scalars="rgb", rgb=True, opacity=0.35,
+            self._ghost_actor = self.plotter.add_mesh(glyphs, scalars="rgb", rgb=True, opacity=0.5,
                                                       name="ghosts", pickable=False, render=False)
         if render:
             self.plotter.render()
