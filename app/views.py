@@ -376,37 +376,26 @@ class _ClickStyle(vtkInteractorStyleTrackballCamera):
         self.press = None
 
 
-class _SourceStyle(vtkInteractorStyleTrackballCamera):
-    """Trackball camera, except: a click (press and release without moving) picks the surface,
-    and a press on a landmark drags it along the surface."""
-
-    CLICK_TOLERANCE = 4  # pixels between press and release for a click
+class _SourceStyle(_ClickStyle):
+    """Trackball camera with clicks, and a press on a landmark drags it along the surface."""
 
     def __init__(self, view: SourceView):
-        super().__init__()
-        self.view = view
-        self.press = None
+        super().__init__(view)
         self.dragging = -1
-        self.AddObserver("LeftButtonPressEvent", self._on_press)
         self.AddObserver("MouseMoveEvent", self._on_move)
-        self.AddObserver("LeftButtonReleaseEvent", self._on_release)
-
-    def _pos(self):
-        return self.GetInteractor().GetEventPosition()
 
     def _on_press(self, obj, event):
-        x, y = self._pos()
+        x, y = self.GetInteractor().GetEventPosition()
         i = self.view.marker_at(x, y)
         if i >= 0:
             self.dragging = i
             self.view.marker_pressed.emit(self.view.marker_labels[i])
             return
-        self.press = (x, y)
-        self.OnLeftButtonDown()
+        super()._on_press(obj, event)
 
     def _on_move(self, obj, event):
         if self.dragging >= 0:
-            x, y = self._pos()
+            x, y = self.GetInteractor().GetEventPosition()
             point = self.view.pick_surface(x, y)
             if point is not None:
                 self.view.drag_preview(self.dragging, point)
@@ -414,19 +403,14 @@ class _SourceStyle(vtkInteractorStyleTrackballCamera):
         self.OnMouseMove()
 
     def _on_release(self, obj, event):
-        x, y = self._pos()
         if self.dragging >= 0:
+            x, y = self.GetInteractor().GetEventPosition()
             i, self.dragging = self.dragging, -1
             point = self.view.pick_surface(x, y)
             if point is not None:
                 self.view.marker_dropped.emit(self.view.marker_labels[i], point)
             return
-        self.OnLeftButtonUp()
-        if self.press is not None and abs(x - self.press[0]) + abs(y - self.press[1]) <= self.CLICK_TOLERANCE:
-            point = self.view.pick_surface(x, y)
-            if point is not None:
-                self.view.surface_clicked.emit(point)
-        self.press = None
+        super()._on_release(obj, event)
 
 
 class SourceView(MeshView):
@@ -440,6 +424,12 @@ class SourceView(MeshView):
         super().__init__("source", parent, min_size=(420, 360))
         self.style = _SourceStyle(self)
         self.plotter.iren.style = self.style
+
+    def clicked_at(self, x: float, y: float) -> None:
+        """A click on the surface places a landmark there (a press on a marker drags it instead)."""
+        point = self.pick_surface(x, y)
+        if point is not None:
+            self.surface_clicked.emit(point)
 
     def drag_preview(self, index: int, point: SurfacePoint) -> None:
         """Move a marker while it is dragged, without touching the model (one undo step on drop)."""
