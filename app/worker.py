@@ -115,6 +115,7 @@ class EngineWorker(QtCore.QObject):
             self._health.stop()
             self._result_queue.put(("stop", -1, None))
             self._reader.wait(2000)
+            self._discard_queues()
             self.start()
             for job in lost:
                 self.failed.emit(job, "the worker crashed on this job (restarted)")
@@ -133,4 +134,12 @@ class EngineWorker(QtCore.QObject):
             self._process.join(2)
         self._result_queue.put(("stop", -1, None))
         self._reader.wait(2000)
+        self._discard_queues()
         self._process = None
+
+    def _discard_queues(self) -> None:
+        """Forget what the dead worker never read: otherwise the queue's feeder thread, blocked on
+        a full pipe nobody reads, would keep the whole program from exiting."""
+        for q in (self._job_queue, self._result_queue):
+            q.cancel_join_thread()
+            q.close()
