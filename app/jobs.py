@@ -126,16 +126,11 @@ class PrepareJob(Job):
         state.set_params(self.params)
         if self.mesh.key in state.prepared or self.mesh.key in state.failed:
             return
-        gen = iter_prepare(np.asarray(self.mesh.V), np.asarray(self.mesh.F), self.params, self.mesh.name, self.index)
-        while True:
-            try:
-                ev = next(gen)
-            except StopIteration as stop:
-                prepared = stop.value
-                break
-            yield ev
+        prepared = yield from iter_prepare(np.asarray(self.mesh.V), np.asarray(self.mesh.F), self.params,
+                                           self.mesh.name, self.index)
         state.prepared[self.mesh.key] = prepared
-        yield PreparedInfo(self.mesh.key, frozen(prepared.feature_vertices), prepared.n_features,
+        # Vertices of the mesh as given (the engine may work on a simplified proxy of it).
+        yield PreparedInfo(self.mesh.key, prepared.full_vertices(prepared.feature_vertices), prepared.n_features,
                            dict(prepared.timings))
 
 
@@ -145,11 +140,11 @@ class TransferJob(Job):
     kind = "transfer"
 
     def __init__(self, source_key: str, target_key: str, target_index: int, params: Params,
-                 landmarks: tuple[tuple[str, int, int, tuple[float, float, float]], ...]):
+                 landmarks: tuple[tuple[str, int, SurfacePoint], ...]):
         super().__init__()
         self.source_key, self.target_key, self.index = source_key, target_key, target_index
         self.params = params
-        self.landmarks = landmarks  # (label, version, face, bary)
+        self.landmarks = landmarks  # (label, version, point on the source as given)
 
     def run(self, state: WorkerState):
         state.set_params(self.params)
@@ -161,7 +156,7 @@ class TransferJob(Job):
             which = "source" if source.n_features == 0 else "target"
             msg = f"no feature points on the {which} (a shape without tips, such as a sphere)"
             yield TransferBatch(self.target_key, tuple(
-                (ver, LandmarkResult(lab, None, 0.0, status=msg)) for lab, ver, _, _ in self.landmarks), msg)
+                (ver, LandmarkResult(lab, None, 0.0, status=msg)) for lab, ver, _ in self.landmarks), msg)
             return
         key = (self.source_key, self.target_key)
         session = state.sessions.get(key)
@@ -171,9 +166,8 @@ class TransferJob(Job):
             session.anchors() if self.params.method == "refined" else None
             state.sessions[key] = session
         out = []
-        for label, version, face, bary in self.landmarks:
-            lm = Landmark(label, SurfacePoint.on(source.V, source.F, face, bary))
-            out.append((version, session.transfer(plan_landmark(source, lm, self.params))))
+        for label, version, point in self.landmarks:
+            out.append((version, session.transfer(plan_landmark(source, Landmark(label, point), self.params))))
         yield TransferBatch(self.target_key, tuple(out), None)
 
 

@@ -320,7 +320,7 @@ class MainWindow(QtWidgets.QMainWindow):
         out = []
         for lm in self.model.landmarks:
             if labels is None or lm.label in labels:
-                out.append((lm.label, lm.version, lm.point.face, tuple(float(b) for b in lm.point.bary)))
+                out.append((lm.label, lm.version, lm.point))
         return tuple(out)
 
     def _transfer_labels(self, labels) -> None:

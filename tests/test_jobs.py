@@ -1,0 +1,41 @@
+"""The app's worker jobs (no Qt): what they hand the window is about the meshes as given."""
+
+import numpy as np
+from conftest import SAMPLE
+
+from app.jobs import MeshData, PreparedInfo, PrepareJob, TransferBatch, TransferJob, WorkerState
+from ltmg_core import Params, read_mesh
+from ltmg_core.inputs import load_landmarks
+from ltmg_core.transfer import TargetSession, plan_landmark
+
+
+def test_jobs_on_meshes_worked_on_through_a_proxy_speak_of_the_full_meshes():
+    params = Params(proxy_vertices=1500)  # the 5k-vertex sample cats go through a simplified proxy
+    meshes = {}
+    for name in ("cat0", "cat1"):
+        V, F, _ = read_mesh(SAMPLE / f"{name}.off")
+        meshes[name] = MeshData(name, name, V, F)
+    state = WorkerState()
+    infos = {}
+    for i, name in enumerate(meshes):
+        for ev in PrepareJob(meshes[name], params, i).run(state):
+            if isinstance(ev, PreparedInfo):
+                infos[name] = ev
+    for name, info in infos.items():
+        prepared, mesh = state.prepared[name], meshes[name]
+        assert prepared.proxy is not None and len(prepared.V) < len(mesh.V)
+        # feature points as vertices of the full mesh, at the proxy's feature points
+        assert info.feature_vertices.max() < len(mesh.V)
+        gap = np.linalg.norm(mesh.V[info.feature_vertices] - prepared.V[prepared.feature_vertices], axis=1)
+        assert gap.max() < 0.02 * prepared.scale
+    src = meshes["cat0"]
+    landmarks = load_landmarks(SAMPLE / "cat0_landmarks.csv", src.V, src.F)
+    items = tuple((lm.label, 7, lm.point) for lm in landmarks)
+    [batch] = [ev for ev in TransferJob("cat0", "cat1", 1, params, items).run(state) if isinstance(ev, TransferBatch)]
+    assert batch.error is None and len(batch.results) == len(landmarks)
+    direct = TargetSession(state.prepared["cat0"], state.prepared["cat1"], params)
+    for (version, res), lm in zip(batch.results, landmarks, strict=True):
+        assert version == 7 and res.status == "ok"
+        assert 0 <= res.point.face < len(meshes["cat1"].F)     # a face of the full target
+        expected = direct.transfer(plan_landmark(state.prepared["cat0"], lm, params))
+        np.testing.assert_allclose(res.point.xyz, expected.point.xyz, atol=1e-9)
