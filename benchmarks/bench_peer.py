@@ -25,50 +25,20 @@ import time
 import numpy as np
 
 from ltmg_core import Params, read_mesh
-from ltmg_core.evaluate import ExactDistances, _truth_rows, detect_cases, fps_landmarks, summarize
-from ltmg_core.geodesics import GeodesicSolver
-from ltmg_core.mesh import mesh_area
+from ltmg_core.evaluate import case_landmarks, detect_cases, landmark_errors, summarize, target_truth
+from ltmg_core.surface import SurfacePoint
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_DATA = [os.path.join(HERE, "..", "..", "shared", "data", d) for d in ("tosca-5k", "sumner")]
 
 
-def _landmarks(case, Vs, Fs, target_path, n):
-    """Source landmark vertices and, per landmark, its truth and mirror truth on the target."""
-    vs, vt, st = _truth_rows(case, case.source, target_path, len(Vs))
-    first: dict[int, int] = {}
-    for k, v in enumerate(vs):
-        first.setdefault(int(v), k)
-    lm = fps_landmarks(GeodesicSolver(Vs, Fs), np.array(sorted(first)), n)
-    rows = np.array([first[int(v)] for v in lm])
-    return lm, vt[rows], (st[rows] if st is not None else None)
-
-
-def _errors(Vt, Ft, points, truth, mirror):
-    """Strict and flip-forgiven errors / sqrt(area) of (face, bary) points."""
-    exact = ExactDistances(Vt, Ft)
-    scale = np.sqrt(mesh_area(Vt, Ft))
-    strict, forgiven = [], []
-    for k, p in enumerate(points):
-        if p is None:
-            strict.append(np.inf)
-            forgiven.append(np.inf)
-            continue
-        e = exact.to_point(int(truth[k]), *p) / scale
-        em = exact.to_point(int(mirror[k]), *p) / scale if mirror is not None else e
-        strict.append(e)
-        forgiven.append(min(e, em))
-    return strict, forgiven
-
-
-def _vertex_point(F, v):
-    f = int(np.flatnonzero((v == F).any(axis=1))[0])
-    return f, (F[f] == v).astype(float)
+def _vertex_point(V, F, v):
+    p = SurfacePoint.at_vertex(V, F, v)
+    return p.face, p.bary
 
 
 def run_ours(case, target_path, lm, Vs, Fs, source_prepared):
     from ltmg_core.prepare import prepare_mesh
-    from ltmg_core.surface import SurfacePoint
     from ltmg_core.transfer import Landmark, TargetSession, plan_landmark
 
     params = Params()
@@ -78,9 +48,8 @@ def run_ours(case, target_path, lm, Vs, Fs, source_prepared):
     session = TargetSession(source_prepared, target, params)
     points = []
     for j, v in enumerate(lm):
-        f, b = _vertex_point(Fs, v)
-        res = session.transfer(plan_landmark(source_prepared, Landmark(f"L{j}", SurfacePoint.on(Vs, Fs, f, b)),
-                                             params))
+        lm_j = Landmark(f"L{j}", SurfacePoint.at_vertex(Vs, Fs, v))
+        res = session.transfer(plan_landmark(source_prepared, lm_j, params))
         points.append(None if res.point is None else (res.point.face, res.point.bary))
     return Vt, Ft, points, time.perf_counter() - t0
 
@@ -100,7 +69,7 @@ def run_peer(case, target_path, lm):
     _, p2p = mesh_zoomout_refine(model.FM_12, model.mesh1, model.mesh2, nit=16, step=5, return_p2p=True)
     elapsed = time.perf_counter() - t0
     Vt, Ft, _ = read_mesh(target_path)
-    return Vt, Ft, [_vertex_point(Ft, int(p2p[v])) for v in lm], elapsed
+    return Vt, Ft, [_vertex_point(Vt, Ft, int(p2p[v])) for v in lm], elapsed
 
 
 def method_main(method: str, roots: list[str], n: int, out_path: str) -> None:
@@ -112,17 +81,18 @@ def method_main(method: str, roots: list[str], n: int, out_path: str) -> None:
         for case in detect_cases(root):
             Vs, Fs, _ = read_mesh(case.source)
             source = prepare_mesh(Vs, Fs, Params(), os.path.basename(case.source)) if method == "ours" else None
+            lm, rows_k = case_landmarks(case, Vs, Fs, n)
             for target_path in case.targets:
-                lm, truth, mirror = _landmarks(case, Vs, Fs, target_path, n)
+                truth, mirror = target_truth(case, target_path, rows_k)
                 if method == "ours":
                     Vt, Ft, points, secs = run_ours(case, target_path, lm, Vs, Fs, source)
                 else:
                     Vt, Ft, points, secs = run_peer(case, target_path, lm)
-                strict, forgiven = _errors(Vt, Ft, points, truth, mirror)
+                strict, forgiven = landmark_errors(Vt, Ft, points, truth, mirror)
                 rows.append({"set": case.set_name, "target": os.path.basename(target_path), "seconds": secs,
-                             "strict": strict, "forgiven": forgiven})
+                             "strict": strict.tolist(), "forgiven": forgiven.tolist()})
                 print(f"{method:5s} {case.set_name:12s} {os.path.basename(target_path):14s} "
-                      f"strict<0.05 {np.mean(np.array(strict) <= 0.05):6.1%}  {secs:5.1f} s", file=sys.stderr)
+                      f"strict<0.05 {np.mean(strict <= 0.05):6.1%}  {secs:5.1f} s", file=sys.stderr)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     with open(out_path, "w") as fh:
         json.dump({"rows": rows, "peak_rss_mb": peak_mb}, fh)

@@ -28,6 +28,7 @@ def run_one(level: int, source_level: int, n_landmarks: int) -> dict:
 
     from ltmg_core import Landmark, Params, SurfacePoint, clean_mesh, prepare_mesh, read_mesh
     from ltmg_core.evaluate import fps_landmarks
+    from ltmg_core.geodesics import GeodesicSolver, sqrt_area
     from ltmg_core.mesh import subdivide_midpoint
     from ltmg_core.transfer import TargetSession, plan_landmark, source_anchors
 
@@ -44,11 +45,9 @@ def run_one(level: int, source_level: int, n_landmarks: int) -> dict:
     S = prepare_mesh(Vs, Fs, p, "source")
     source_anchors(S, p)
     t_source = time.perf_counter() - t0
-    verts = fps_landmarks(S.solver, np.arange(len(Vs)), n_landmarks)
-    lms = []
-    for j, v in enumerate(verts):
-        f = int(np.flatnonzero((Fs == v).any(axis=1))[0])
-        lms.append(Landmark(f"L{j}", SurfacePoint.on(Vs, Fs, f, (Fs[f] == v).astype(float))))
+    # landmarks spread on the source as given (its solver may be a proxy's)
+    verts = fps_landmarks(GeodesicSolver(Vs, Fs) if S.proxy is not None else S.solver, np.arange(len(Vs)), n_landmarks)
+    lms = [Landmark(f"L{j}", SurfacePoint.at_vertex(Vs, Fs, v)) for j, v in enumerate(verts)]
     plans = [plan_landmark(S, lm, p) for lm in lms]
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     t0 = time.perf_counter()
@@ -69,8 +68,7 @@ def run_one(level: int, source_level: int, n_landmarks: int) -> dict:
     from ltmg_core.surface import ClosestPointFinder
 
     Vo, Fo, _ = read_mesh(SAMPLE / (TARGET + ".off"))
-    scale = float(np.sqrt(0.5 * np.linalg.norm(np.cross(Vo[Fo[:, 1]] - Vo[Fo[:, 0]], Vo[Fo[:, 2]] - Vo[Fo[:, 0]]),
-                                               axis=1).sum()))
+    scale = sqrt_area(Vo, Fo)
     vs = np.loadtxt(SAMPLE / "corres" / "cat0.vts", dtype=np.int64) - 1
     vt = np.loadtxt(SAMPLE / "corres" / (TARGET + ".vts"), dtype=np.int64) - 1
     Vs0, _, _ = read_mesh(SAMPLE / "cat0.off")

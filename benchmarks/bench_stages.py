@@ -20,6 +20,7 @@ import numpy as np
 
 from ltmg_core import Landmark, Params, SurfacePoint, prepare_mesh, read_mesh
 from ltmg_core.evaluate import detect_cases, fps_landmarks
+from ltmg_core.geodesics import GeodesicSolver
 from ltmg_core.transfer import TargetSession, plan_landmark
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -29,8 +30,7 @@ SESSION = ("match", "idw", "refine", "localize")
 
 
 def _vertex_landmark(V, F, v, label):
-    f = int(np.flatnonzero((v == F).any(axis=1))[0])
-    return Landmark(label, SurfacePoint.on(V, F, f, (F[f] == v).astype(float)))
+    return Landmark(label, SurfacePoint.at_vertex(V, F, v))
 
 
 def main(argv=None) -> int:
@@ -44,23 +44,20 @@ def main(argv=None) -> int:
         for case in detect_cases(root):
             Vs, Fs, _ = read_mesh(case.source)
             source = prepare_mesh(Vs, Fs, params, os.path.basename(case.source))
-            lm_vertices = fps_landmarks(source.solver, np.arange(len(Vs)), args.landmarks)
-            landmarks = [_vertex_landmark(Vs, Fs, v, f"L{j}") for j, v in enumerate(lm_vertices)]
-            sessions = []
+            solver = source.solver if source.proxy is None else GeodesicSolver(Vs, Fs)
+            lm_vertices = fps_landmarks(solver, np.arange(len(Vs)), args.landmarks)
+            plans = [plan_landmark(source, _vertex_landmark(Vs, Fs, v, f"L{j}"), params)
+                     for j, v in enumerate(lm_vertices)]  # once per source, as the engine does
             for target_path in case.targets:
                 t0 = time.perf_counter()
                 Vt, Ft, _ = read_mesh(target_path)
                 t_load = time.perf_counter() - t0
                 target = prepare_mesh(Vt, Ft, params, os.path.basename(target_path))
-                t1 = time.perf_counter()
                 session = TargetSession(source, target, params)
-                for lm in landmarks:
-                    session.transfer(plan_landmark(source, lm, params))
-                total = t_load + target.timings.get("total", sum(target.timings.values())) + (
-                    time.perf_counter() - t1)
-                times = {"load": t_load, **target.timings, **session.timings, "total": total}
+                for plan in plans:
+                    session.transfer(plan)
+                times = {"load": t_load, **target.timings, **session.timings, "total": time.perf_counter() - t0}
                 rows.append((case.set_name, os.path.basename(target_path), len(Vt), times))
-                sessions.append(session)
             if interactive is None:
                 interactive = (case, source, Vs, Fs)
     cols = [c for c in (*PREPARE, *SESSION) if any(c in r[3] for r in rows)]
@@ -80,10 +77,11 @@ def main(argv=None) -> int:
         others = sorted(f for f in os.listdir(folder) if f.startswith(stem) and f != base
                         and f.endswith(os.path.splitext(base)[1]))[:8]
         sessions = []
+        first = plan_landmark(source, _vertex_landmark(Vs, Fs, 0, "first"), params)
         for name in others:
             Vt, Ft, _ = read_mesh(os.path.join(folder, name))
             session = TargetSession(source, prepare_mesh(Vt, Ft, params, name), params)
-            session.transfer(plan_landmark(source, _vertex_landmark(Vs, Fs, 0, "first"), params))
+            session.transfer(first)  # matching and refinement happen here, before the timing
             sessions.append(session)
         rng = np.random.default_rng(0)
         spent = []

@@ -234,12 +234,12 @@ def cmd_transfer(args) -> int:
             f"{args.source}: no feature points on the source (a shape without tips, such as a sphere, "
             "cannot be handled by this method)"
         )
-    plans = [plan_landmark(source, lm, params) for lm in landmarks]
     outcomes: list[_TargetOutcome] = []
     try:
         if args.jobs > 1 and len(args.targets) > 1:
-            outcomes = _run_parallel(args, landmarks, params, reporter)
+            outcomes = _run_parallel(args, landmarks, params, reporter)  # each process plans its own
         else:
+            plans = [plan_landmark(source, lm, params) for lm in landmarks]
             for target_path in args.targets:
                 outcomes.append(_transfer_target(source, plans, labels, target_path, params, reporter))
                 for m in outcomes[-1].messages:

@@ -18,7 +18,6 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 
 from .geodesics import augmented_edge_graph, truncated_distances
-from .mesh import face_areas
 
 
 def isocurve_lengths(P: np.ndarray, d: np.ndarray, radii: np.ndarray) -> np.ndarray:
@@ -255,8 +254,3 @@ def vertex_convexity(
     D = wave_descriptor(V, F, radius, n_isocurves, samples=samples, graph=graph)
     D = spread_to_vertices(graph, samples, D)
     return convexity(D), D
-
-
-def mesh_scale(V: np.ndarray, F: np.ndarray) -> float:
-    """sqrt(area): the unit of the descriptor radius."""
-    return float(np.sqrt(face_areas(V, F).sum()))

@@ -29,8 +29,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .errors import LtmgError
-from .geodesics import GeodesicSolver
-from .mesh import mesh_area, read_mesh
+from .geodesics import GeodesicSolver, sqrt_area
+from .mesh import read_mesh
 from .params import Params
 from .prepare import prepare_mesh
 from .surface import SurfacePoint
@@ -211,18 +211,57 @@ def fps_landmarks(solver: GeodesicSolver, candidates: np.ndarray, k: int) -> np.
     return np.array(chosen, dtype=np.int64)
 
 
-def _truth_rows(case: Case, source_path: str, target_path: str, n_s: int):
-    """(source vertices with truth, truth on target, mirror truth on target) aligned arrays."""
+def _source_truth_ids(case: Case, n_s: int) -> np.ndarray:
+    """Row k of the ground truth: the source vertex it is about."""
     if case.kind == "tosca":
-        root = os.path.dirname(source_path)
-        s = os.path.splitext(os.path.basename(source_path))[0]
-        t = os.path.splitext(os.path.basename(target_path))[0]
-        vs = np.loadtxt(os.path.join(root, "corres", s + ".vts"), dtype=np.int64) - 1
-        vt = np.loadtxt(os.path.join(root, "corres", t + ".vts"), dtype=np.int64) - 1
-        st = np.loadtxt(os.path.join(root, "corres", t + ".sym.vts"), dtype=np.int64) - 1
-        return vs, vt, st
-    ids = np.arange(n_s)
-    return ids, ids, case.mirror
+        root, name = os.path.split(case.source)
+        return np.loadtxt(os.path.join(root, "corres", os.path.splitext(name)[0] + ".vts"), dtype=np.int64) - 1
+    return np.arange(n_s)
+
+
+def target_truth(case: Case, target_path: str, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """Target vertices (truth, mirror truth or None) of the ground-truth rows ``rows``."""
+    if case.kind == "tosca":
+        root, name = os.path.split(target_path)
+        stem = os.path.join(root, "corres", os.path.splitext(name)[0])
+        vt = np.loadtxt(stem + ".vts", dtype=np.int64) - 1
+        st = np.loadtxt(stem + ".sym.vts", dtype=np.int64) - 1
+        return vt[rows], st[rows]
+    return rows, (case.mirror[rows] if case.mirror is not None else None)
+
+
+def case_landmarks(case: Case, Vs: np.ndarray, Fs: np.ndarray, n: int,
+                   solver: GeodesicSolver | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The evaluation's landmarks of a case: ``n`` source vertices spread by farthest-point
+    sampling among those with ground truth, and their ground-truth rows.
+
+    ``solver`` must be a solver of (Vs, Fs) itself (not of a proxy); one is built when omitted.
+    """
+    first: dict[int, int] = {}
+    for k, v in enumerate(_source_truth_ids(case, len(Vs))):
+        first.setdefault(int(v), k)
+    solver = solver if solver is not None else GeodesicSolver(Vs, Fs)
+    vertices = fps_landmarks(solver, np.array(sorted(first)), n)
+    return vertices, np.array([first[int(v)] for v in vertices], dtype=np.int64)
+
+
+def landmark_errors(Vt: np.ndarray, Ft: np.ndarray, points, truth: np.ndarray,
+                    mirror: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Strict and flip-forgiven exact geodesic errors / sqrt(area) of (face, bary) points
+    (None for a landmark that failed: error inf)."""
+    exact = ExactDistances(Vt, Ft)
+    scale = sqrt_area(Vt, Ft)
+    strict, forgiven = [], []
+    for k, p in enumerate(points):
+        if p is None:
+            strict.append(np.inf)
+            forgiven.append(np.inf)
+            continue
+        e = exact.to_point(int(truth[k]), *p) / scale
+        em = exact.to_point(int(mirror[k]), *p) / scale if mirror is not None else e
+        strict.append(e)
+        forgiven.append(min(e, em))
+    return np.array(strict), np.array(forgiven)
 
 
 def summarize(errors: np.ndarray) -> dict:
@@ -257,48 +296,28 @@ def evaluate_case(case: Case, params: Params, n_landmarks: int = 100, report=Non
     t0 = time.perf_counter()
     source = prepare_mesh(Vs, Fs, params, os.path.basename(case.source))
     t_source = time.perf_counter() - t0
+    lm_vertices, rows = case_landmarks(case, Vs, Fs, n_landmarks, source.solver if source.proxy is None else None)
+    landmarks = [Landmark(f"L{j + 1}", SurfacePoint.at_vertex(Vs, Fs, v)) for j, v in enumerate(lm_vertices)]
+    t2 = time.perf_counter()
+    plans = [plan_landmark(source, lm, params) for lm in landmarks]
+    t_plan = time.perf_counter() - t2
     out = []
     for target_path in case.targets:
-        vs, vt, st = _truth_rows(case, case.source, target_path, len(Vs))
-        first: dict[int, int] = {}
-        for k, v in enumerate(vs):
-            first.setdefault(int(v), k)
-        lm_vertices = fps_landmarks(source.solver, np.array(sorted(first)), n_landmarks)
-        landmarks = []
-        for j, v in enumerate(lm_vertices):
-            f = int(np.flatnonzero((Fs == v).any(axis=1))[0])
-            landmarks.append(Landmark(f"L{j + 1}", SurfacePoint.on(Vs, Fs, f, (Fs[f] == v).astype(float))))
+        truth, mirror = target_truth(case, target_path, rows)
         t_load = time.perf_counter()
         Vt, Ft, _ = read_mesh(target_path)
         t1 = time.perf_counter()
         target = prepare_mesh(Vt, Ft, params, os.path.basename(target_path))
-        t2 = time.perf_counter()
-        plans = [plan_landmark(source, lm, params) for lm in landmarks]
         t3 = time.perf_counter()
         session = TargetSession(source, target, params)
         results = [session.transfer(p) for p in plans]
         t4 = time.perf_counter()
-        scale = np.sqrt(mesh_area(Vt, Ft))
-        exact = ExactDistances(Vt, Ft)
-        strict, forgiven, conf = [], [], []
-        for v, res in zip(lm_vertices, results, strict=True):
-            k = first[int(v)]
-            if res.point is None:
-                strict.append(np.inf)
-                forgiven.append(np.inf)
-                conf.append(0.0)
-                continue
-            e = exact.to_point(int(vt[k]), res.point.face, res.point.bary) / scale
-            em = e
-            if st is not None:
-                em = exact.to_point(int(st[k]), res.point.face, res.point.bary) / scale
-            strict.append(e)
-            forgiven.append(min(e, em))
-            conf.append(res.confidence)
-        timings = {"load": t1 - t_load, **target.timings, **session.timings, "plan_source": t3 - t2,
-                   "prepare_source": t_source, "transfer": t4 - t3, "total": (t1 - t_load) + (t2 - t1) + (t4 - t3)}
-        ev = TargetEvaluation(case.set_name, case.source, target_path, np.array(strict), np.array(forgiven),
-                              np.array(conf), timings)
+        points = [None if r.point is None else (r.point.face, r.point.bary) for r in results]
+        strict, forgiven = landmark_errors(Vt, Ft, points, truth, mirror)
+        conf = np.array([r.confidence if r.point is not None else 0.0 for r in results])
+        timings = {"load": t1 - t_load, **target.timings, **session.timings, "plan_source": t_plan,
+                   "prepare_source": t_source, "transfer": t4 - t3, "total": (t1 - t_load) + (t3 - t1) + (t4 - t3)}
+        ev = TargetEvaluation(case.set_name, case.source, target_path, strict, forgiven, conf, timings)
         out.append(ev)
         if report is not None:
             report(ev)

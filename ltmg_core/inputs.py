@@ -8,8 +8,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from .errors import LandmarkFileError
+from .geodesics import sqrt_area
 from .landmarks_io import NamedPoint, read_landmarks
-from .mesh import mesh_area
 from .surface import ClosestPointFinder, SurfacePoint
 from .transfer import Landmark
 
@@ -45,7 +45,7 @@ def snap_landmarks(V: np.ndarray, F: np.ndarray, points: Sequence[NamedPoint], n
     finder = ClosestPointFinder(V, F)
     P = np.array([p.xyz for p in points], dtype=float)
     faces, bary, dist = finder.query(P)
-    scale = np.sqrt(mesh_area(V, F))
+    scale = sqrt_area(V, F)
     worst = int(np.argmax(dist))
     if dist[worst] > max_distance * scale:
         raise LandmarkFileError(

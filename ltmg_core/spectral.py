@@ -80,24 +80,6 @@ def nearest_rows(queries: np.ndarray, points: np.ndarray, chunk: int = 2048) -> 
     return out
 
 
-def fit_functional_map(basis_s: np.ndarray, basis_t_mapped: np.ndarray) -> np.ndarray:
-    """Least-squares C with basis_s @ C ~ basis_t_mapped (source coefficients to target's).
-
-    Parameters
-    ----------
-    basis_s : (p, k) float
-        Source basis at the sampled source vertices.
-    basis_t_mapped : (p, k) float
-        Target basis at their current images.
-
-    Returns
-    -------
-    (k, k) float
-    """
-    C, *_ = np.linalg.lstsq(basis_s, basis_t_mapped, rcond=None)
-    return C
-
-
 def zoomout(
     basis_s: np.ndarray,
     basis_t: np.ndarray,

@@ -33,6 +33,12 @@ class SurfacePoint:
         b = b / s if s > 0 else np.full(3, 1.0 / 3.0)
         return cls(face=int(face), bary=b, xyz=b @ V[F[int(face)]])
 
+    @classmethod
+    def at_vertex(cls, V: np.ndarray, F: np.ndarray, vertex: int) -> SurfacePoint:
+        """The point at a vertex, on the first face that uses it (inverse of :meth:`nearest_vertex`)."""
+        face = int(np.flatnonzero((vertex == F).any(axis=1))[0])
+        return cls.on(V, F, face, (F[face] == vertex).astype(float))
+
     def nearest_vertex(self, F: np.ndarray) -> int:
         """The face corner with the largest barycentric weight."""
         return int(F[self.face][int(np.argmax(self.bary))])

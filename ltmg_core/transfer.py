@@ -500,7 +500,7 @@ class TargetSession:
         loc = localize(
             anchors.target_fields[nearest], t.F, coords, p.interval, slack=p.epsilon * t.scale,
             weights=weights, orientation=(sig_s, t.face_gradients, t.face_normals),
-            n_others=max(p.alternatives, 1), separation=p.alternative_separation * t.scale, V=t.V,
+            n_others=p.alternatives, separation=p.alternative_separation * t.scale, V=t.V,
         )
         here = SurfacePoint.on(t.V, t.F, loc.face, loc.bary)
         # How firmly the neighbourhood pins the landmark down: the same localization from random
@@ -528,6 +528,8 @@ class TargetSession:
             kind = "mirror" if (k == 0 and loc.has_mirror) else "other"
             if kind == "mirror":
                 mirror_ratio = res / max(loc.residual, 1e-12)
+            if k >= p.alternatives:
+                continue  # the mirror's residual ratio is a diagnostic even when no alternative is asked for
             # Scaled by the share of node pairs that keep their turning sense there: a mirror image
             # fits the distances as well as the answer, but turns the wrong way.
             alt_conf = confidence_of(res / t.scale, boot, drift, self._map_distortion) * (1.0 - disagreement)
@@ -538,7 +540,7 @@ class TargetSession:
         return LandmarkResult(label, t.full_point(here), conf, 0, "ok", s_nodes, t_nodes, residual,
                               s.full_vertices(anchors.source_vertices[nearest]),
                               t.full_vertices(anchors.target_vertices[nearest]),
-                              tuple(alternatives[: p.alternatives]), diag)
+                              tuple(alternatives), diag)
 
 
 def spatial_neighbours(mesh: PreparedMesh, samples: np.ndarray, count: int) -> np.ndarray | None:

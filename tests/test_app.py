@@ -199,8 +199,7 @@ def test_gui_stays_responsive_and_a_new_landmark_is_painted_fast(qtbot, window):
 def _point(view, v):
     from ltmg_core.surface import SurfacePoint
 
-    f = int(np.flatnonzero((v == view.F).any(axis=1))[0])
-    return SurfacePoint.on(view.V, view.F, f, (view.F[f] == v).astype(float))
+    return SurfacePoint.at_vertex(view.V, view.F, v)
 
 
 def test_screenshot_of_the_sample_shows_four_viewports(qtbot, window, tmp_path):

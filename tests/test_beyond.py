@@ -16,11 +16,6 @@ from ltmg_core.mesh import subdivide_midpoint
 from ltmg_core.transfer import LandmarkResult, TargetSession, plan_landmark
 
 
-def _vertex_landmark(V, F, v, label):
-    f = int(np.flatnonzero((v == F).any(axis=1))[0])
-    return Landmark(label, SurfacePoint.on(V, F, f, (F[f] == v).astype(float)))
-
-
 def test_on_a_mirror_symmetric_shape_landmarks_land_on_their_own_side():
     V, F = creature(4)
     W = bent(V)
@@ -37,7 +32,7 @@ def test_on_a_mirror_symmetric_shape_landmarks_land_on_their_own_side():
     chosen = np.random.default_rng(0).choice(lateral, 30, replace=False)
     right_side, errors = 0, []
     for j, v in enumerate(chosen):
-        res = session.transfer(plan_landmark(source, _vertex_landmark(V, F, v, f"L{j}"), params))
+        res = session.transfer(plan_landmark(source, Landmark(f"L{j}", SurfacePoint.at_vertex(V, F, v)), params))
         q = res.point.xyz
         right_side += np.linalg.norm(q - W[v]) < np.linalg.norm(q - W[mirror[v]])
         errors.append(np.linalg.norm(q - W[v]) / target.scale)

@@ -17,11 +17,7 @@ def _landmarks_and_truth(source, n=30):
     for k, v in enumerate(vs):
         first.setdefault(int(v), k)
     verts = fps_landmarks(source.solver, np.array(sorted(first)), n)
-    F = source.F
-    lms = []
-    for j, v in enumerate(verts):
-        f = int(np.flatnonzero((v == F).any(axis=1))[0])
-        lms.append(Landmark(f"L{j}", SurfacePoint.on(source.V, F, f, (F[f] == v).astype(float))))
+    lms = [Landmark(f"L{j}", SurfacePoint.at_vertex(source.V, source.F, v)) for j, v in enumerate(verts)]
     return lms, np.array([vt[first[int(v)]] for v in verts]), np.array([st[first[int(v)]] for v in verts])
 
 
