@@ -95,14 +95,12 @@ class WorkerState:
 
     def __init__(self):
         self.prepared: dict[str, PreparedMesh] = {}
-        self.failed: dict[str, str] = {}
         self.sessions: dict[tuple[str, str], TargetSession] = {}
         self.path_solvers: dict[str, object] = {}
         self.params = Params()
 
     def forget(self, key: str) -> None:
         self.prepared.pop(key, None)
-        self.failed.pop(key, None)
         self.path_solvers.pop(key, None)
         for k in [k for k in self.sessions if key in k]:
             del self.sessions[k]
@@ -111,7 +109,6 @@ class WorkerState:
         if params != self.params:
             self.params = params
             self.prepared.clear()
-            self.failed.clear()
             self.sessions.clear()
 
 
@@ -124,7 +121,7 @@ class PrepareJob(Job):
 
     def run(self, state: WorkerState):
         state.set_params(self.params)
-        if self.mesh.key in state.prepared or self.mesh.key in state.failed:
+        if self.mesh.key in state.prepared:
             return
         prepared = yield from iter_prepare(np.asarray(self.mesh.V), np.asarray(self.mesh.F), self.params,
                                            self.mesh.name, self.index)
@@ -169,6 +166,21 @@ class TransferJob(Job):
         for label, version, point in self.landmarks:
             out.append((version, session.transfer(plan_landmark(source, Landmark(label, point), self.params))))
         yield TransferBatch(self.target_key, tuple(out), None)
+
+
+class ForgetJob(Job):
+    """Drop what the worker holds for meshes the window no longer shows."""
+
+    kind = "forget"
+
+    def __init__(self, keys: tuple[str, ...]):
+        super().__init__()
+        self.keys = keys
+
+    def run(self, state: WorkerState):
+        for key in self.keys:
+            state.forget(key)
+        yield from ()
 
 
 class PathsJob(Job):

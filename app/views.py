@@ -258,8 +258,11 @@ class MeshView(QtWidgets.QFrame):
 
     def set_lines(self, polylines, color=GRAPH_COLOR, render: bool = True) -> None:
         self._warm_kinds.discard("lines")
-        self.plotter.remove_actor("graph", render=False)
         polylines = [np.asarray(p, dtype=float) for p in polylines if len(p) >= 2]
+        if self._line_actor is None and not polylines:
+            return  # nothing shown, nothing to show: no re-render
+        self.plotter.remove_actor("graph", render=False)
+        self._line_actor = None
         if polylines:
             pts = np.vstack(polylines)
             cells, start = [], 0

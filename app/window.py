@@ -24,7 +24,7 @@ from ltmg_core.mesh import MESH_EXTENSIONS
 from ltmg_core.params import Params
 from ltmg_core.surface import SurfacePoint
 
-from .jobs import MeshData, Paths, PathsJob, PreparedInfo, PrepareJob, TransferBatch, TransferJob, frozen
+from .jobs import ForgetJob, MeshData, Paths, PathsJob, PreparedInfo, PrepareJob, TransferBatch, TransferJob, frozen
 from .model import MeshEntry, SessionModel, read_session
 from .params_dialog import ParamsDialog
 from .table import LandmarkTable
@@ -202,6 +202,8 @@ class MainWindow(QtWidgets.QMainWindow):
         if mesh is None:
             return False
         self.worker.cancel_all()
+        if self.model.source is not None:
+            self._submit(ForgetJob((self.model.source.key,)))
         self.model.set_source(mesh)
         self.source_view.set_mesh(mesh.V, mesh.F)
         self.source_view.set_title(f"source: {mesh.name}")
@@ -228,7 +230,6 @@ class MainWindow(QtWidgets.QMainWindow):
             added += 1
         self.empty_hint.setVisible(not self._target_views)
         self._link_cameras()
-        self.table.refresh()
         if added and self.isVisible():
             # Show the new views now and compile their shaders while the user waits for the
             # files to open, rather than later while results are painted.
@@ -293,6 +294,8 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def clear_targets(self) -> None:
         self.worker.cancel_all()
+        if self.model.targets:
+            self._submit(ForgetJob(tuple(t.mesh.key for t in self.model.targets)))
         for view in self._target_views:
             self.target_grid.removeWidget(view)
             view.plotter.close()
@@ -370,8 +373,7 @@ class MainWindow(QtWidgets.QMainWindow):
     def _on_job_finished(self, job) -> None:
         self._pending_jobs.discard(job)
         if isinstance(job, PrepareJob | TransferJob):
-            i = self.model.target_index(getattr(job, "target_key", None) or job.mesh.key) if isinstance(
-                job, TransferJob) else self.model.target_index(job.mesh.key)
+            i = self._job_target(job)
             if 0 <= i < len(self._target_views) and not self._pending_for(i):
                 self._target_views[i].set_progress(None)
         self._update_busy()
@@ -442,7 +444,7 @@ class MainWindow(QtWidgets.QMainWindow):
             if i >= 0:
                 m.set_target_results(i, list(payload.results), payload.error)
                 if m.selected and any(res.label == m.selected for _, res in payload.results):
-                    self._request_graph_paths()
+                    self._request_graph_paths(only_key=payload.target_key)
         elif isinstance(payload, Paths):
             self._queue_paint(("paths", payload.mesh_key), lambda: self._paint_paths(payload))
 
@@ -524,24 +526,26 @@ class MainWindow(QtWidgets.QMainWindow):
         self._repaint_all_markers()
         self._request_graph_paths()
 
-    def _request_graph_paths(self) -> None:
-        """The minimal graph of the selected landmark, as geodesic paths, on the source and every target."""
+    def _request_graph_paths(self, only_key: str | None = None) -> None:
+        """The minimal graph of the selected landmark, as geodesic paths, on the source and every
+        target (or only on target ``only_key``, whose result just arrived)."""
         m = self.model
         label = m.selected
         if not label or m.source is None:
-            for v in [self.source_view, *self._target_views]:
+            for v in self._all_views():
                 v.set_lines([])
             return
-        source_nodes = None
+        source_nodes, source_from = None, None
         for t in m.targets:
             res = t.results.get(label)
             if res is None or res.point is None:
                 continue
             if source_nodes is None:
-                source_nodes = res.graph_source
-            pairs = _complete_pairs(res.graph_target)
-            self._submit(PathsJob(t.mesh.key, f"graph:{label}", t.mesh.V, t.mesh.F, pairs))
-        if source_nodes is not None:
+                source_nodes, source_from = res.graph_source, t.mesh.key
+            if only_key in (None, t.mesh.key):
+                pairs = _complete_pairs(res.graph_target)
+                self._submit(PathsJob(t.mesh.key, f"graph:{label}", t.mesh.V, t.mesh.F, pairs))
+        if source_nodes is not None and only_key in (None, source_from):
             pairs = _complete_pairs(source_nodes)
             self._submit(PathsJob(m.source.key, f"graph:{label}", m.source.V, m.source.F, pairs))
 
@@ -607,7 +611,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self.model.select("")
             self._paint_features()
         else:
-            for v in [self.source_view, *self._target_views]:
+            for v in self._all_views():
                 v.set_lines([])
 
     def _toggle_all_alternatives(self, on: bool) -> None:
@@ -780,7 +784,7 @@ class MainWindow(QtWidgets.QMainWindow):
         return written
 
     def save_screenshot(self, path: str) -> bool:
-        for v in [self.source_view, *self._target_views]:
+        for v in self._all_views():
             v.plotter.render()
         QtWidgets.QApplication.processEvents()
         return self.centralWidget().grab().save(path, "PNG")
@@ -832,7 +836,7 @@ class MainWindow(QtWidgets.QMainWindow):
     def closeEvent(self, event):
         self.autosave()
         self.worker.stop()
-        for v in [self.source_view, *self._target_views]:
+        for v in self._all_views():
             v.plotter.close()
         super().closeEvent(event)
 
