@@ -88,6 +88,7 @@ def zoomout(
     k_end: int,
     step: int,
     neighbours: np.ndarray | None = None,
+    weights: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """ZoomOut refinement of a map from source samples to target samples.
 
@@ -105,6 +106,10 @@ def zoomout(
         For each target sample, the samples around it. When given, each source sample looks for
         its new image only around its current one (c candidates instead of q): a refinement of
         a map that is already right at a coarse scale, much cheaper on large meshes.
+    weights : (p,) float, optional
+        Area of each source sample: the functional map is then the least-squares fit in the
+        surface's L2 inner product (as ZoomOut's mass-matrix projection) instead of one that
+        counts every sample alike.
 
     Returns
     -------
@@ -119,10 +124,11 @@ def zoomout(
     if not ks or ks[-1] != k_end:
         ks.append(k_end)
     # One QR of the source basis serves every size: the leading k columns of Q R are Q_k R_kk.
-    Q, R = np.linalg.qr(basis_s[:, :k_end])
+    root = np.ones(len(basis_s)) if weights is None else np.sqrt(weights / np.mean(weights))
+    Q, R = np.linalg.qr(root[:, None] * basis_s[:, :k_end])
 
     def fit(k, p2p):
-        return np.linalg.solve(R[:k, :k], Q[:, :k].T @ basis_t[p2p, :k])
+        return np.linalg.solve(R[:k, :k], Q[:, :k].T @ (root[:, None] * basis_t[p2p, :k]))
 
     for k in ks:
         C = fit(k, p2p)

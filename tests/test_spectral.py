@@ -1,0 +1,54 @@
+"""Laplace-Beltrami basis and ZoomOut on meshes whose answers are known."""
+
+import numpy as np
+from shapes import capsule
+
+from ltmg_core.mesh import vertex_areas
+from ltmg_core.spectral import laplacian_eigenbasis, zoomout
+
+
+def _capsule_basis(k=20):
+    V, F = capsule(n_around=16, n_along=24)
+    evals, evecs = laplacian_eigenbasis(V, F, k)
+    return V, F, evals, evecs
+
+
+def test_the_basis_is_orthonormal_for_the_unit_area_mass_and_starts_with_a_constant():
+    V, F, evals, evecs = _capsule_basis()
+    area = vertex_areas(V, F)
+    area = area / area.sum()
+    gram = evecs.T @ (area[:, None] * evecs)
+    np.testing.assert_allclose(gram, np.eye(evecs.shape[1]), atol=1e-8)
+    assert abs(evals[0]) < 1e-8 and np.all(np.diff(evals) >= -1e-9)
+    assert np.ptp(evecs[:, 0]) < 1e-6  # the constant function
+    # Along an 8-long capsule of radius 1 the first non-constant mode is the axial cosine.
+    axial = np.corrcoef(evecs[:, 1], np.cos(np.pi * (V[:, 2] - V[:, 2].min()) / np.ptp(V[:, 2])))[0, 1]
+    assert abs(axial) > 0.95
+
+
+def test_zoomout_of_the_identity_stays_the_identity():
+    _, _, _, B = _capsule_basis()
+    n = len(B)
+    C, p2p = zoomout(B, B, np.arange(n), 20, 20, 4)
+    np.testing.assert_array_equal(p2p, np.arange(n))
+    np.testing.assert_allclose(C, np.eye(20), atol=1e-8)
+
+
+def test_area_weights_make_the_fit_independent_of_how_often_a_point_is_sampled():
+    """A sample listed twice with half its area each is the same sample: the weighted fit does
+    not change, the unweighted one does."""
+    V, F, _, B = _capsule_basis()
+    rng = np.random.default_rng(1)
+    n = len(B)
+    area = vertex_areas(V, F)
+    noisy = np.where(rng.random(n) < 0.2, rng.integers(0, n, n), np.arange(n))  # 20% wrong images
+    dup = np.concatenate([np.arange(n), np.arange(n // 3)])
+    w_dup = area[dup].copy()
+    w_dup[: n // 3] *= 0.5
+    w_dup[n:] *= 0.5
+    C_once, _ = zoomout(B, B, noisy, 8, 8, 1, weights=area)
+    C_twice, _ = zoomout(B[dup], B, noisy[dup], 8, 8, 1, weights=w_dup)
+    np.testing.assert_allclose(C_twice, C_once, atol=1e-10)
+    C_plain_once, _ = zoomout(B, B, noisy, 8, 8, 1)
+    C_plain_twice, _ = zoomout(B[dup], B, noisy[dup], 8, 8, 1)
+    assert np.abs(C_plain_twice - C_plain_once).max() > 1e-3
