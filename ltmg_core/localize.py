@@ -130,6 +130,66 @@ def fit_on_faces(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, coords: n
     return best_b, best_r / np.sqrt(np.mean(weights))
 
 
+def locate_many(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, coords: np.ndarray,
+                weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Steps (2)-(3) for several weightings of the same nodes on the same faces at once.
+
+    The least squares of each face and weighting needs only six weighted sums over the nodes,
+    so every weighting costs one small matrix product instead of a pass over (faces, nodes):
+    the bootstrap draws of a landmark's confidence are a few of these.
+
+    Parameters
+    ----------
+    fields : (k, n) float
+    F : (m, 3) int
+    faces : (c,) int
+    coords : (k,) float
+    weights : (d, k) float
+        Non-negative; a zero leaves a node out of that fit.
+
+    Returns
+    -------
+    face : (d,) int
+        Best face of each weighting.
+    bary : (d, 3) float
+        Non-negative barycentric coordinates of the best point of that face.
+    """
+    A = fields[:, F[faces]]  # (k, c, 3)
+    m0, m1 = A[:, :, 0] - A[:, :, 2], A[:, :, 1] - A[:, :, 2]
+    e = A[:, :, 2] - coords[:, None]
+    k, c = e.shape
+    P = np.stack([m0 * m0, m0 * m1, m1 * m1, m0 * e, m1 * e, e * e], axis=2)  # (k, c, 6)
+    S = (np.asarray(weights, dtype=float) @ P.reshape(k, 6 * c)).reshape(-1, c, 6)
+    s00, s01, s11, s0e, s1e, see = np.moveaxis(S, 2, 0)  # each (d, c)
+    # Interior: value = a2 + w1 (a0 - a2) + w2 (a1 - a2), residual w.S.w + 2 w.s_e + see.
+    det = s00 * s11 - s01 * s01
+    safe = np.abs(det) > 1e-12 * np.maximum(s00 * s11, 1e-300)
+    det_s = np.where(safe, det, 1.0)
+    w1 = (-s11 * s0e + s01 * s1e) / det_s
+    w2 = (-s00 * s1e + s01 * s0e) / det_s
+    inside = safe & (w1 >= 0) & (w2 >= 0) & (w1 + w2 <= 1)
+    cost = np.where(inside, w1 * w1 * s00 + 2 * w1 * w2 * s01 + w2 * w2 * s11 + 2 * (w1 * s0e + w2 * s1e) + see, np.inf)
+    bary = np.stack([w1, w2, 1 - w1 - w2], axis=-1)
+    # Edges p-q: value = a_q + t (a_p - a_q); sums of (d^2, e_q d, e_q^2) from the same six.
+    edges = (
+        (0, 1, s00 - 2 * s01 + s11, s01 - s11 + s0e - s1e, s11 + 2 * s1e + see),
+        (1, 2, s11, s1e, see),
+        (2, 0, s00, -s00 - s0e, s00 + 2 * s0e + see),
+    )
+    for p, q, dd, ed, ee in edges:
+        t = np.clip(-ed / np.maximum(dd, 1e-300), 0.0, 1.0)
+        edge_cost = ee + 2 * t * ed + t * t * dd
+        better = ~inside & (edge_cost < cost)
+        b = np.zeros(bary.shape)
+        b[..., p] = t
+        b[..., q] = 1 - t
+        bary = np.where(better[..., None], b, bary)
+        cost = np.where(better, edge_cost, cost)
+    best = np.argmin(cost, axis=1)
+    rows = np.arange(len(best))
+    return faces[best], bary[rows, best]
+
+
 def direction_signature(fields: np.ndarray, F: np.ndarray, faces: np.ndarray,
                         face_grad: np.ndarray, face_normal: np.ndarray) -> np.ndarray:
     """Signed sines between the directions of the node fields' gradients on each face.
@@ -151,8 +211,9 @@ def direction_signature(fields: np.ndarray, F: np.ndarray, faces: np.ndarray,
     """
     g = np.einsum("kcj,cjd->ckd", fields[:, F[faces]], face_grad[faces])
     g /= np.maximum(np.linalg.norm(g, axis=2, keepdims=True), 1e-300)
-    cross = np.cross(g[:, :, None, :], g[:, None, :, :])
-    return np.einsum("cijd,cd->cij", cross, face_normal[faces])
+    # n . (g_i x g_j) = (n x g_i) . g_j: one cross product per node instead of per pair.
+    turned = np.cross(face_normal[faces][:, None, :], g)
+    return np.einsum("cid,cjd->cij", turned, g)
 
 
 def orientation_disagreement(sig_s: np.ndarray, sig_t: np.ndarray, weights: np.ndarray) -> np.ndarray:

@@ -32,7 +32,7 @@ from .errors import TransferError
 from .features import farthest_point_sampling
 from .geodesics import interpolate_at
 from .idw import fit_idw, quantile_levels
-from .localize import direction_signature, localize
+from .localize import direction_signature, localize, locate_many
 from .matching import Matching, match_graphs
 from .minimal_graph import MinimalGraph, minimal_graph
 from .params import Params
@@ -512,15 +512,19 @@ class TargetSession:
         pool = np.argsort(coords_all, kind="stable")[: 2 * p.anchor_neighbors]
         pool = pool[np.isfinite(coords_all[pool])]
         around = self._faces_around(here.xyz, 0.1 * t.scale)
+        if len(around) == 0:
+            around = np.arange(len(t.F))
         rng = np.random.default_rng(lm.face)
-        boots = []
-        for _ in range(p.bootstrap_draws):
-            sub_ = rng.choice(pool, size=max(4, int(0.6 * len(pool))), replace=False)
-            cb = self.kappa * coords_all[sub_]
-            lb = localize(anchors.target_fields[sub_], t.F, cb, weights=1.0 / np.maximum(cb, 0.02 * t.scale) ** 2,
-                          within=around)
-            boots.append(lb.bary @ t.V[t.F[lb.face]])
-        boot = float(np.sqrt(np.mean(np.sum((np.array(boots) - here.xyz) ** 2, axis=1)))) / t.scale if boots else 0.0
+        pool_coords = self.kappa * coords_all[pool]
+        draws = np.zeros((p.bootstrap_draws, len(pool)))
+        for d in range(p.bootstrap_draws):
+            chosen = rng.choice(len(pool), size=max(4, int(0.6 * len(pool))), replace=False)
+            draws[d, chosen] = 1.0 / np.maximum(pool_coords[chosen], 0.02 * t.scale) ** 2
+        boot = 0.0
+        if p.bootstrap_draws:
+            faces_b, bary_b = locate_many(anchors.target_fields[pool], t.F, around, pool_coords, draws)
+            boots = np.einsum("dj,djk->dk", bary_b, t.V[t.F[faces_b]])
+            boot = float(np.sqrt(np.mean(np.sum((boots - here.xyz) ** 2, axis=1)))) / t.scale
         self.timings["localize"] += time.perf_counter() - t0
         matched = self._chosen
         s_nodes, t_nodes = matched.pairs()

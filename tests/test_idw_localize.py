@@ -6,8 +6,10 @@ from shapes import grid, mirror_ambiguous_plane
 
 from ltmg_core.geodesics import GeodesicSolver
 from ltmg_core.idw import fit_idw, idw_fields, node_ratios, quantile_function, quantile_levels
-from ltmg_core.localize import localize
+from ltmg_core.localize import direction_signature, fit_on_faces, localize, locate_many
+from ltmg_core.mesh import face_normals
 from ltmg_core.minimal_graph import is_enclosed, localization_error, minimal_graph
+from ltmg_core.orientation import face_gradient_basis
 
 
 def test_weighted_quantiles_of_a_known_distribution():
@@ -70,6 +72,46 @@ def test_localization_finds_a_known_point_from_three_distances():
     q = loc.bary @ V[F[loc.face]]
     assert np.linalg.norm(q - p) < 0.01
     assert loc.n_candidates > 0
+
+
+def test_locate_many_finds_the_point_from_every_subset_of_exact_distances():
+    V, F = grid(41, size=2.0)
+    nodes = np.array([0, 40, 41 * 40, 41 * 41 - 1, 20])
+    p = np.array([0.63, 1.27, 0.0])
+    fields = np.linalg.norm(V[None, :, :] - V[nodes][:, None, :], axis=2)
+    coords = np.linalg.norm(V[nodes] - p, axis=1)
+    weights = np.array([[1, 1, 1, 0, 0], [0, 1, 1, 1, 0], [1, 0, 0, 1, 1], [2, 1, 3, 1, 1.0]])
+    face, bary = locate_many(fields, F, np.arange(len(F)), coords, weights)
+    q = np.einsum("dj,djk->dk", bary, V[F[face]])
+    assert np.all(np.linalg.norm(q - p, axis=1) < 0.01)
+    assert np.all(bary >= 0) and np.allclose(bary.sum(axis=1), 1.0)
+
+
+def test_locate_many_agrees_with_one_fit_per_weighting_on_noisy_fields():
+    V, F = grid(21, size=1.0)
+    rng = np.random.default_rng(3)
+    nodes = rng.choice(len(V), 8, replace=False)
+    fields = np.linalg.norm(V[None] - V[nodes][:, None], axis=2) * (1 + 0.1 * rng.random((8, len(V))))
+    coords = np.linalg.norm(V[nodes] - np.array([0.4, 0.55, 0.0]), axis=1)
+    faces = np.arange(0, len(F), 2)
+    weights = rng.random((5, 8)) * (rng.random((5, 8)) < 0.7)
+    face, bary = locate_many(fields, F, faces, coords, weights)
+    for d in range(len(weights)):
+        b, r = fit_on_faces(fields, F, faces, coords, weights[d])
+        j = int(np.argmin(r))
+        assert face[d] == faces[j]
+        np.testing.assert_allclose(bary[d], b[j], atol=1e-9)
+
+
+def test_direction_signature_is_the_signed_sine_between_gradients():
+    V, F = grid(5, size=1.0)
+    # Fields x and y: gradients +x and +y, turning counter-clockwise about the +z normal.
+    fields = np.stack([V[:, 0], V[:, 1]])
+    sig = direction_signature(fields, F, np.arange(len(F)), face_gradient_basis(V, F), face_normals(V, F))
+    normal_z = np.sign(face_normals(V, F)[:, 2])
+    np.testing.assert_allclose(sig[:, 0, 1], normal_z, atol=1e-12)
+    np.testing.assert_allclose(sig[:, 1, 0], -normal_z, atol=1e-12)
+    np.testing.assert_allclose(sig[:, 0, 0], 0.0, atol=1e-12)
 
 
 def test_orientation_keeps_the_right_side_when_distances_are_mirror_ambiguous():
