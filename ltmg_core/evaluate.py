@@ -324,6 +324,37 @@ def evaluate_case(case: Case, params: Params, n_landmarks: int = 100, report=Non
     return out
 
 
+def confidence_quality(errors: np.ndarray, confidence: np.ndarray, bad: float = 0.05,
+                       review_share: float = 0.1) -> dict:
+    """How well the confidence predicts the real error (issue 4's measures).
+
+    Parameters
+    ----------
+    errors : (n,) float
+        Strict errors (a flip is an error); inf for a failed landmark.
+    confidence : (n,) float
+    bad : float
+        Errors above this count as wrong.
+    review_share : float
+        The least confident share a user would review.
+
+    Returns
+    -------
+    dict
+        ``spearman``: rank correlation of (1 - confidence) with the error; ``caught``: share of the
+        wrong landmarks among the ``review_share`` least confident; ``wrong``: how many are wrong.
+    """
+    from scipy.stats import spearmanr
+
+    errors = np.where(np.isfinite(errors), errors, 1e9)
+    wrong = errors > bad
+    n_review = int(np.ceil(review_share * len(errors)))
+    least = np.argsort(confidence, kind="stable")[:n_review]
+    caught = float(wrong[least].sum() / wrong.sum()) if wrong.any() else float("nan")
+    rho = float(spearmanr(1.0 - confidence, errors).statistic) if len(errors) > 2 else float("nan")
+    return {"spearman": rho, "caught": caught, "wrong": int(wrong.sum()), "reviewed": n_review}
+
+
 def summary_json(evals: list[TargetEvaluation], params: Params, extra: dict | None = None) -> dict:
     """The JSON summary written by ``ltmg evaluate``."""
     per_target = []
@@ -340,12 +371,16 @@ def summary_json(evals: list[TargetEvaluation], params: Params, extra: dict | No
             "strict": summarize(np.concatenate([e.strict for e in sel])),
             "flip_forgiven": summarize(np.concatenate([e.forgiven for e in sel])),
             "seconds_per_target": float(np.mean([e.timings["total"] for e in sel])),
+            "confidence": confidence_quality(np.concatenate([e.strict for e in sel]),
+                                             np.concatenate([e.confidence for e in sel])),
         }
     allv = evals
     total = {
         "strict": summarize(np.concatenate([e.strict for e in allv])) if allv else {},
         "flip_forgiven": summarize(np.concatenate([e.forgiven for e in allv])) if allv else {},
         "seconds_per_target": float(np.mean([e.timings["total"] for e in allv])) if allv else float("nan"),
+        "confidence": confidence_quality(np.concatenate([e.strict for e in allv]),
+                                         np.concatenate([e.confidence for e in allv])) if allv else {},
     }
     out = {"params": params.to_dict(), "sets": sets, "total": total, "targets": per_target}
     if extra:
@@ -431,6 +466,9 @@ def cmd_evaluate(args) -> int:
                   f"{s['flip_forgiven']['within_0.05']:.1%} | {s['seconds_per_target']:.2f} s/target",
                   file=sys.stderr)
         t = summary["total"]
+        c = t["confidence"]
         print(f"TOTAL      strict <0.05 {t['strict']['within_0.05']:.1%} | flip-forgiven <0.05 "
-              f"{t['flip_forgiven']['within_0.05']:.1%} -> {args.output}/summary.json", file=sys.stderr)
+              f"{t['flip_forgiven']['within_0.05']:.1%} | confidence: rank corr {c['spearman']:.2f}, "
+              f"{c['caught']:.0%} of the {c['wrong']} errors > 0.05 among the {c['reviewed']} least confident "
+              f"-> {args.output}/summary.json", file=sys.stderr)
     return 0

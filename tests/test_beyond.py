@@ -10,6 +10,7 @@ from test_pipeline import _errors, _landmarks_and_truth
 
 from ltmg_core import Landmark, Params, SurfacePoint, prepare_mesh, read_mesh
 from ltmg_core.cli import main as cli_main
+from ltmg_core.evaluate import confidence_quality
 from ltmg_core.geodesics import GeodesicSolver
 from ltmg_core.localize import localize
 from ltmg_core.mesh import subdivide_midpoint
@@ -143,3 +144,16 @@ def test_a_mesh_with_holes_and_two_components_still_transfers(tmp_path, prepared
     session = TargetSession(source, target, params)
     results = [session.transfer(plan_landmark(source, lm, params)) for lm in lms]
     assert all(r.point is not None for r in results)
+
+
+def test_confidence_quality_counts_the_wrong_landmarks_among_the_least_confident():
+    # 20 landmarks, 4 wrong (> 0.05); the 2 least confident are wrong, so half are caught.
+    errors = np.full(20, 0.01)
+    errors[[3, 7, 11, 15]] = [0.2, 0.08, 0.06, np.inf]
+    confidence = np.linspace(0.9, 0.5, 20)
+    confidence[[3, 15]] = [0.1, 0.2]
+    q = confidence_quality(errors, confidence)
+    assert q["reviewed"] == 2 and q["wrong"] == 4
+    assert q["caught"] == pytest.approx(0.5)
+    perfect = confidence_quality(np.arange(10.0), -np.arange(10.0))
+    assert perfect["spearman"] == pytest.approx(1.0)
