@@ -3,7 +3,8 @@
 For every case of ``ltmg evaluate`` (100 farthest-point-sampled landmarks): the time of each
 stage of preparing the target (geodesics, wave descriptor, feature points, graph, spectrum),
 of matching it to the source (graph matching, IDW fields, map refinement) and of localizing
-the landmarks. Then the interactive case: one more landmark placed on the source of the first
+the landmarks. The work done once per source (its preparation, the landmark plans, the anchors
+of the refined map) is listed apart. Then the interactive case: one more landmark placed on the source of the first
 data set, transferred to all of its targets already prepared.
 
     python benchmarks/bench_stages.py [DATA ...] [--landmarks 100]
@@ -21,7 +22,7 @@ import numpy as np
 from ltmg_core import Landmark, Params, SurfacePoint, prepare_mesh, read_mesh
 from ltmg_core.evaluate import detect_cases, fps_landmarks
 from ltmg_core.geodesics import GeodesicSolver
-from ltmg_core.transfer import TargetSession, plan_landmark
+from ltmg_core.transfer import TargetSession, plan_landmark, source_anchors
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_DATA = [os.path.join(HERE, "..", "..", "shared", "data", d) for d in ("tosca-5k", "sumner")]
@@ -39,15 +40,22 @@ def main(argv=None) -> int:
     ap.add_argument("--landmarks", type=int, default=100)
     args = ap.parse_args(argv)
     params = Params()
-    rows, interactive = [], None
+    rows, sources, interactive = [], [], None
     for root in args.data:
         for case in detect_cases(root):
+            t0 = time.perf_counter()
             Vs, Fs, _ = read_mesh(case.source)
             source = prepare_mesh(Vs, Fs, params, os.path.basename(case.source))
+            t_prepare = time.perf_counter() - t0
             solver = source.solver if source.proxy is None else GeodesicSolver(Vs, Fs)
             lm_vertices = fps_landmarks(solver, np.arange(len(Vs)), args.landmarks)
+            # Once per source, as the engine does: landmark plans and the anchors of the map.
+            t0 = time.perf_counter()
             plans = [plan_landmark(source, _vertex_landmark(Vs, Fs, v, f"L{j}"), params)
-                     for j, v in enumerate(lm_vertices)]  # once per source, as the engine does
+                     for j, v in enumerate(lm_vertices)]
+            source_anchors(source, params)
+            sources.append((case.set_name, os.path.basename(case.source), len(Vs), t_prepare,
+                            time.perf_counter() - t0))
             for target_path in case.targets:
                 t0 = time.perf_counter()
                 Vt, Ft, _ = read_mesh(target_path)
@@ -67,6 +75,9 @@ def main(argv=None) -> int:
         per_lm = 1000 * t.get("localize", 0.0) / args.landmarks
         print(f"| {name} | {target} | {n} | " + " | ".join(f"{t.get(c, 0.0):.2f}" for c in cols)
               + f" | {t['total']:.2f} | {per_lm:.1f} |")
+    print("\n| set | source | vertices | load + prepare s | plans + anchors s |\n|---|---|---|---|---|")
+    for name, src, n, t_prep, t_once in sources:
+        print(f"| {name} | {src} | {n} | {t_prep:.2f} | {t_once:.2f} |")
     totals = np.array([r[3]["total"] for r in rows])
     print(f"\nall-in per target: median {np.median(totals):.2f} s, max {totals.max():.2f} s ({len(rows)} targets)")
     if interactive is not None:

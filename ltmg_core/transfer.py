@@ -518,10 +518,10 @@ class TargetSession:
         pool_coords = self.kappa * coords_all[pool]
         draws = np.zeros((p.bootstrap_draws, len(pool)))
         for d in range(p.bootstrap_draws):
-            chosen = rng.choice(len(pool), size=max(4, int(0.6 * len(pool))), replace=False)
+            chosen = rng.choice(len(pool), size=min(len(pool), max(4, int(0.6 * len(pool)))), replace=False)
             draws[d, chosen] = 1.0 / np.maximum(pool_coords[chosen], 0.02 * t.scale) ** 2
         boot = 0.0
-        if p.bootstrap_draws:
+        if p.bootstrap_draws and len(pool) >= 3:
             faces_b, bary_b = locate_many(anchors.target_fields[pool], t.F, around, pool_coords, draws)
             boots = np.einsum("dj,djk->dk", bary_b, t.V[t.F[faces_b]])
             boot = float(np.sqrt(np.mean(np.sum((boots - here.xyz) ** 2, axis=1)))) / t.scale
