@@ -355,10 +355,6 @@ class TargetSession:
         src = source_anchors(s, p)
         tsamp = refinement_samples(t, p.zoomout_target_samples)
         Bs, Bt = s.basis[src.samples], t.basis[tsamp]
-        # ZoomOut's fit is an L2 projection; weighting the samples by their area makes it one on
-        # the surface rather than on the vertex set, which a non-uniform mesh would bias towards
-        # its densely meshed parts (Sumner poses: 89% -> 95.5% within 0.05 on the cat).
-        w_s = s.vertex_area[src.samples]
         k_coarse = min(p.coarse_k, p.spectral_k)
         if len(matchings) > p.max_candidate_maps:
             # The best-scored matchings, plus the best-screened ones among the others.
@@ -370,7 +366,7 @@ class TargetSession:
             s_nodes, t_nodes = m.pairs()
             corrected = self.corrected_fields(s_nodes, t_nodes)
             for init, k_start in self._initial_maps(s_nodes, corrected, src.samples, tsamp):
-                C, coarse = zoomout(Bs, Bt, init, k_start, k_coarse, p.zoomout_step, weights=w_s)
+                C, coarse = zoomout(Bs, Bt, init, k_start, k_coarse, p.zoomout_step)
                 kept = map_orientation(s.V[src.samples], t.V[tsamp[coarse]], s.vertex_normals[src.samples],
                                        t.vertex_normals[tsamp[coarse]])
                 score = self._distortion(src, C) + (1.0 if kept < 0.5 else 0.0)
@@ -379,8 +375,19 @@ class TargetSession:
         _, m, coarse = best
         s_nodes, t_nodes = m.pairs()
         self._chosen = m
-        C, _ = zoomout(Bs, Bt, coarse, k_coarse + p.zoomout_step, p.spectral_k, p.zoomout_step,
-                       neighbours=spatial_neighbours(t, tsamp, p.zoomout_neighbours), weights=w_s)
+        # The full refinement is fitted two ways: every sample alike (which leans on densely
+        # meshed parts, often the detailed ones: paws, ears, a thin tail) and weighted by area
+        # (an L2 fit on the surface, as ZoomOut's mass-matrix projection; better where the
+        # meshing is unrelated to detail). The map that preserves probe distances better is kept.
+        # Measured (heat-method errors, 100 landmarks, within 0.05): Sumner 91.7 -> 94.7%, TOSCA
+        # first two partners 97.0 -> 96.9%, the other 22 TOSCA partners 95.0 -> 94.3%.
+        nbrs = spatial_neighbours(t, tsamp, p.zoomout_neighbours)
+        finals = []
+        for weights in (None, s.vertex_area[src.samples]):
+            C, _ = zoomout(Bs, Bt, coarse, k_coarse + p.zoomout_step, p.spectral_k, p.zoomout_step,
+                           neighbours=nbrs, weights=weights)
+            finals.append((self._distortion(src, C), len(finals), C))
+        C = min(finals)[2]
         target_vertices = map_points(s.basis[src.vertices], t.basis, C)
         # Cycle check: an anchor whose image maps back far from it sits where the map is unsure.
         k = C.shape[0]
