@@ -355,6 +355,13 @@ class TargetSession:
         src = source_anchors(s, p)
         tsamp = refinement_samples(t, p.zoomout_target_samples)
         Bs, Bt = s.basis[src.samples], t.basis[tsamp]
+        # ZoomOut's fits weight the samples by their area: an L2 fit on the surface (as its
+        # mass-matrix projection), not one that leans on densely meshed parts. Measured (100
+        # landmarks within 0.05, heat-method errors): Sumner poses 91.7 -> 95.0%, an 80k-vertex
+        # target through its simplified proxy 79 -> 90%; TOSCA-5k 97.0 -> 96.4% on the first two
+        # partners, 95.0 -> 93.5% on the 22 others (its cats lose, their tips are meshed densely).
+        # Fitting both ways and keeping the map with less probe distortion did not do better.
+        w_s = s.vertex_area[src.samples]
         k_coarse = min(p.coarse_k, p.spectral_k)
         if len(matchings) > p.max_candidate_maps:
             # The best-scored matchings, plus the best-screened ones among the others.
@@ -366,7 +373,7 @@ class TargetSession:
             s_nodes, t_nodes = m.pairs()
             corrected = self.corrected_fields(s_nodes, t_nodes)
             for init, k_start in self._initial_maps(s_nodes, corrected, src.samples, tsamp):
-                C, coarse = zoomout(Bs, Bt, init, k_start, k_coarse, p.zoomout_step)
+                C, coarse = zoomout(Bs, Bt, init, k_start, k_coarse, p.zoomout_step, weights=w_s)
                 kept = map_orientation(s.V[src.samples], t.V[tsamp[coarse]], s.vertex_normals[src.samples],
                                        t.vertex_normals[tsamp[coarse]])
                 score = self._distortion(src, C) + (1.0 if kept < 0.5 else 0.0)
@@ -375,19 +382,8 @@ class TargetSession:
         _, m, coarse = best
         s_nodes, t_nodes = m.pairs()
         self._chosen = m
-        # The full refinement is fitted two ways: every sample alike (which leans on densely
-        # meshed parts, often the detailed ones: paws, ears, a thin tail) and weighted by area
-        # (an L2 fit on the surface, as ZoomOut's mass-matrix projection; better where the
-        # meshing is unrelated to detail). The map that preserves probe distances better is kept.
-        # Measured (heat-method errors, 100 landmarks, within 0.05): Sumner 91.7 -> 94.7%, TOSCA
-        # first two partners 97.0 -> 96.9%, the other 22 TOSCA partners 95.0 -> 94.3%.
-        nbrs = spatial_neighbours(t, tsamp, p.zoomout_neighbours)
-        finals = []
-        for weights in (None, s.vertex_area[src.samples]):
-            C, _ = zoomout(Bs, Bt, coarse, k_coarse + p.zoomout_step, p.spectral_k, p.zoomout_step,
-                           neighbours=nbrs, weights=weights)
-            finals.append((self._distortion(src, C), len(finals), C))
-        C = min(finals)[2]
+        C, _ = zoomout(Bs, Bt, coarse, k_coarse + p.zoomout_step, p.spectral_k, p.zoomout_step,
+                       neighbours=spatial_neighbours(t, tsamp, p.zoomout_neighbours), weights=w_s)
         target_vertices = map_points(s.basis[src.vertices], t.basis, C)
         # Cycle check: an anchor whose image maps back far from it sits where the map is unsure.
         k = C.shape[0]
