@@ -4,8 +4,8 @@ For every case of ``ltmg evaluate`` (100 farthest-point-sampled landmarks): the 
 stage of preparing the target (geodesics, wave descriptor, feature points, graph, spectrum),
 of matching it to the source (graph matching, IDW fields, map refinement) and of localizing
 the landmarks. The work done once per source (its preparation, the landmark plans, the anchors
-of the refined map) is listed apart. Then the interactive case: one more landmark placed on the source of the first
-data set, transferred to all of its targets already prepared.
+of the refined map) is listed apart. Then the interactive case: one more landmark placed on the
+source of the first data set, transferred to all of its targets already prepared.
 
     python benchmarks/bench_stages.py [DATA ...] [--landmarks 100]
 """
