@@ -71,6 +71,63 @@ def candidate_faces(fields: np.ndarray, F: np.ndarray, coords: np.ndarray, inter
     return np.flatnonzero(ok)
 
 
+def _face_fits(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, coords: np.ndarray,
+               weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 6b on every face for every weighting: the best point with non-negative barycentric
+    weights, the interior solution when it is inside the face, else the best point of its edges.
+
+    The least squares of a face needs only six weighted sums over the nodes, so each weighting
+    costs one small matrix product instead of a pass over (faces, nodes).
+
+    Parameters
+    ----------
+    fields : (k, n) float
+    F : (m, 3) int
+    faces : (c,) int
+    coords : (k,) float
+    weights : (d, k) float
+        Non-negative; a zero leaves a node out of that fit.
+
+    Returns
+    -------
+    bary : (d, c, 3) float
+    cost : (d, c) float
+        Weighted sum of squared residuals.
+    """
+    A = fields[:, F[faces]]  # (k, c, 3)
+    m0, m1 = A[:, :, 0] - A[:, :, 2], A[:, :, 1] - A[:, :, 2]
+    e = A[:, :, 2] - coords[:, None]
+    k, c = e.shape
+    P = np.stack([m0 * m0, m0 * m1, m1 * m1, m0 * e, m1 * e, e * e], axis=2)  # (k, c, 6)
+    S = (np.asarray(weights, dtype=float) @ P.reshape(k, 6 * c)).reshape(-1, c, 6)
+    s00, s01, s11, s0e, s1e, see = np.moveaxis(S, 2, 0)  # each (d, c)
+    # Interior: value = a2 + w1 (a0 - a2) + w2 (a1 - a2), residual w.S.w + 2 w.s_e + see.
+    det = s00 * s11 - s01 * s01
+    safe = np.abs(det) > 1e-12 * np.maximum(s00 * s11, 1e-300)
+    det_s = np.where(safe, det, 1.0)
+    w1 = (-s11 * s0e + s01 * s1e) / det_s
+    w2 = (-s00 * s1e + s01 * s0e) / det_s
+    bary = np.stack([w1, w2, 1 - w1 - w2], axis=-1)
+    inside = safe & np.all(bary >= 0, axis=-1)
+    cost = np.where(inside, w1 * w1 * s00 + 2 * w1 * w2 * s01 + w2 * w2 * s11 + 2 * (w1 * s0e + w2 * s1e) + see, np.inf)
+    # Edges p-q: value = a_q + t (a_p - a_q); sums of (d^2, e_q d, e_q^2) from the same six.
+    edges = (
+        (0, 1, s00 - 2 * s01 + s11, s01 - s11 + s0e - s1e, s11 + 2 * s1e + see),
+        (1, 2, s11, s1e, see),
+        (2, 0, s00, -s00 - s0e, s00 + 2 * s0e + see),
+    )
+    for p, q, dd, ed, ee in edges:
+        t = np.clip(-ed / np.maximum(dd, 1e-300), 0.0, 1.0)
+        edge_cost = ee + 2 * t * ed + t * t * dd
+        better = ~inside & (edge_cost < cost)
+        b = np.zeros(bary.shape)
+        b[..., p] = t
+        b[..., q] = 1 - t
+        bary = np.where(better[..., None], b, bary)
+        cost = np.where(better, edge_cost, cost)
+    return bary, np.maximum(cost, 0.0)
+
+
 def fit_on_faces(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, coords: np.ndarray,
                  weights: np.ndarray | None = None):
     """Best point of each face for step (2) (Eq. 6b with non-negative weights).
@@ -90,62 +147,17 @@ def fit_on_faces(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, coords: n
     residual : (c,) float
         Weighted RMS residual.
     """
-    if weights is None:
-        weights = np.ones(len(coords))
-    sw = np.sqrt(weights)[None, :, None]
-    A = fields[:, F[faces]].transpose(1, 0, 2) * sw  # (c, k, 3)
-    y = (coords * np.sqrt(weights))[None, :]  # (1, k)
-    c = len(faces)
-    # Interior: w3 = 1 - w1 - w2.
-    M = A[:, :, :2] - A[:, :, 2:3]
-    rhs = y - A[:, :, 2]
-    MtM = np.einsum("cki,ckj->cij", M, M)
-    Mtr = np.einsum("cki,ck->ci", M, rhs)
-    det = MtM[:, 0, 0] * MtM[:, 1, 1] - MtM[:, 0, 1] * MtM[:, 1, 0]
-    safe = np.abs(det) > 1e-18 * np.maximum(MtM[:, 0, 0] * MtM[:, 1, 1], 1e-300)
-    det_s = np.where(safe, det, 1.0)
-    w1 = (MtM[:, 1, 1] * Mtr[:, 0] - MtM[:, 0, 1] * Mtr[:, 1]) / det_s
-    w2 = (MtM[:, 0, 0] * Mtr[:, 1] - MtM[:, 1, 0] * Mtr[:, 0]) / det_s
-    interior = np.stack([w1, w2, 1 - w1 - w2], axis=1)
-    inside = safe & np.all(interior >= 0, axis=1)
-    best_b = np.zeros((c, 3))
-    best_r = np.full(c, np.inf)
-    if np.any(inside):
-        r = np.einsum("ckj,cj->ck", A[inside], interior[inside]) - y
-        best_r[inside] = np.sqrt(np.mean(r**2, axis=1))
-        best_b[inside] = interior[inside]
-    # Edges: w = t e_p + (1 - t) e_q.
-    for p, q in ((0, 1), (1, 2), (2, 0)):
-        d = A[:, :, p] - A[:, :, q]
-        t = np.einsum("ck,ck->c", y - A[:, :, q], d) / np.maximum(np.einsum("ck,ck->c", d, d), 1e-300)
-        t = np.clip(t, 0.0, 1.0)
-        r = A[:, :, q] + t[:, None] * d - y
-        res = np.sqrt(np.mean(r**2, axis=1))
-        better = ~inside & (res < best_r)
-        b = np.zeros((c, 3))
-        b[:, p] = t
-        b[:, q] = 1 - t
-        best_b[better] = b[better]
-        best_r[better] = res[better]
-    return best_b, best_r / np.sqrt(np.mean(weights))
+    weights = np.ones(len(coords)) if weights is None else np.asarray(weights, dtype=float)
+    bary, cost = _face_fits(fields, F, faces, coords, weights[None])
+    return bary[0], np.sqrt(cost[0] / len(coords)) / np.sqrt(np.mean(weights))
 
 
 def locate_many(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, coords: np.ndarray,
                 weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Steps (2)-(3) for several weightings of the same nodes on the same faces at once.
+    """Steps (2)-(3) for several weightings of the same nodes on the same faces at once (the
+    bootstrap draws of a landmark's confidence).
 
-    The least squares of each face and weighting needs only six weighted sums over the nodes,
-    so every weighting costs one small matrix product instead of a pass over (faces, nodes):
-    the bootstrap draws of a landmark's confidence are a few of these.
-
-    Parameters
-    ----------
-    fields : (k, n) float
-    F : (m, 3) int
-    faces : (c,) int
-    coords : (k,) float
-    weights : (d, k) float
-        Non-negative; a zero leaves a node out of that fit.
+    Parameters are those of :func:`_face_fits`.
 
     Returns
     -------
@@ -154,40 +166,9 @@ def locate_many(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, coords: np
     bary : (d, 3) float
         Non-negative barycentric coordinates of the best point of that face.
     """
-    A = fields[:, F[faces]]  # (k, c, 3)
-    m0, m1 = A[:, :, 0] - A[:, :, 2], A[:, :, 1] - A[:, :, 2]
-    e = A[:, :, 2] - coords[:, None]
-    k, c = e.shape
-    P = np.stack([m0 * m0, m0 * m1, m1 * m1, m0 * e, m1 * e, e * e], axis=2)  # (k, c, 6)
-    S = (np.asarray(weights, dtype=float) @ P.reshape(k, 6 * c)).reshape(-1, c, 6)
-    s00, s01, s11, s0e, s1e, see = np.moveaxis(S, 2, 0)  # each (d, c)
-    # Interior: value = a2 + w1 (a0 - a2) + w2 (a1 - a2), residual w.S.w + 2 w.s_e + see.
-    det = s00 * s11 - s01 * s01
-    safe = np.abs(det) > 1e-12 * np.maximum(s00 * s11, 1e-300)
-    det_s = np.where(safe, det, 1.0)
-    w1 = (-s11 * s0e + s01 * s1e) / det_s
-    w2 = (-s00 * s1e + s01 * s0e) / det_s
-    inside = safe & (w1 >= 0) & (w2 >= 0) & (w1 + w2 <= 1)
-    cost = np.where(inside, w1 * w1 * s00 + 2 * w1 * w2 * s01 + w2 * w2 * s11 + 2 * (w1 * s0e + w2 * s1e) + see, np.inf)
-    bary = np.stack([w1, w2, 1 - w1 - w2], axis=-1)
-    # Edges p-q: value = a_q + t (a_p - a_q); sums of (d^2, e_q d, e_q^2) from the same six.
-    edges = (
-        (0, 1, s00 - 2 * s01 + s11, s01 - s11 + s0e - s1e, s11 + 2 * s1e + see),
-        (1, 2, s11, s1e, see),
-        (2, 0, s00, -s00 - s0e, s00 + 2 * s0e + see),
-    )
-    for p, q, dd, ed, ee in edges:
-        t = np.clip(-ed / np.maximum(dd, 1e-300), 0.0, 1.0)
-        edge_cost = ee + 2 * t * ed + t * t * dd
-        better = ~inside & (edge_cost < cost)
-        b = np.zeros(bary.shape)
-        b[..., p] = t
-        b[..., q] = 1 - t
-        bary = np.where(better[..., None], b, bary)
-        cost = np.where(better, edge_cost, cost)
+    bary, cost = _face_fits(fields, F, faces, coords, weights)
     best = np.argmin(cost, axis=1)
-    rows = np.arange(len(best))
-    return faces[best], bary[rows, best]
+    return faces[best], bary[np.arange(len(best)), best]
 
 
 def direction_signature(fields: np.ndarray, F: np.ndarray, faces: np.ndarray,

@@ -116,8 +116,7 @@ class LandmarkResult:
             raise IndexError(f"{self.label}: no alternative {k}")
         point, conf, kind = self.alternatives[k]
         alts = list(self.alternatives)
-        previous_kind = "mirror" if kind == "mirror" else "other"
-        alts[k] = (self.point, self.confidence, previous_kind)
+        alts[k] = (self.point, self.confidence, kind)  # the mirror of a mirror answer is the old answer
         diag = dict(self.diagnostics, chosen=kind)
         return replace(self, point=point, confidence=conf, alternatives=tuple(alts), diagnostics=diag)
 
