@@ -35,9 +35,29 @@ log = logging.getLogger(__name__)
 
 MESH_FILTER = "Meshes (*.obj *.off *.ply *.stl)"
 LANDMARK_FILTER = "Landmarks (*.csv *.fcsv *.mrk.json *.json *.pp)"
-TARGET_COLUMNS = 3
+MAX_TARGET_COLUMNS = 3
 GHOST_ALTERNATIVES = 2  # alternatives per landmark drawn as ghost markers
-TARGET_HEIGHT = 300  # three columns of 300-pixel views: nine visible at once in a 1000-pixel window
+TARGET_HEIGHT = 300  # smallest target view: three rows of three visible at once in a 1000-pixel window
+TARGET_WIDTH = 200
+
+
+def target_columns(n: int, width: int, height: int, min_width: int = TARGET_WIDTH,
+                   min_height: int = TARGET_HEIGHT, max_columns: int = MAX_TARGET_COLUMNS) -> int:
+    """Columns of the target grid for ``n`` views in a ``width`` x ``height`` pane.
+
+    Among the column counts whose rows all fit the pane at ``min_height`` or more, the one that
+    makes each view largest (the smaller of its width and height: meshes are viewed whole); when
+    none fits, the pane scrolls and the most columns at least ``min_width`` wide show the most
+    views.
+    """
+    n = max(n, 1)
+    widest = max(1, min(max_columns, n, width // min_width))
+    fitting = []
+    for c in range(1, widest + 1):
+        rows = -(-n // c)
+        if height / rows >= min_height:
+            fitting.append((min(width / c, height / rows), -c))
+    return -max(fitting)[1] if fitting else widest
 
 
 def default_autosave_path() -> str:
@@ -68,6 +88,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.show_all_alternatives = False  # otherwise only the selected landmark's are drawn
         self.linked_cameras = True
         self._target_views: list[MeshView] = []
+        self._target_columns = 0
         self._pending_jobs: set = set()
         self._paint_queue: dict = {}
         self._paint_timer = QtCore.QTimer(self)
@@ -105,6 +126,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.target_scroll = QtWidgets.QScrollArea()
         self.target_scroll.setWidgetResizable(True)
         self.target_scroll.setWidget(grid_host)
+        self.target_scroll.viewport().installEventFilter(self)
         self.empty_hint = QtWidgets.QLabel("Add target meshes (File > Add targets, or drop files here)")
         self.empty_hint.setAlignment(QtCore.Qt.AlignCenter)
         self.target_grid.addWidget(self.empty_hint, 0, 0)
@@ -219,16 +241,16 @@ class MainWindow(QtWidgets.QMainWindow):
             if mesh is None:
                 continue
             i = self.model.add_target(mesh)
-            view = MeshView(mesh.name, self, fixed_height=TARGET_HEIGHT)
+            view = MeshView(mesh.name, self, min_size=(TARGET_WIDTH, TARGET_HEIGHT))
             view.set_mesh(mesh.V, mesh.F)
             view.ghost_clicked.connect(lambda label, k, key=mesh.key: self._accept_alternative(key, label, k))
             view.marker_clicked.connect(self.model.select)
             self._target_views.append(view)
-            self._place_target_view(i, view)
             self._submit(PrepareJob(MeshData(mesh.key, mesh.name, mesh.V, mesh.F), self._job_params(), i))
             view.set_progress(0.0)
             added += 1
         self.empty_hint.setVisible(not self._target_views)
+        self._layout_targets()
         self._link_cameras()
         if added and self.isVisible():
             # Show the new views now and compile their shaders while the user waits for the
@@ -239,10 +261,27 @@ class MainWindow(QtWidgets.QMainWindow):
         self.autosave()
         return added
 
-    def _place_target_view(self, i: int, view: MeshView) -> None:
-        self.target_grid.addWidget(view, i // TARGET_COLUMNS, i % TARGET_COLUMNS)
-        self.target_grid.setRowStretch(i // TARGET_COLUMNS, 0)
-        self.target_grid.setRowStretch(i // TARGET_COLUMNS + 1, 1)  # keep views at the top
+    def _layout_targets(self) -> None:
+        """Lay the target views out in as many columns as make them largest in the pane; rows
+        share its height, down to ``TARGET_HEIGHT`` each, beyond which the pane scrolls."""
+        views = self._target_views
+        area = self.target_scroll.viewport().size()
+        columns = target_columns(len(views), area.width(), area.height())
+        if columns == self._target_columns and all(self.target_grid.indexOf(v) >= 0 for v in views):
+            return
+        self._target_columns = columns
+        for view in views:
+            self.target_grid.removeWidget(view)
+        for r in range(self.target_grid.rowCount()):
+            self.target_grid.setRowStretch(r, 0)
+        for c in range(self.target_grid.columnCount()):
+            self.target_grid.setColumnStretch(c, 0)
+        for i, view in enumerate(views):
+            self.target_grid.addWidget(view, i // columns, i % columns)
+        for r in range(-(-len(views) // columns)):
+            self.target_grid.setRowStretch(r, 1)
+        for c in range(columns):
+            self.target_grid.setColumnStretch(c, 1)
 
     def set_landmarks_from(self, points: list[NamedPoint], name: str) -> bool:
         src = self.model.source
@@ -301,6 +340,7 @@ class MainWindow(QtWidgets.QMainWindow):
             view.plotter.close()
             view.deleteLater()
         self._target_views.clear()
+        self._target_columns = 0
         while self.model.targets:
             self.model.remove_target(len(self.model.targets) - 1)
         self.empty_hint.setVisible(True)
@@ -674,6 +714,11 @@ class MainWindow(QtWidgets.QMainWindow):
             v.reset_camera()
         if self.linked_cameras:
             self._sync_from(self.source_view)
+
+    def eventFilter(self, obj, event):
+        if event.type() == QtCore.QEvent.Resize and obj is self.target_scroll.viewport():
+            QtCore.QTimer.singleShot(0, self, self._layout_targets)  # not from inside the resize itself
+        return super().eventFilter(obj, event)
 
     def showEvent(self, event):
         super().showEvent(event)

@@ -219,6 +219,34 @@ def test_screenshot_of_the_sample_shows_four_viewports(qtbot, window, tmp_path):
         grey = np.array([[QtGui.QColor(crop.pixel(x, y)).lightness() for x in range(0, crop.width(), 7)]
                          for y in range(0, crop.height(), 7)])
         assert (grey < 235).mean() > 0.03, "viewport looks blank"
+    # three targets share the whole pane (two columns, two rows), none of it left empty
+    pane = win.target_scroll.viewport().size()
+    assert win._target_columns == 2
+    rows = {v.y() for v in win._target_views}
+    assert len(rows) == 2
+    assert sum(v.height() for v in win._target_views[::2]) > 0.9 * pane.height()
+
+
+def test_many_targets_keep_a_usable_size_and_scroll(qtbot, window):
+    win = window()
+    win.add_targets([TARGETS[i % 3] for i in range(10)])
+    qtbot.wait(50)
+    assert win._target_columns == 3
+    assert all(v.height() >= 300 and v.width() >= 200 for v in win._target_views)
+    assert win.target_scroll.verticalScrollBar().maximum() > 0
+    win.resize(700, 950)  # a narrow window: fewer columns, still no view below the minimum
+    qtbot.waitUntil(lambda: win._target_columns < 3, timeout=2000)
+    assert all(v.width() >= 200 for v in win._target_views)
+
+
+@pytest.mark.parametrize(("n", "width", "height", "columns"), [
+    (1, 900, 900, 1), (2, 900, 900, 1), (2, 1400, 600, 2), (3, 900, 900, 2), (4, 900, 900, 2),
+    (7, 900, 900, 3), (10, 900, 900, 3), (10, 500, 900, 2), (3, 150, 900, 1),
+])
+def test_target_columns_make_views_largest(n, width, height, columns):
+    from app.window import target_columns
+
+    assert target_columns(n, width, height) == columns
 
 
 @pytest.mark.parametrize("case", ["not_a_mesh", "nan_mesh", "empty_csv", "far_landmarks"])
