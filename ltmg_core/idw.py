@@ -105,6 +105,7 @@ def fit_idw(
     powers: tuple[float, ...],
     levels: np.ndarray,
     floor: float,
+    fit_vertices: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Fit the power of each node and return the corrected fields (Eq. 6a).
 
@@ -124,6 +125,9 @@ def fit_idw(
         Candidate p values.
     levels : (q,) float
     floor : float
+    fit_vertices : (s,) int, optional
+        Vertices on which the quantile functions are compared (an even random subset estimates
+        them as well as all vertices do, at a fraction of the cost); all by default.
 
     Returns
     -------
@@ -134,16 +138,17 @@ def fit_idw(
     if k < 2:
         return fields_t.copy(), np.zeros(k)
     R = node_ratios(Ws, Wt)
-    logd = np.log(np.maximum(fields_t, floor))
+    if fit_vertices is not None:
+        fields_fit, area_fit = fields_t[:, fit_vertices], area_t[fit_vertices]
+    else:
+        fields_fit, area_fit = fields_t, area_t
+    logd = np.log(np.maximum(fields_fit, floor))
     best_err = np.full(k, np.inf)
     best_p = np.zeros(k)
-    best = fields_t.copy()
     for p in powers:
-        cand = fields_t * _scale(logd, R, p)
-        q = quantile_function(cand, area_t, levels)
+        q = quantile_function(fields_fit * _scale(logd, R, p), area_fit, levels)
         err = np.sqrt(np.mean((q - source_quantiles) ** 2, axis=1))
         better = err < best_err
         best_err[better] = err[better]
         best_p[better] = p
-        best[better] = cand[better]
-    return best, best_p
+    return idw_fields(fields_t, R, best_p, floor), best_p

@@ -53,6 +53,8 @@ class Params:
         Candidate power parameters p of the IDW (6.3); the best per node is refined around them.
     n_quantiles : int
         Points of the area-weighted quantile functions compared by the IDW fit.
+    idw_fit_samples : int
+        Target vertices (an even random subset) on which the IDW powers are fitted.
     interval : tuple of float
         The [1/2, 3/2] candidate-triangle interval of 6.3 (1).
     dense : bool
@@ -77,6 +79,8 @@ class Params:
         Source vertices the map is refined on.
     zoomout_target_samples : int
         Target vertices they may map to during the refinement (anchors then map to any vertex).
+    coarse_target_samples : int
+        Target samples the coarse maps (which choose between candidate matchings) may map to.
     zoomout_neighbours : int
         After the coarse stage, each sample looks for its new image only among this many target
         points around its current one (0: everywhere).
@@ -129,6 +133,7 @@ class Params:
     search_budget: int = 20_000
     idw_powers: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0)
     n_quantiles: int = 64
+    idw_fit_samples: int = 1500
     interval: tuple[float, float] = (0.5, 1.5)
     dense: bool = True
     orientation: bool = True
@@ -141,6 +146,7 @@ class Params:
     zoomout_samples: int = 1000
     zoomout_target_samples: int = 1_000_000
     zoomout_neighbours: int = 64
+    coarse_target_samples: int = 2500
     n_anchors: int = 128
     anchor_neighbors: int = 8
     anchor_cycle_tolerance: float = 0.03

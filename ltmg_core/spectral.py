@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
+from scipy.linalg import solve_triangular
 
 
 def laplacian_eigenbasis(V: np.ndarray, F: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -80,6 +81,38 @@ def nearest_rows(queries: np.ndarray, points: np.ndarray, chunk: int = 2048) -> 
     return out
 
 
+class WeightedLeastSquares:
+    """Weighted least-squares fits of values by the leading k columns of a fixed basis.
+
+    One QR of the (square-root) weighted basis serves every k (the leading k columns of Q R are
+    Q_k R_kk), and each k's pseudo-inverse is made once, so the fits of a source basis can be
+    shared by every ZoomOut refinement from that source.
+
+    Parameters
+    ----------
+    basis : (p, K) float
+    weights : (p,) float, optional
+        Weight of each row (sample areas); all alike by default.
+    """
+
+    def __init__(self, basis: np.ndarray, weights: np.ndarray | None = None):
+        p = len(basis)
+        self.root = np.ones(p) if weights is None else np.sqrt(weights / np.mean(weights))
+        self.Q, self.R = np.linalg.qr(self.root[:, None] * basis)
+        self._pinv: dict[int, np.ndarray] = {}
+
+    def pinv(self, k: int) -> np.ndarray:
+        """(k, p) matrix mapping values at the rows to their fit's coefficients."""
+        if k not in self._pinv:
+            self._pinv[k] = np.ascontiguousarray(
+                solve_triangular(self.R[:k, :k], self.Q[:, :k].T) * self.root[None, :])
+        return self._pinv[k]
+
+    def fit(self, k: int, values: np.ndarray) -> np.ndarray:
+        """Coefficients c minimizing sum_i w_i ||basis[i, :k] c - values[i]||^2, (k, ...)."""
+        return self.pinv(k) @ values
+
+
 def zoomout(
     basis_s: np.ndarray,
     basis_t: np.ndarray,
@@ -89,6 +122,7 @@ def zoomout(
     step: int,
     neighbours: np.ndarray | None = None,
     weights: np.ndarray | None = None,
+    source_fit: WeightedLeastSquares | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """ZoomOut refinement of a map from source samples to target samples.
 
@@ -110,6 +144,9 @@ def zoomout(
         Area of each source sample: the functional map is then the least-squares fit in the
         surface's L2 inner product (as ZoomOut's mass-matrix projection) instead of one that
         counts every sample alike.
+    source_fit : WeightedLeastSquares, optional
+        The fits of ``basis_s`` (at least ``k_end`` columns) with these weights, when they are
+        shared by several refinements from the same source.
 
     Returns
     -------
@@ -123,12 +160,10 @@ def zoomout(
     ks = list(range(k_start, k_end + 1, step))
     if not ks or ks[-1] != k_end:
         ks.append(k_end)
-    # One QR of the source basis serves every size: the leading k columns of Q R are Q_k R_kk.
-    root = np.ones(len(basis_s)) if weights is None else np.sqrt(weights / np.mean(weights))
-    Q, R = np.linalg.qr(root[:, None] * basis_s[:, :k_end])
+    fits = source_fit if source_fit is not None else WeightedLeastSquares(basis_s[:, :k_end], weights)
 
     def fit(k, p2p):
-        return np.linalg.solve(R[:k, :k], Q[:, :k].T @ (root[:, None] * basis_t[p2p, :k]))
+        return fits.fit(k, basis_t[p2p, :k])
 
     for k in ks:
         C = fit(k, p2p)

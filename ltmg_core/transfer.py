@@ -37,7 +37,7 @@ from .matching import Matching, match_graphs
 from .minimal_graph import MinimalGraph, minimal_graph
 from .params import Params
 from .prepare import PreparedMesh, Progress, iter_prepare
-from .spectral import fmap_from_functions, map_points, nearest_rows, zoomout
+from .spectral import WeightedLeastSquares, fmap_from_functions, map_points, nearest_rows, zoomout
 from .surface import SurfacePoint
 
 log = logging.getLogger(__name__)
@@ -210,13 +210,18 @@ class SourceAnchors:
     samples: np.ndarray
 
 
+def random_subset(n: int, count: int, seed: int = 0) -> np.ndarray:
+    """``count`` of ``range(n)`` drawn at random with a fixed seed, sorted (all when count >= n)."""
+    if count >= n:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(seed).choice(n, count, replace=False))
+
+
 def refinement_samples(mesh: PreparedMesh, count: int) -> np.ndarray:
     """A fixed random subset of vertices on which maps are refined (cached on the mesh)."""
     key = ("samples", count)
     if key not in mesh.cache:
-        n = len(mesh.V)
-        rng = np.random.default_rng(0)
-        mesh.cache[key] = np.sort(rng.choice(n, count, replace=False)) if count < n else np.arange(n)
+        mesh.cache[key] = random_subset(len(mesh.V), count)
     return mesh.cache[key]
 
 
@@ -230,6 +235,14 @@ def source_anchors(source: PreparedMesh, params: Params) -> SourceAnchors:
         fields = source.solver.from_vertices(verts)
         samples = refinement_samples(source, params.zoomout_samples)
         source.cache[key] = SourceAnchors(verts, fields, samples)
+    return source.cache[key]
+
+
+def source_fits(source: PreparedMesh, src: SourceAnchors, k: int) -> WeightedLeastSquares:
+    """Area-weighted least squares on the source basis at its refinement samples, cached."""
+    key = ("zoomout_fits", len(src.samples), k)
+    if key not in source.cache:
+        source.cache[key] = WeightedLeastSquares(source.basis[src.samples, :k], source.vertex_area[src.samples])
     return source.cache[key]
 
 
@@ -323,6 +336,7 @@ class TargetSession:
         corrected, _ = fit_idw(
             fields_t, t.vertex_area, k * s.weights[np.ix_(s_nodes, s_nodes)], t.weights[np.ix_(t_nodes, t_nodes)],
             k * s.quantiles[s_nodes], p.idw_powers, quantile_levels(p.n_quantiles), floor=1e-3 * t.scale,
+            fit_vertices=refinement_samples(t, p.idw_fit_samples),
         )
         self._idw[key] = corrected
         self.timings["idw"] += time.perf_counter() - t0
@@ -354,6 +368,13 @@ class TargetSession:
         src = source_anchors(s, p)
         tsamp = refinement_samples(t, p.zoomout_target_samples)
         Bs, Bt = s.basis[src.samples], t.basis[tsamp]
+        # The coarse maps only choose between candidates and start the final refinement, so they
+        # look for images among a subset of the target samples (2.5 per source sample): the
+        # nearest-neighbour searches cost 2x less on a 5k target, 5x less on a 12k proxy; same
+        # accuracy (TOSCA, Sumner, the 22 held-out TOSCA partners, an 80k target; 1200 samples
+        # lost the 80k one, 90 -> 75%).
+        csub = random_subset(len(tsamp), p.coarse_target_samples, seed=1)
+        tsamp_c, Bt_c = tsamp[csub], Bt[csub]
         # ZoomOut's fits weight the samples by their area: an L2 fit on the surface (as its
         # mass-matrix projection), not one that leans on densely meshed parts. Measured (100
         # landmarks within 0.05, heat-method errors): Sumner poses 91.7 -> 95.0%, an 80k-vertex
@@ -361,6 +382,7 @@ class TargetSession:
         # partners, 95.0 -> 93.5% on the 22 others (its cats lose, their tips are meshed densely).
         # Fitting both ways and keeping the map with less probe distortion did not do better.
         w_s = s.vertex_area[src.samples]
+        fits = source_fits(s, src, p.spectral_k)
         k_coarse = min(p.coarse_k, p.spectral_k)
         if len(matchings) > p.max_candidate_maps:
             # The best-scored matchings, plus the best-screened ones among the others.
@@ -371,18 +393,18 @@ class TargetSession:
         for m in matchings:
             s_nodes, t_nodes = m.pairs()
             corrected = self.corrected_fields(s_nodes, t_nodes)
-            for init, k_start in self._initial_maps(s_nodes, corrected, src.samples, tsamp):
-                C, coarse = zoomout(Bs, Bt, init, k_start, k_coarse, p.zoomout_step, weights=w_s)
-                kept = map_orientation(s.V[src.samples], t.V[tsamp[coarse]], s.vertex_normals[src.samples],
-                                       t.vertex_normals[tsamp[coarse]])
+            for init, k_start in self._initial_maps(s_nodes, corrected, src.samples, tsamp_c):
+                C, coarse = zoomout(Bs, Bt_c, init, k_start, k_coarse, p.zoomout_step, weights=w_s, source_fit=fits)
+                kept = map_orientation(s.V[src.samples], t.V[tsamp_c[coarse]], s.vertex_normals[src.samples],
+                                       t.vertex_normals[tsamp_c[coarse]])
                 score = self._distortion(src, C) + (1.0 if kept < 0.5 else 0.0)
                 if best is None or score < best[0]:
                     best = (score, m, coarse)
         _, m, coarse = best
         s_nodes, t_nodes = m.pairs()
         self._chosen = m
-        C, _ = zoomout(Bs, Bt, coarse, k_coarse + p.zoomout_step, p.spectral_k, p.zoomout_step,
-                       neighbours=spatial_neighbours(t, tsamp, p.zoomout_neighbours), weights=w_s)
+        C, _ = zoomout(Bs, Bt, csub[coarse], k_coarse + p.zoomout_step, p.spectral_k, p.zoomout_step,
+                       neighbours=spatial_neighbours(t, tsamp, p.zoomout_neighbours), weights=w_s, source_fit=fits)
         target_vertices = map_points(s.basis[src.vertices], t.basis, C)
         # Cycle check: an anchor whose image maps back far from it sits where the map is unsure.
         k = C.shape[0]

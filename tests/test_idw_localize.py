@@ -60,6 +60,11 @@ def test_fit_idw_picks_for_each_node_the_power_whose_distribution_fits_best():
     np.testing.assert_array_equal(best, np.array(powers)[np.argmin(errs, axis=0)])
     raw = np.sqrt(np.mean((quantile_function(tgt, area, levels) - q_src) ** 2, axis=1))
     assert np.all(errs.min(axis=0) <= raw + 1e-12)
+    # Fitted on a random third of the vertices: the same powers, the fields still on all of them.
+    subset = np.sort(np.random.default_rng(0).choice(len(V), len(V) // 3, replace=False))
+    fields_sub, best_sub = fit_idw(tgt, area, Ws, Wt, q_src, powers, levels, floor=1e-6, fit_vertices=subset)
+    np.testing.assert_array_equal(best_sub, best)
+    np.testing.assert_allclose(fields_sub, idw_fields(tgt, R, best, floor=1e-6))
 
 
 def test_localization_finds_a_known_point_from_three_distances():

@@ -4,7 +4,7 @@ import numpy as np
 from shapes import capsule
 
 from ltmg_core.mesh import vertex_areas
-from ltmg_core.spectral import laplacian_eigenbasis, zoomout
+from ltmg_core.spectral import WeightedLeastSquares, laplacian_eigenbasis, zoomout
 
 
 def _capsule_basis(k=20):
@@ -52,3 +52,19 @@ def test_area_weights_make_the_fit_independent_of_how_often_a_point_is_sampled()
     C_plain_once, _ = zoomout(B, B, noisy, 8, 8, 1)
     C_plain_twice, _ = zoomout(B[dup], B, noisy[dup], 8, 8, 1)
     assert np.abs(C_plain_twice - C_plain_once).max() > 1e-3
+
+
+def test_fits_shared_by_a_source_give_the_same_maps_as_fits_made_per_refinement():
+    """The QR of the first k columns is the leading block of the QR of more columns, so one
+    factorization of a source's widest basis, shared by all its targets, serves every size."""
+    V, F, _, B = _capsule_basis()
+    rng = np.random.default_rng(2)
+    n = len(B)
+    area = vertex_areas(V, F)
+    noisy = np.where(rng.random(n) < 0.2, rng.integers(0, n, n), np.arange(n))
+    shared = WeightedLeastSquares(B, area)
+    for k_end in (8, 14, 20):
+        C_own, p_own = zoomout(B, B, noisy, 4, k_end, 2, weights=area)
+        C_shared, p_shared = zoomout(B, B, noisy, 4, k_end, 2, weights=area, source_fit=shared)
+        np.testing.assert_array_equal(p_shared, p_own)
+        np.testing.assert_allclose(C_shared, C_own, atol=1e-10)
