@@ -78,11 +78,13 @@ def test_confidence_orders_landmarks_by_their_real_error(prepared_sample):
     conf = np.array([r.confidence for r in results])
     order = np.argsort(conf)
     least, most = err[order[:20]], err[order[-20:]]
-    # Measured on this pair: mean error 0.032 for the 20 least confident, 0.015 for the 20 most;
-    # rank correlation 0.48.
+    # Measured on this pair: mean error 0.045 for the 20 least confident, 0.018 for the 20 most;
+    # rank correlation 0.53, of the map gap alone 0.36.
     assert least.mean() > 1.5 * most.mean()
     rank = lambda x: np.argsort(np.argsort(x))  # noqa: E731
     assert np.corrcoef(rank(1 - conf), rank(err))[0, 1] > 0.3
+    gap = np.array([r.diagnostics["map_gap"] for r in results])
+    assert np.corrcoef(rank(gap), rank(err))[0, 1] > 0.2
 
 
 def test_a_subdivided_target_gives_the_same_answers_on_its_finer_surface(prepared_sample):
