@@ -407,8 +407,8 @@ class TargetSession:
         C, _ = zoomout(Bs, Bt, csub[coarse], k_coarse + p.zoomout_step, p.spectral_k, p.zoomout_step,
                        neighbours=spatial_neighbours(t, tsamp, p.zoomout_neighbours), weights=w_s, source_fit=fits)
         k = C.shape[0]
-        self._pulled = (t.basis[:, :k] @ C.T).astype(np.float32)  # for each landmark's map gap
-        target_vertices = map_points(s.basis[src.vertices], t.basis, C)
+        self._pulled = (t.basis[:, :k] @ C.T).astype(np.float32)  # kept for each landmark's map gap
+        target_vertices = nearest_rows(s.basis[src.vertices, :k], self._pulled)  # as map_points
         # Cycle check: an anchor whose image maps back far from it sits where the map is unsure.
         back = nearest_rows(t.basis[target_vertices, :k], s.basis[:, :k] @ C)
         drift = src.fields[np.arange(len(src.vertices)), back] / s.scale
