@@ -98,7 +98,7 @@ class MeshView(QtWidgets.QFrame):
         # saturates the GUI thread with nine software-rendered views): we render on change.
         self.plotter = QtInteractor(self, auto_update=False)
         self.plotter.set_background("white")
-        self.style = _ClickStyle(self)
+        self.style = self._make_style()
         self.plotter.iren.style = self.style
         layout.addWidget(self.plotter.interactor, 1)
         self.message = QtWidgets.QLabel("", self)
@@ -192,6 +192,10 @@ class MeshView(QtWidgets.QFrame):
             self.message.hide()
 
     # -- painting -------------------------------------------------------------------------------
+
+    def _make_style(self):
+        """The interactor style (camera and clicks); the source view's also drags landmarks."""
+        return _ClickStyle(self)
 
     def set_mesh(self, V: np.ndarray, F: np.ndarray) -> None:
         for name in ("mesh", "markers", "labels", "graph", "features", "ghosts"):
@@ -425,8 +429,9 @@ class SourceView(MeshView):
 
     def __init__(self, parent=None):
         super().__init__("source", parent, min_size=(420, 360))
-        self.style = _SourceStyle(self)
-        self.plotter.iren.style = self.style
+
+    def _make_style(self):
+        return _SourceStyle(self)
 
     def clicked_at(self, x: float, y: float) -> None:
         """A click on the surface places a landmark there (a press on a marker drags it instead)."""
