@@ -74,12 +74,10 @@ class MeshView(QtWidgets.QFrame):
     ghost_clicked = QtCore.Signal(str, int)  # label, alternative index
     marker_clicked = QtCore.Signal(str)      # label
 
-    def __init__(self, title: str = "", parent=None, min_size=(280, 220), fixed_height: int | None = None):
+    def __init__(self, title: str = "", parent=None, min_size=(280, 220)):
         super().__init__(parent)
         self.setFrameShape(QtWidgets.QFrame.StyledPanel)
         self.setMinimumSize(*min_size)
-        if fixed_height:
-            self.setFixedHeight(fixed_height)
         layout = QtWidgets.QVBoxLayout(self)
         layout.setContentsMargins(1, 1, 1, 1)
         layout.setSpacing(1)
