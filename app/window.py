@@ -340,7 +340,6 @@ class MainWindow(QtWidgets.QMainWindow):
             view.plotter.close()
             view.deleteLater()
         self._target_views.clear()
-        self._target_columns = 0
         while self.model.targets:
             self.model.remove_target(len(self.model.targets) - 1)
         self.empty_hint.setVisible(True)
