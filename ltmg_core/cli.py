@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
 import sys
@@ -26,9 +27,8 @@ from .inputs import load_landmarks
 from .landmarks_io import TRANSFER_COLUMNS, atomic_write_text, format_rows
 from .mesh import read_mesh
 from .params import Params
-from .prepare import PreparedMesh, Progress, iter_prepare, prepare_mesh
-from .surface import SurfacePoint
-from .transfer import Landmark, TargetResult, TargetSession, plan_landmark
+from .prepare import PreparedMesh, Progress, iter_prepare
+from .transfer import TargetResult, TargetSession, plan_landmark, source_anchors, source_fits
 
 EXIT_OK, EXIT_USAGE, EXIT_PARTIAL = 0, 2, 3
 
@@ -153,17 +153,14 @@ def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, para
                               messages)
 
 
-# -- parallel preparation (--jobs N): each worker process prepares the source once ------------------
+# -- parallel preparation (--jobs N): the prepared source and its plans go to each worker once --
 
 _WORKER: dict = {}
+_BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def _init_worker(source_path: str, landmarks: list, params: Params) -> None:
-    Vs, Fs, _ = read_mesh(source_path)
-    source = prepare_mesh(Vs, Fs, params, os.path.basename(source_path))
-    lms = [Landmark(lab, SurfacePoint.on(Vs, Fs, face, bary)) for lab, face, bary in landmarks]
-    _WORKER.update(source=source, plans=[plan_landmark(source, lm, params) for lm in lms],
-                   labels=[lm.label for lm in lms], params=params)
+def _init_worker(source: PreparedMesh, plans: list, labels: list, params: Params) -> None:
+    _WORKER.update(source=source, plans=plans, labels=labels, params=params)
 
 
 def _worker_target(target_path: str) -> _TargetOutcome:
@@ -171,32 +168,41 @@ def _worker_target(target_path: str) -> _TargetOutcome:
     return _transfer_target(w["source"], w["plans"], w["labels"], target_path, w["params"])
 
 
-def _run_parallel(args, landmarks, params, reporter) -> list[_TargetOutcome]:
-    import concurrent.futures as cf
-    import multiprocessing as mp
-
-    lm_data = [(lm.label, lm.point.face, tuple(map(float, lm.point.bary))) for lm in landmarks]
-    # One BLAS thread per worker process: the processes are the parallelism.
-    saved = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-    os.environ.update({k: "1" for k in saved})
+@contextlib.contextmanager
+def _one_blas_thread():
+    """One BLAS thread in the processes started inside: the processes are the parallelism (with
+    two BLAS threads each, two workers on two cores ran 1.6x slower than one process)."""
+    saved = {k: os.environ.get(k) for k in _BLAS_THREADS}
+    os.environ.update({k: "1" for k in _BLAS_THREADS})
     try:
-        pool = cf.ProcessPoolExecutor(max_workers=args.jobs, mp_context=mp.get_context("spawn"),
-                                      initializer=_init_worker, initargs=(args.source, lm_data, params))
+        yield
     finally:
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+def _run_parallel(args, source: PreparedMesh, plans, labels, params, reporter) -> list[_TargetOutcome]:
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    # The source's anchors and fits are made here once, not in every worker.
+    source_fits(source, source_anchors(source, params), params.spectral_k)
+    pool = cf.ProcessPoolExecutor(max_workers=args.jobs, mp_context=mp.get_context("spawn"),
+                                  initializer=_init_worker, initargs=(source, plans, labels, params))
     outcomes: list[_TargetOutcome | None] = [None] * len(args.targets)
     with pool:
-        futures = {pool.submit(_worker_target, path): i for i, path in enumerate(args.targets)}
+        # Workers are spawned as jobs are submitted, so the environment is kept until then.
+        with _one_blas_thread():
+            futures = {pool.submit(_worker_target, path): i for i, path in enumerate(args.targets)}
         for fut in cf.as_completed(futures):
             i = futures[fut]
             try:
                 outcomes[i] = fut.result()
             except Exception as exc:  # a worker died
-                outcomes[i] = _TargetOutcome(_failed_rows(args.targets[i], [lm.label for lm in landmarks],
+                outcomes[i] = _TargetOutcome(_failed_rows(args.targets[i], labels,
                                                           f"internal error: {exc.__class__.__name__}"), True, [])
             reporter.stage(os.path.basename(args.targets[i]))
             reporter.advance()
@@ -236,10 +242,10 @@ def cmd_transfer(args) -> int:
         )
     outcomes: list[_TargetOutcome] = []
     try:
+        plans = [plan_landmark(source, lm, params) for lm in landmarks]
         if args.jobs > 1 and len(args.targets) > 1:
-            outcomes = _run_parallel(args, landmarks, params, reporter)  # each process plans its own
+            outcomes = _run_parallel(args, source, plans, labels, params, reporter)
         else:
-            plans = [plan_landmark(source, lm, params) for lm in landmarks]
             for target_path in args.targets:
                 outcomes.append(_transfer_target(source, plans, labels, target_path, params, reporter))
                 for m in outcomes[-1].messages:

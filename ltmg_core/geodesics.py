@@ -37,6 +37,15 @@ class GeodesicSolver:
         self._solver = pp3d.MeshHeatMethodDistanceSolver(V, F, t_coef=1.0, use_robust=True)
         self.n_solves = 0
 
+    def __getstate__(self):
+        # The factorization is not picklable; it is remade (tens of ms) where the solver lands,
+        # so a prepared mesh can be sent to another process.
+        return {"V": self.V, "F": self.F, "n_solves": self.n_solves}
+
+    def __setstate__(self, state):
+        self.__init__(state["V"], state["F"])
+        self.n_solves = state["n_solves"]
+
     def from_vertex(self, v: int) -> np.ndarray:
         """Distance from one vertex to every vertex, (n,) float."""
         if not 0 <= int(v) < len(self.V):

@@ -87,3 +87,16 @@ def test_solver_counts_solves():
     assert s.n_solves == 3
     with pytest.raises(IndexError):
         s.from_vertex(99)
+
+
+def test_solver_survives_pickling_with_the_same_distances():
+    # --jobs sends the prepared source to worker processes; the factorization is remade there.
+    import pickle
+
+    V, F = tetrahedron()
+    V, F = subdivide_midpoint(V, F)
+    s = GeodesicSolver(V, F)
+    s.from_vertex(0)
+    copy = pickle.loads(pickle.dumps(s))
+    assert copy.n_solves == 1
+    np.testing.assert_array_equal(copy.from_vertex(3), s.from_vertex(3))
