@@ -106,6 +106,11 @@ class Params:
         How many matchings are tried as starts of the refinement...
     screened_maps : int
         ... of which this many are the best-screened ones, the rest the best-scored.
+    distinct_maps : int
+        Also tried: up to this many of the best-scored other matchings that send some feature
+        point more than ``distinct_separation`` (relative to sqrt(area)) away from where each
+        matching already tried sends it.
+    distinct_separation : float
     bump_widths : tuple of float
         Widths (relative to sqrt(area)) of the geodesic bumps around matched feature points whose
         preservation gives the second initial map.
@@ -158,6 +163,8 @@ class Params:
     n_screen_probes: int = 12
     max_candidate_maps: int = 4
     screened_maps: int = 2
+    distinct_maps: int = 2
+    distinct_separation: float = 0.3
     bump_widths: tuple[float, ...] = (0.1, 0.2, 0.4)
     bump_map_k: int = 20
     n_probes: int = 24

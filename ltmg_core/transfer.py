@@ -352,7 +352,8 @@ class TargetSession:
         assumes: geodesic distances between a few probe points should be preserved.
 
         1. Screening: the best-scored matchings go on, and of the others those whose probes,
-           placed by their IDW-corrected coordinates, keep their mutual distances best.
+           placed by their IDW-corrected coordinates, keep their mutual distances best, and the
+           best-scored ones that send some feature point elsewhere (:func:`candidate_matchings`).
         2. Coarse maps: each of those is started two ways (nearest neighbour in IDW coordinates,
            and a functional map preserving geodesic bumps around the matched feature points) and
            refined to a small basis; the map with the least probe distortion, among those that
@@ -385,11 +386,7 @@ class TargetSession:
         w_s = s.vertex_area[src.samples]
         fits = source_fits(s, src, p.spectral_k)
         k_coarse = min(p.coarse_k, p.spectral_k)
-        if len(matchings) > p.max_candidate_maps:
-            # The best-scored matchings, plus the best-screened ones among the others.
-            top = matchings[: p.max_candidate_maps - p.screened_maps]
-            rest = sorted(matchings[len(top):], key=lambda m: self._screen(src, m))
-            matchings = top + rest[: p.screened_maps]
+        matchings = candidate_matchings(matchings, lambda m: self._screen(src, m), t.weights / t.scale, p)
         best = None
         for m in matchings:
             s_nodes, t_nodes = m.pairs()
@@ -582,6 +579,58 @@ class TargetSession:
                               s.full_vertices(anchors.source_vertices[nearest]),
                               t.full_vertices(anchors.target_vertices[nearest]),
                               tuple(alternatives), diag)
+
+
+def candidate_matchings(matchings: list[Matching], screen, target_weights: np.ndarray,
+                        params: Params) -> list[Matching]:
+    """The matchings of the full graph that start a refinement (see :meth:`TargetSession.anchors`).
+
+    Parameters
+    ----------
+    matchings : list of Matching
+        Best-scored first.
+    screen : callable
+        Matching -> probe distortion of its IDW coordinates (lower is better).
+    target_weights : (K, K) float
+        Distances between the target's feature points, relative to sqrt(area).
+    params : Params
+
+    Returns
+    -------
+    list of Matching
+        The best-scored ones, the best-screened among the others, and then the best-scored that
+        are other hypotheses: the kept matchings are often variations of one assignment, and when
+        a feature point goes to the wrong end of the body in every one of those, the right map
+        would never be tried (measured: dog0 -> dog10 with 0.2% noise, 61% -> 98% within 0.05).
+    """
+    p = params
+    if len(matchings) <= p.max_candidate_maps:
+        return list(matchings)
+    top = matchings[: p.max_candidate_maps - p.screened_maps]
+    rest = sorted(matchings[len(top):], key=screen)
+    chosen = top + rest[: p.screened_maps]
+    for m in matchings:
+        if len(chosen) >= p.max_candidate_maps + p.distinct_maps:
+            break
+        if all(hypothesis_gap(m, c, target_weights) > p.distinct_separation for c in chosen):
+            chosen.append(m)
+    return chosen
+
+
+def hypothesis_gap(a: Matching, b: Matching, target_weights: np.ndarray) -> float:
+    """Largest distance between the target images that two matchings give one source feature
+    point (0 when they share no matched point).
+
+    Parameters
+    ----------
+    a, b : Matching
+    target_weights : (K, K) float
+        Distances between target feature points.
+    """
+    both = (a.assignment >= 0) & (b.assignment >= 0)
+    if not np.any(both):
+        return 0.0
+    return float(np.max(target_weights[a.assignment[both], b.assignment[both]]))
 
 
 def spatial_neighbours(mesh: PreparedMesh, samples: np.ndarray, count: int) -> np.ndarray | None:

@@ -1,6 +1,7 @@
 """Ullmann-style partial graph matching (6.2, Appendix A) on graphs with known answers."""
 
 import numpy as np
+import pytest
 
 from ltmg_core.matching import count_matchings, match_graphs
 
@@ -94,3 +95,29 @@ def test_budget_returns_the_best_found_so_far():
     W = complete(P)
     res = match_graphs(W, W, 0.3 * W + 1.0, max_unmatched=4, budget=50)
     assert res and res[0].n_matched >= 1
+
+
+def test_candidates_include_another_hypothesis_when_the_best_ones_agree():
+    # Target feature points 0..3 on a line, 0.1 apart. The 16 best matchings all send source point 2
+    # to target point 3 (near-duplicates, as the kept matchings often are); the 17th sends it to
+    # target point 1, 0.2 away: it must be tried although it is neither best-scored nor
+    # best-screened.
+    from ltmg_core.matching import Matching
+    from ltmg_core.params import Params
+    from ltmg_core.transfer import candidate_matchings, hypothesis_gap
+
+    x = np.arange(4.0)
+    W = np.abs(x[:, None] - x[None, :]) * 0.1  # relative to sqrt(area): 0.1 per step
+    same = [Matching(np.array([0, -1, 3, 2]), 1.0 + 0.01 * i, 3) for i in range(16)]
+    other = Matching(np.array([0, -1, 1, 2]), 2.0, 3)
+    assert hypothesis_gap(same[0], other, W) == pytest.approx(0.2)
+    assert hypothesis_gap(same[0], same[1], W) == 0.0
+    assert hypothesis_gap(same[0], Matching(np.array([-1, 0, -1, -1]), 1.0, 1), W) == 0.0  # nothing shared
+    params = Params(max_candidate_maps=4, screened_maps=2, distinct_separation=0.15)
+    chosen = candidate_matchings([*same, other], lambda m: m.score, W, params)
+    assert len(chosen) == 5 and chosen[-1] is other
+    without = candidate_matchings([*same, other], lambda m: m.score, W, params.replace(distinct_maps=0))
+    assert len(without) == 4 and all(c is not other for c in without)
+    # A gap below the separation is the same hypothesis.
+    near = candidate_matchings([*same, other], lambda m: m.score, W, params.replace(distinct_separation=0.25))
+    assert all(c is not other for c in near)
