@@ -27,7 +27,7 @@ from .inputs import load_landmarks
 from .landmarks_io import TRANSFER_COLUMNS, atomic_write_text, format_rows
 from .mesh import read_mesh
 from .params import Params
-from .prepare import PreparedMesh, Progress, iter_prepare
+from .prepare import PreparedMesh, Progress, iter_prepare, prepare_mesh
 from .transfer import TargetResult, TargetSession, plan_landmark, source_anchors, source_fits
 
 EXIT_OK, EXIT_USAGE, EXIT_PARTIAL = 0, 2, 3
@@ -121,10 +121,13 @@ class _TargetOutcome:
     rows: list
     failed: bool
     messages: list
+    results: list | None = None  # the direct answers, for routes through the family
+    distortion: float = float("nan")
+    prepared: PreparedMesh | None = None  # kept in the sequential path only
 
 
 def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, params: Params,
-                     reporter: _Reporter | None = None) -> _TargetOutcome:
+                     reporter: _Reporter | None = None, keep: bool = False) -> _TargetOutcome:
     """Load, prepare and transfer one target; never raises (failures become rows)."""
     name = os.path.basename(target_path)
     messages = []
@@ -142,7 +145,8 @@ def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, para
         session = TargetSession(source, target, params)
         results = [session.transfer(p) for p in plans]
         rows = transfer_rows(target_path, TargetResult(index=0, name=name, landmarks=results))
-        return _TargetOutcome(rows, any(r["status"] != "ok" for r in rows), messages)
+        return _TargetOutcome(rows, any(r["status"] != "ok" for r in rows), messages, results,
+                              session.map_distortion, target if keep else None)
     except LtmgError as exc:
         reason = str(exc)
         messages.append(f"ltmg: {reason}" if reason.startswith(name) else f"ltmg: {name}: {reason}")
@@ -246,11 +250,14 @@ def cmd_transfer(args) -> int:
         if args.jobs > 1 and len(args.targets) > 1:
             outcomes = _run_parallel(args, source, plans, labels, params, reporter)
         else:
+            keep = len(args.targets) > 1 and params.chain_intermediates > 0
             for target_path in args.targets:
-                outcomes.append(_transfer_target(source, plans, labels, target_path, params, reporter))
+                outcomes.append(_transfer_target(source, plans, labels, target_path, params, reporter, keep))
                 for m in outcomes[-1].messages:
                     reporter.say(m)
                 reporter.advance()
+        if len(args.targets) > 1 and params.chain_intermediates > 0:
+            _route_through_family(args.targets, outcomes, params, reporter)
     finally:
         rows = [r for o in outcomes if o is not None for r in o.rows]
         atomic_write_text(args.output, format_rows(TRANSFER_COLUMNS, rows))
@@ -267,6 +274,35 @@ def cmd_transfer(args) -> int:
         f"{time.perf_counter() - t0:.1f} s -> {args.output}"
     )
     return EXIT_PARTIAL if failed else EXIT_OK
+
+
+def _route_through_family(target_paths, outcomes: list[_TargetOutcome], params: Params, reporter) -> None:
+    """Targets far in pose from the source reached through milder ones (:mod:`ltmg_core.family`)."""
+    from .family import reroute
+
+    direct = [o.distortion if o.results is not None else float("nan") for o in outcomes]
+    if not any(d > params.chain_distortion for d in direct):
+        return
+
+    def prepared(i: int) -> PreparedMesh:
+        o = outcomes[i]
+        if o.prepared is None:  # prepared in a worker process: again here
+            reporter.stage(f"{os.path.basename(target_paths[i])}: preparing for a route")
+            V, F, _ = read_mesh(target_paths[i])
+            o.prepared = prepare_mesh(V, F, params, os.path.basename(target_paths[i]))
+        return o.prepared
+
+    results = [o.results if o.results is not None else [] for o in outcomes]
+    reporter.stage("routes through the family")
+    for i, (route, answers) in enumerate(reroute(results, direct, prepared, params)):
+        if route.via is None:
+            continue
+        name, via = os.path.basename(target_paths[i]), os.path.basename(target_paths[route.via])
+        rows = transfer_rows(target_paths[i], TargetResult(index=0, name=name, landmarks=answers))
+        outcomes[i] = _TargetOutcome(rows, any(r["status"] != "ok" for r in rows), outcomes[i].messages, answers,
+                                     outcomes[i].distortion, outcomes[i].prepared)
+        reporter.say(f"ltmg: {name}: reached through {via} (its direct map changes distances by "
+                     f"{100 * route.direct_distortion:.0f}%, the route's worse leg by {100 * route.distortion:.0f}%)")
 
 
 def _short(reason: str, name: str) -> str:

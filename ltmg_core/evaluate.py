@@ -29,6 +29,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .errors import LtmgError
+from .family import reroute
 from .geodesics import GeodesicSolver, sqrt_area
 from .mesh import read_mesh
 from .params import Params
@@ -301,9 +302,8 @@ def evaluate_case(case: Case, params: Params, n_landmarks: int = 100, report=Non
     t2 = time.perf_counter()
     plans = [plan_landmark(source, lm, params) for lm in landmarks]
     t_plan = time.perf_counter() - t2
-    out = []
+    done = []
     for target_path in case.targets:
-        truth, mirror = target_truth(case, target_path, rows)
         t_load = time.perf_counter()
         Vt, Ft, _ = read_mesh(target_path)
         t1 = time.perf_counter()
@@ -312,11 +312,27 @@ def evaluate_case(case: Case, params: Params, n_landmarks: int = 100, report=Non
         session = TargetSession(source, target, params)
         results = [session.transfer(p) for p in plans]
         t4 = time.perf_counter()
+        timings = {"load": t1 - t_load, **target.timings, **session.timings, "plan_source": t_plan,
+                   "prepare_source": t_source, "transfer": t4 - t3, "total": (t1 - t_load) + (t3 - t1) + (t4 - t3)}
+        done.append((target_path, (Vt, Ft), target, results,
+                     session.map_distortion if target.n_features else float("nan"), timings))
+    # As `ltmg transfer` does: far poses through milder ones (ltmg_core.family).
+    direct = [d[4] for d in done]
+    if len(done) > 1 and params.chain_intermediates > 0 and any(x > params.chain_distortion for x in direct):
+        t5 = time.perf_counter()
+        routes = reroute([d[3] for d in done], direct, lambda i: done[i][2], params)
+        route_seconds = time.perf_counter() - t5
+        for i, (route, answers) in enumerate(routes):
+            if route.via is not None:
+                path, mesh, target, _, dist, timings = done[i]
+                timings = {**timings, "route": route_seconds, "total": timings["total"] + route_seconds}
+                done[i] = (path, mesh, target, answers, dist, timings)
+    out = []
+    for target_path, (Vt, Ft), _, results, _, timings in done:
+        truth, mirror = target_truth(case, target_path, rows)
         points = [None if r.point is None else (r.point.face, r.point.bary) for r in results]
         strict, forgiven = landmark_errors(Vt, Ft, points, truth, mirror)
         conf = np.array([r.confidence if r.point is not None else 0.0 for r in results])
-        timings = {"load": t1 - t_load, **target.timings, **session.timings, "plan_source": t_plan,
-                   "prepare_source": t_source, "transfer": t4 - t3, "total": (t1 - t_load) + (t3 - t1) + (t4 - t3)}
         ev = TargetEvaluation(case.set_name, case.source, target_path, strict, forgiven, conf, timings)
         out.append(ev)
         if report is not None:

@@ -111,6 +111,14 @@ class Params:
         point more than ``distinct_separation`` (relative to sqrt(area)) away from where each
         matching already tried sends it.
     distinct_separation : float
+    chain_distortion : float
+        A target whose map changes probe distances more than this (relative) is also reached
+        through other targets of the family (see :mod:`ltmg_core.family`).
+    chain_intermediates : int
+        How many of the targets with the mildest maps are tried as intermediates (0: never).
+    chain_gain : float
+        A route through an intermediate is taken when its worse leg distorts less than this
+        fraction of the direct map's distortion.
     bump_widths : tuple of float
         Widths (relative to sqrt(area)) of the geodesic bumps around matched feature points whose
         preservation gives the second initial map.
@@ -165,6 +173,9 @@ class Params:
     screened_maps: int = 2
     distinct_maps: int = 2
     distinct_separation: float = 0.3
+    chain_distortion: float = 0.12
+    chain_intermediates: int = 3
+    chain_gain: float = 0.8
     bump_widths: tuple[float, ...] = (0.1, 0.2, 0.4)
     bump_map_k: int = 20
     n_probes: int = 24

@@ -297,6 +297,15 @@ class TargetSession:
         self.kappa = target.scale / source.scale
         self.timings = {"match": 0.0, "idw": 0.0, "refine": 0.0, "localize": 0.0}
 
+    @property
+    def map_distortion(self) -> float:
+        """Mean relative change of geodesic distances between probe points under the chosen map
+        (plus 1 when it reverses the turning sense): about 0.04-0.1 for the evaluation poses,
+        0.13-0.2 for far poses. NaN when the refined method is not used or nothing matched."""
+        if self.params.method == "refined" and self.target.n_features and self.source.n_features:
+            self.anchors()
+        return self._map_distortion
+
     def matchings(self, nodes: np.ndarray) -> list[Matching]:
         """Best matchings of the source subgraph on ``nodes`` into the target's full graph (6.1-6.2)."""
         key = tuple(int(i) for i in nodes)

@@ -1,0 +1,156 @@
+"""Transfer through the family (beyond the paper).
+
+The method assumes the target is a near-isometric deformation of the source. A pose far from the
+source's (a cat curled up or stretched out, where geodesic distances change by 15-20%) can defeat
+the direct map, while another member of the family lies between the two: source -> that target
+-> the far one is then two milder deformations. Each map's probe distortion (how much it changes
+geodesic distances between probe points, :attr:`TargetSession.map_distortion`) tells which maps
+are mild, so no ground truth is needed to choose.
+
+Rule: a target whose direct map distorts more than ``Params.chain_distortion`` is also reached
+through each of the ``Params.chain_intermediates`` other targets with the mildest direct maps;
+the route whose worse leg distorts least is kept when that leg distorts at least 20% less than
+the direct map (``Params.chain_gain``: two maps compound their errors, and a distortion is
+measured to about +-0.01, so a route must be clearly milder).
+Measured on the Sumner cat and lion poses (100 landmarks within 0.05, all other poses of the
+family as possible intermediates): cat 05 30 -> 69%, cat 06 57 -> 81%, lion 05 43 -> 75%,
+lion 06 66 -> 85%, lion 04 83 -> 66% (the one loss); no map of the evaluation cases (TOSCA-5k,
+Sumner 02-03) reaches the threshold, their answers are unchanged.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .params import Params
+from .prepare import PreparedMesh
+from .transfer import Landmark, LandmarkResult, TargetSession, plan_landmark
+
+
+@dataclass(frozen=True)
+class Route:
+    """How a target's landmarks were obtained.
+
+    Attributes
+    ----------
+    via : int or None
+        Index of the intermediate target, or None for the direct map.
+    distortion : float
+        Probe distortion of the direct map, or of the route's worse leg.
+    direct_distortion : float
+    """
+
+    via: int | None
+    distortion: float
+    direct_distortion: float
+
+
+def choose_route(target: int, direct: Sequence[float], leg: Callable[[int, int], float],
+                 params: Params) -> Route:
+    """The route to one target (see the module docstring).
+
+    Parameters
+    ----------
+    target : int
+    direct : sequence of float
+        Probe distortion of every target's direct map (NaN where there is none).
+    leg : callable
+        ``leg(via, target)``: distortion of the map from target ``via`` to ``target`` (computed
+        only for the intermediates considered).
+    params : Params
+
+    Returns
+    -------
+    Route
+    """
+    d_direct = float(direct[target])
+    direct_route = Route(None, d_direct, d_direct)
+    if not d_direct > params.chain_distortion or params.chain_intermediates <= 0:
+        return direct_route
+    others = [m for m in np.argsort(np.nan_to_num(direct, nan=np.inf), kind="stable")
+              if m != target and np.isfinite(direct[m]) and direct[m] < d_direct]
+    best = None
+    for m in others[: params.chain_intermediates]:
+        second = float(leg(int(m), target))
+        if not np.isfinite(second):
+            continue
+        worse = max(float(direct[m]), second)
+        if worse < params.chain_gain * d_direct and (best is None or worse < best.distortion):
+            best = Route(int(m), worse, d_direct)
+    return best or direct_route
+
+
+def through(intermediate: PreparedMesh, target: PreparedMesh, first_leg: Sequence[LandmarkResult],
+            params: Params, session: TargetSession | None = None) -> list[LandmarkResult]:
+    """Landmarks carried to ``target`` from their answers on ``intermediate``.
+
+    Each result's confidence is the smaller of its two legs' (the route is as sure as its weaker
+    map); a landmark that failed on the intermediate fails here with the same status.
+
+    Parameters
+    ----------
+    intermediate, target : PreparedMesh
+    first_leg : sequence of LandmarkResult
+        Answers on the intermediate (points on the mesh as given).
+    params : Params
+    session : TargetSession, optional
+        The intermediate -> target session, if already made.
+    """
+    session = session or TargetSession(intermediate, target, params)
+    out = []
+    for r in first_leg:
+        if r.point is None:
+            out.append(r)
+            continue
+        second = session.transfer(plan_landmark(intermediate, Landmark(r.label, r.point), params))
+        if second.point is None:
+            out.append(second)
+            continue
+        out.append(replace(second, confidence=min(r.confidence, second.confidence),
+                           alternatives=tuple((p, min(c, r.confidence), k) for p, c, k in second.alternatives),
+                           diagnostics={**second.diagnostics, "first_leg_confidence": r.confidence}))
+    return out
+
+
+def reroute(direct_results: Sequence[Sequence[LandmarkResult]], direct: Sequence[float],
+            prepared: Callable[[int], PreparedMesh], params: Params) -> list[tuple[Route, list[LandmarkResult]]]:
+    """Routes and answers for every target of a family.
+
+    Parameters
+    ----------
+    direct_results : sequence of sequences of LandmarkResult
+        Each target's answers by its direct map.
+    direct : sequence of float
+        Each target's direct map distortion (:attr:`TargetSession.map_distortion`; NaN when the
+        target failed).
+    prepared : callable
+        ``prepared(i)``: target i prepared (only asked for the targets a route may use).
+    params : Params
+
+    Returns
+    -------
+    list of (Route, list of LandmarkResult)
+        One per target, in order; the direct answers where the direct route stays.
+    """
+    sessions: dict[tuple[int, int], TargetSession] = {}
+
+    def session(m: int, t: int) -> TargetSession:
+        if (m, t) not in sessions:
+            sessions[(m, t)] = TargetSession(prepared(m), prepared(t), params)
+        return sessions[(m, t)]
+
+    def leg(m: int, t: int) -> float:
+        return session(m, t).map_distortion
+
+    out = []
+    for t in range(len(direct)):
+        route = choose_route(t, direct, leg, params)
+        if route.via is None:
+            out.append((route, list(direct_results[t])))
+        else:
+            m = route.via
+            out.append((route, through(prepared(m), prepared(t), direct_results[m], params, session(m, t))))
+    return out

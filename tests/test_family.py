@@ -1,0 +1,101 @@
+"""Routes through the family: a far pose reached through a milder one (ltmg_core.family)."""
+
+import csv
+
+import numpy as np
+import pytest
+from conftest import SAMPLE, vts
+
+from ltmg_core import Landmark, Params, SurfacePoint, prepare_mesh, read_mesh
+from ltmg_core.evaluate import ExactDistances, fps_landmarks
+from ltmg_core.family import Route, choose_route, reroute, through
+from ltmg_core.transfer import TargetSession, plan_landmark
+
+
+def test_route_is_the_one_whose_worse_leg_is_mildest_and_clearly_milder_than_direct():
+    params = Params(chain_distortion=0.12, chain_intermediates=3, chain_gain=0.8)
+    direct = [0.05, 0.20, 0.08, 0.15, float("nan")]
+    legs = {(0, 1): 0.18, (2, 1): 0.10, (3, 1): 0.05, (0, 3): 0.13, (2, 3): 0.125}
+    asked = []
+
+    def leg(m, t):
+        asked.append((m, t))
+        return legs[(m, t)]
+
+    # Target 1: via 0 the worse leg is 0.18, via 2 0.10, via 3 max(0.15, 0.05) = 0.15 (> 0.8 * 0.20).
+    assert choose_route(1, direct, leg, params) == Route(2, 0.10, 0.20)
+    assert sorted(asked) == [(0, 1), (2, 1), (3, 1)]  # the failed target 4 is never an intermediate
+    # Target 3 (0.15): via 2 the worse leg is 0.125, not below 0.8 * 0.15 = 0.12 -> direct stays.
+    assert choose_route(3, direct, leg, params) == Route(None, 0.15, 0.15)
+    asked.clear()
+    # Mild direct maps, and targets that failed, keep their answers without computing any leg.
+    assert choose_route(0, direct, leg, params).via is None
+    assert choose_route(4, direct, leg, params).via is None
+    assert asked == []
+    # Only the mildest intermediate (0) is tried: its route is not milder.
+    assert choose_route(1, direct, leg, params.replace(chain_intermediates=1)).via is None
+    # A leg that could not be mapped (NaN) is no route.
+    assert choose_route(1, direct, lambda m, t: float("nan"), params).via is None
+
+
+@pytest.fixture(scope="module")
+def family():
+    params = Params()
+    meshes = [prepare_mesh(*read_mesh(SAMPLE / f"{n}.off")[:2], params, n) for n in ("cat0", "cat1", "cat10")]
+    return params, meshes
+
+
+def test_a_forced_route_equals_two_transfers_and_stays_accurate(family):
+    params, (source, cat1, cat10) = family
+    vs = vts("cat0")
+    first = {}
+    for k, v in enumerate(vs):
+        first.setdefault(int(v), k)
+    verts = fps_landmarks(source.solver, np.array(sorted(first)), 20)
+    lms = [Landmark(f"L{j}", SurfacePoint.at_vertex(source.V, source.F, v)) for j, v in enumerate(verts)]
+    plans = [plan_landmark(source, lm, params) for lm in lms]
+    targets = [cat1, cat10]
+    direct, distortion = [], []
+    for t in targets:
+        s = TargetSession(source, t, params)
+        direct.append([s.transfer(p) for p in plans])
+        distortion.append(s.map_distortion)
+    assert all(0.0 < d < params.chain_distortion for d in distortion)  # measured 0.087 (cat1) and 0.058 (cat10)
+    # Default rule: both maps are mild, nothing is rerouted.
+    assert all(route.via is None for route, _ in reroute(direct, distortion, targets.__getitem__, params))
+    # Forced (any route is taken): the target with the worse direct map goes through the other.
+    forced = params.replace(chain_distortion=0.0, chain_gain=10.0)
+    routes = reroute(direct, distortion, targets.__getitem__, forced)
+    far = int(np.argmax(distortion))
+    near = 1 - far
+    route, answers = routes[far]
+    assert route.via == near and routes[near][0].via is None
+    manual = through(targets[near], targets[far], direct[near], forced)
+    for a, b, first_leg in zip(answers, manual, direct[near], strict=True):
+        assert a.point.face == b.point.face
+        np.testing.assert_allclose(a.point.bary, b.point.bary)
+        assert a.confidence == pytest.approx(min(first_leg.confidence, b.confidence))
+    # Two mild legs: still close to the truth (measured: 17 of 20 within 0.05).
+    name = ("cat1", "cat10")[far]
+    truth = vts(name)[[first[int(v)] for v in verts]]
+    exact = ExactDistances(targets[far].V, targets[far].F)
+    err = np.array([exact.to_point(int(t), r.point.face, r.point.bary) / targets[far].scale
+                    for r, t in zip(answers, truth, strict=True)])
+    assert np.mean(err <= 0.05) >= 0.8
+
+
+def test_cli_reports_the_route_and_writes_its_answers(tmp_path, monkeypatch, capsys):
+    import ltmg_core.cli as cli
+
+    monkeypatch.setattr(cli, "_params_from", lambda args: Params(chain_distortion=0.0, chain_gain=10.0))
+    out = tmp_path / "out.csv"
+    args = [str(SAMPLE / "cat0.off"), str(SAMPLE / "cat0_landmarks.csv"), str(SAMPLE / "cat1.off"),
+            str(SAMPLE / "cat10.off")]
+    assert cli.main(["transfer", *args, "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    routed = [line for line in err.splitlines() if "reached through" in line]
+    assert len(routed) == 1 and ("cat1.off: reached through cat10.off" in routed[0]
+                                 or "cat10.off: reached through cat1.off" in routed[0])
+    with open(out) as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 2 * 12 and all(r["status"] == "ok" for r in rows)
