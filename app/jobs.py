@@ -16,6 +16,7 @@ import numpy as np
 
 from ltmg_core import Params, Progress
 from ltmg_core.errors import LtmgError
+from ltmg_core.family import choose_route, through
 from ltmg_core.prepare import PreparedMesh, iter_prepare
 from ltmg_core.surface import SurfacePoint
 from ltmg_core.transfer import Landmark, LandmarkResult, TargetSession, plan_landmark
@@ -60,6 +61,14 @@ class TransferBatch:
 
 
 @dataclass(frozen=True)
+class RouteInfo:
+    """How each target of the family is reached (see :mod:`ltmg_core.family`)."""
+
+    source_key: str
+    routes: tuple[tuple[str, str | None], ...]  # (target key, intermediate key or None)
+
+
+@dataclass(frozen=True)
 class Paths:
     """Geodesic polylines on one mesh, for drawing a graph."""
 
@@ -96,6 +105,7 @@ class WorkerState:
     def __init__(self):
         self.prepared: dict[str, PreparedMesh] = {}
         self.sessions: dict[tuple[str, str], TargetSession] = {}
+        self.routes: dict[tuple[str, str], str] = {}  # (source, target) -> intermediate
         self.path_solvers: dict[str, object] = {}
         self.params = Params()
 
@@ -104,12 +114,25 @@ class WorkerState:
         self.path_solvers.pop(key, None)
         for k in [k for k in self.sessions if key in k]:
             del self.sessions[k]
+        for k in [k for k, via in self.routes.items() if key in k or via == key]:
+            del self.routes[k]
 
     def set_params(self, params: Params) -> None:
         if params != self.params:
             self.params = params
             self.prepared.clear()
             self.sessions.clear()
+            self.routes.clear()
+
+    def session(self, source_key: str, target_key: str) -> TargetSession:
+        """The (cached) session between two prepared meshes, matched and refined."""
+        key = (source_key, target_key)
+        if key not in self.sessions:
+            session = TargetSession(self.prepared[source_key], self.prepared[target_key], self.params)
+            if self.params.method == "refined":
+                session.anchors()
+            self.sessions[key] = session
+        return self.sessions[key]
 
 
 class PrepareJob(Job):
@@ -155,17 +178,54 @@ class TransferJob(Job):
             yield TransferBatch(self.target_key, tuple(
                 (ver, LandmarkResult(lab, None, 0.0, status=msg)) for lab, ver, _ in self.landmarks), msg)
             return
-        key = (self.source_key, self.target_key)
-        session = state.sessions.get(key)
-        if session is None:
+        if (self.source_key, self.target_key) not in state.sessions:
             yield Progress("refine", self.index, 0.5, f"{target.name}: matching and refining")
-            session = TargetSession(source, target, self.params)
-            session.anchors() if self.params.method == "refined" else None
-            state.sessions[key] = session
+        session = state.session(self.source_key, self.target_key)
+        via = state.routes.get((self.source_key, self.target_key))
         out = []
         for label, version, point in self.landmarks:
-            out.append((version, session.transfer(plan_landmark(source, Landmark(label, point), self.params))))
+            plan = plan_landmark(source, Landmark(label, point), self.params)
+            if via is None:
+                out.append((version, session.transfer(plan)))
+            else:  # through the intermediate target (ltmg_core.family)
+                first = state.session(self.source_key, via).transfer(plan)
+                second = through(state.prepared[via], target, [first], self.params, state.session(via, self.target_key))
+                out.append((version, second[0]))
         yield TransferBatch(self.target_key, tuple(out), None)
+
+
+class RouteJob(Job):
+    """Decide how each target of the family is reached: directly, or through a milder target when
+    its own map is far (ltmg_core.family). Later transfers to it follow that route."""
+
+    kind = "route"
+
+    def __init__(self, source_key: str, family: tuple[str, ...], params: Params):
+        super().__init__()
+        self.source_key, self.family, self.params = source_key, family, params
+
+    def run(self, state: WorkerState):
+        state.set_params(self.params)
+        source = state.prepared.get(self.source_key)
+        members = [k for k in self.family if k in state.prepared and state.prepared[k].n_features]
+        if source is None or source.n_features == 0 or len(members) < 2:
+            return
+        direct = []
+        for i, key in enumerate(members):
+            if (self.source_key, key) not in state.sessions:
+                yield Progress("refine", None, i / len(members), f"{state.prepared[key].name}: matching and refining")
+            direct.append(state.session(self.source_key, key).map_distortion)
+        routes = []
+        for t, key in enumerate(members):
+            route = choose_route(t, direct, lambda m, t_: state.session(members[m], members[t_]).map_distortion,
+                                 self.params)
+            via = members[route.via] if route.via is not None else None
+            if via is None:
+                state.routes.pop((self.source_key, key), None)
+            else:
+                state.routes[(self.source_key, key)] = via
+            routes.append((key, via))
+        yield RouteInfo(self.source_key, tuple(routes))
 
 
 class ForgetJob(Job):

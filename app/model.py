@@ -63,6 +63,7 @@ class TargetState:
     # Alternatives the user accepted: label -> (landmark version, result). They win over what the
     # engine computes for the same version of the landmark; moving the landmark drops them.
     accepted: dict[str, tuple[int, LandmarkResult]] = field(default_factory=dict)
+    route: str | None = None  # key of the target it is reached through (ltmg_core.family), if any
 
 
 class SessionModel(QtCore.QObject):
@@ -215,6 +216,7 @@ class SessionModel(QtCore.QObject):
             t.results.clear()
             t.versions.clear()
             t.accepted.clear()
+            t.route = None
         self.select("")
         self.meshes_changed.emit()
         self.landmarks_changed.emit()
@@ -276,6 +278,7 @@ class SessionModel(QtCore.QObject):
                 t.results.clear()
                 t.versions.clear()
                 t.error = None
+                t.route = None
             self.params_changed.emit()
 
     def stale_labels(self, index: int) -> tuple[str, ...]:

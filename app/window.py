@@ -24,7 +24,19 @@ from ltmg_core.mesh import MESH_EXTENSIONS
 from ltmg_core.params import Params
 from ltmg_core.surface import SurfacePoint
 
-from .jobs import ForgetJob, MeshData, Paths, PathsJob, PreparedInfo, PrepareJob, TransferBatch, TransferJob, frozen
+from .jobs import (
+    ForgetJob,
+    MeshData,
+    Paths,
+    PathsJob,
+    PreparedInfo,
+    PrepareJob,
+    RouteInfo,
+    RouteJob,
+    TransferBatch,
+    TransferJob,
+    frozen,
+)
 from .model import MeshEntry, SessionModel, read_session
 from .params_dialog import ParamsDialog
 from .table import LandmarkTable
@@ -90,6 +102,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self._target_views: list[MeshView] = []
         self._target_columns = 0
         self._pending_jobs: set = set()
+        self._routed = None  # (source key, target keys, params) of the last RouteJob
         self._paint_queue: dict = {}
         self._paint_timer = QtCore.QTimer(self)
         self._paint_timer.timeout.connect(self._paint_next)
@@ -393,6 +406,37 @@ class MainWindow(QtWidgets.QMainWindow):
                 if stale or not t.ready:  # an empty transfer still matches and refines the target
                     self._submit(TransferJob(m.source.key, t.mesh.key, i, self._job_params(),
                                              self._landmark_tuples(set(stale))))
+        self._route_family()
+
+    def _route_family(self) -> None:
+        """Once the source and every target are prepared, ask the worker how each target is best
+        reached (a pose far from the source's may go through a milder target); again whenever the
+        family or the parameters change."""
+        m = self.model
+        if m.source is None or not m.source_prepared or len(m.targets) < 2 or not all(t.prepared for t in m.targets):
+            return
+        family = tuple(t.mesh.key for t in m.targets)
+        signature = (m.source.key, family, self._job_params())
+        if signature != self._routed:
+            self._routed = signature
+            self._submit(RouteJob(m.source.key, family, self._job_params()))
+
+    def _apply_routes(self, info: RouteInfo) -> None:
+        """A target whose route changed is transferred again along it (all its landmarks)."""
+        m = self.model
+        if m.source is None or info.source_key != m.source.key:
+            return
+        names = {t.mesh.key: t.mesh.name for t in m.targets}
+        for key, via in info.routes:
+            i = m.target_index(key)
+            if i < 0 or (via is not None and via not in names):
+                continue
+            t = m.targets[i]
+            self._target_views[i].set_title(t.mesh.name if via is None else f"{t.mesh.name} (through {names[via]})")
+            if t.route != via:
+                t.route = via
+                t.versions.clear()
+                self._submit(TransferJob(m.source.key, key, i, self._job_params(), self._landmark_tuples()))
 
     def cancel(self) -> None:
         self.worker.cancel_all()
@@ -427,8 +471,10 @@ class MainWindow(QtWidgets.QMainWindow):
         """The worker process lost its state: prepare everything again."""
         m = self.model
         m.source_prepared = False
+        self._routed = None
         for t in m.targets:
             t.prepared = t.ready = False
+            t.route = None
         self.run_transfers()
 
     def _on_worker_failed(self, job, message: str) -> None:
@@ -478,6 +524,9 @@ class MainWindow(QtWidgets.QMainWindow):
                 self._paint_features(payload.key)
                 if m.source_prepared:
                     self._submit(TransferJob(m.source.key, t.mesh.key, i, self._job_params(), self._landmark_tuples()))
+                    self._route_family()
+        elif isinstance(payload, RouteInfo):
+            self._apply_routes(payload)
         elif isinstance(payload, TransferBatch):
             i = m.target_index(payload.target_key)
             if i >= 0:

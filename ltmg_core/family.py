@@ -88,7 +88,8 @@ def through(intermediate: PreparedMesh, target: PreparedMesh, first_leg: Sequenc
     """Landmarks carried to ``target`` from their answers on ``intermediate``.
 
     Each result's confidence is the smaller of its two legs' (the route is as sure as its weaker
-    map); a landmark that failed on the intermediate fails here with the same status.
+    map); a landmark that failed on the intermediate fails here with the same status. The nodes
+    on the source (``source_nodes``, ``graph_source``) are the first leg's.
 
     Parameters
     ----------
@@ -109,7 +110,9 @@ def through(intermediate: PreparedMesh, target: PreparedMesh, first_leg: Sequenc
         if second.point is None:
             out.append(second)
             continue
+        # The nodes shown on the source are the first leg's; those on the target the second's.
         out.append(replace(second, confidence=min(r.confidence, second.confidence),
+                           source_nodes=r.source_nodes, graph_source=r.graph_source,
                            alternatives=tuple((p, min(c, r.confidence), k) for p, c, k in second.alternatives),
                            diagnostics={**second.diagnostics, "first_leg_confidence": r.confidence}))
     return out

@@ -317,3 +317,35 @@ def test_a_click_on_a_ghost_marker_accepts_that_alternative_with_undo(qtbot, win
     assert win.model.targets[0].results[label].point == before.point
     win.model.undo_stack.redo()
     assert win.model.targets[0].results[label].point == alt_point
+
+
+def test_a_far_target_is_transferred_through_a_milder_one(qtbot, window):
+    from ltmg_core import prepare_mesh
+    from ltmg_core.family import through
+    from ltmg_core.transfer import Landmark, TargetSession, plan_landmark
+
+    win = window(targets=TARGETS[:2], landmarks=str(SAMPLE / "cat0_landmarks.csv"))
+    qtbot.waitUntil(lambda: idle(win) and all(len(t.results) == 12 for t in win.model.targets), timeout=WAIT)
+    # The sample's maps are mild (probe distortion 0.06-0.09): both go direct.
+    assert [t.route for t in win.model.targets] == [None, None]
+    assert [v.title.text() for v in win._target_views] == ["cat1.off", "cat10.off"]
+    # Any route taken: the target with the worse map goes through the other, all its landmarks.
+    win.apply_params(win.model.params.replace(chain_distortion=0.0, chain_gain=10.0))
+    qtbot.waitUntil(lambda: idle(win) and any(t.route for t in win.model.targets)
+                    and all(len(t.results) == 12 for t in win.model.targets), timeout=WAIT)
+    m = win.model
+    [far] = [i for i, t in enumerate(m.targets) if t.route]
+    near = 1 - far
+    assert m.targets[far].route == m.targets[near].mesh.key and m.targets[near].route is None
+    assert win._target_views[far].title.text() == f"{m.targets[far].mesh.name} (through {m.targets[near].mesh.name})"
+    # The same answers as the engine's route.
+    params = win._job_params()
+    meshes = [prepare_mesh(e.V, e.F, params) for e in (m.source, m.targets[near].mesh, m.targets[far].mesh)]
+    lms = [Landmark(lm.label, lm.point) for lm in m.landmarks]
+    first = TargetSession(meshes[0], meshes[1], params)
+    first_leg = [first.transfer(plan_landmark(meshes[0], lm, params)) for lm in lms]
+    for res in through(meshes[1], meshes[2], first_leg, params):
+        shown = m.targets[far].results[res.label]
+        assert shown.point.face == res.point.face
+        np.testing.assert_allclose(shown.point.bary, res.point.bary, atol=1e-9)
+        assert shown.confidence == pytest.approx(res.confidence)
