@@ -111,6 +111,8 @@ class Params:
         point more than ``distinct_separation`` (relative to sqrt(area)) away from where each
         matching already tried sends it.
     distinct_separation : float
+    distinct_screen_factor : float
+        ... and whose screening distortion is at most this many times the best-screened one's.
     chain_distortion : float
         A target whose map changes probe distances more than this (relative) is also reached
         through other targets of the family (see :mod:`ltmg_core.family`).
@@ -173,6 +175,7 @@ class Params:
     screened_maps: int = 2
     distinct_maps: int = 2
     distinct_separation: float = 0.3
+    distinct_screen_factor: float = 1.5
     chain_distortion: float = 0.12
     chain_intermediates: int = 3
     chain_gain: float = 0.8

@@ -616,12 +616,15 @@ def candidate_matchings(matchings: list[Matching], screen, target_weights: np.nd
     if len(matchings) <= p.max_candidate_maps:
         return list(matchings)
     top = matchings[: p.max_candidate_maps - p.screened_maps]
-    rest = sorted(matchings[len(top):], key=screen)
-    chosen = top + rest[: p.screened_maps]
-    for m in matchings:
+    screened = sorted(((screen(m), i) for i, m in enumerate(matchings[len(top):], start=len(top))))
+    chosen = top + [matchings[i] for _, i in screened[: p.screened_maps]]
+    # Other hypotheses whose IDW coordinates already distort the probes much more than the
+    # best-screened matching are not worth their coarse maps.
+    worth = {i for value, i in screened if value <= p.distinct_screen_factor * screened[0][0]}
+    for i, m in enumerate(matchings):
         if len(chosen) >= p.max_candidate_maps + p.distinct_maps:
             break
-        if all(hypothesis_gap(m, c, target_weights) > p.distinct_separation for c in chosen):
+        if i in worth and all(hypothesis_gap(m, c, target_weights) > p.distinct_separation for c in chosen):
             chosen.append(m)
     return chosen
 

@@ -113,11 +113,18 @@ def test_candidates_include_another_hypothesis_when_the_best_ones_agree():
     assert hypothesis_gap(same[0], other, W) == pytest.approx(0.2)
     assert hypothesis_gap(same[0], same[1], W) == 0.0
     assert hypothesis_gap(same[0], Matching(np.array([-1, 0, -1, -1]), 1.0, 1), W) == 0.0  # nothing shared
-    params = Params(max_candidate_maps=4, screened_maps=2, distinct_separation=0.15)
-    chosen = candidate_matchings([*same, other], lambda m: m.score, W, params)
+    params = Params(max_candidate_maps=4, screened_maps=2, distinct_separation=0.15, distinct_screen_factor=1.5)
+    # Screening distortions: 0.05 for the variations, 0.07 for the other hypothesis.
+    def screen(m):
+        return 0.07 if m is other else 0.05
+
+    chosen = candidate_matchings([*same, other], screen, W, params)
     assert len(chosen) == 5 and chosen[-1] is other
-    without = candidate_matchings([*same, other], lambda m: m.score, W, params.replace(distinct_maps=0))
+    without = candidate_matchings([*same, other], screen, W, params.replace(distinct_maps=0))
     assert len(without) == 4 and all(c is not other for c in without)
     # A gap below the separation is the same hypothesis.
-    near = candidate_matchings([*same, other], lambda m: m.score, W, params.replace(distinct_separation=0.25))
+    near = candidate_matchings([*same, other], screen, W, params.replace(distinct_separation=0.25))
     assert all(c is not other for c in near)
+    # A hypothesis that screens much worse than the best (0.07 > 1.2 * 0.05) is not worth a map.
+    poor = candidate_matchings([*same, other], screen, W, params.replace(distinct_screen_factor=1.2))
+    assert all(c is not other for c in poor)
