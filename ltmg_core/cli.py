@@ -123,11 +123,11 @@ class _TargetOutcome:
     messages: list
     results: list | None = None  # the direct answers, for routes through the family
     distortion: float = float("nan")
-    prepared: PreparedMesh | None = None  # kept in the sequential path only
+    prepared: PreparedMesh | None = None  # only while routing (not kept for every target: memory)
 
 
 def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, params: Params,
-                     reporter: _Reporter | None = None, keep: bool = False) -> _TargetOutcome:
+                     reporter: _Reporter | None = None) -> _TargetOutcome:
     """Load, prepare and transfer one target; never raises (failures become rows)."""
     name = os.path.basename(target_path)
     messages = []
@@ -146,7 +146,7 @@ def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, para
         results = [session.transfer(p) for p in plans]
         rows = transfer_rows(target_path, TargetResult(index=0, name=name, landmarks=results))
         return _TargetOutcome(rows, any(r["status"] != "ok" for r in rows), messages, results,
-                              session.map_distortion, target if keep else None)
+                              session.map_distortion)
     except LtmgError as exc:
         reason = str(exc)
         messages.append(f"ltmg: {reason}" if reason.startswith(name) else f"ltmg: {name}: {reason}")
@@ -250,9 +250,8 @@ def cmd_transfer(args) -> int:
         if args.jobs > 1 and len(args.targets) > 1:
             outcomes = _run_parallel(args, source, plans, labels, params, reporter)
         else:
-            keep = len(args.targets) > 1 and params.chain_intermediates > 0
             for target_path in args.targets:
-                outcomes.append(_transfer_target(source, plans, labels, target_path, params, reporter, keep))
+                outcomes.append(_transfer_target(source, plans, labels, target_path, params, reporter))
                 for m in outcomes[-1].messages:
                     reporter.say(m)
                 reporter.advance()
@@ -286,7 +285,7 @@ def _route_through_family(target_paths, outcomes: list[_TargetOutcome], params: 
 
     def prepared(i: int) -> PreparedMesh:
         o = outcomes[i]
-        if o.prepared is None:  # prepared in a worker process: again here
+        if o.prepared is None:  # prepared again (a batch of large scans would not fit in memory)
             reporter.stage(f"{os.path.basename(target_paths[i])}: preparing for a route")
             V, F, _ = read_mesh(target_paths[i])
             o.prepared = prepare_mesh(V, F, params, os.path.basename(target_paths[i]))
