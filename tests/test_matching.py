@@ -128,3 +128,46 @@ def test_candidates_include_another_hypothesis_when_the_best_ones_agree():
     # A hypothesis that screens much worse than the best (0.07 > 1.2 * 0.05) is not worth a map.
     poor = candidate_matchings([*same, other], screen, W, params.replace(distinct_screen_factor=1.2))
     assert all(c is not other for c in poor)
+
+
+def _brute_force_scores(Ws, Wt, tol, node_cost, max_unmatched, unmatched_penalty):
+    """Every partial injective assignment within tolerance, scored as match_graphs scores them."""
+    import itertools
+
+    n, m = len(Ws), len(Wt)
+    norm_e = n * (n - 1) / 2.0
+    out = {}
+    for choice in itertools.product(range(-1, m), repeat=n):
+        a = np.array(choice)
+        used = a[a >= 0]
+        if len(set(used.tolist())) < len(used) or np.sum(a < 0) > max_unmatched:
+            continue
+        score, ok = np.sum(a < 0) * unmatched_penalty / n, True
+        for i in range(n):
+            if a[i] < 0:
+                continue
+            score += node_cost[i, a[i]] / n
+            for j in range(i + 1, n):
+                if a[j] >= 0:
+                    rel = abs(Ws[i, j] - Wt[a[i], a[j]]) / tol[i, j]
+                    ok &= rel <= 1.0
+                    score += rel**2 / norm_e
+        if ok and np.any(a >= 0):
+            out[choice] = score
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_branch_and_bound_finds_the_best_matchings_of_a_brute_force_search(seed):
+    # Random small graphs (a noisy, partly permuted copy plus spurious nodes): the pruned search
+    # must return exactly the best-scored assignments that enumerating all of them gives.
+    rng = np.random.default_rng(seed)
+    P = rng.uniform(0, 10, (5, 2))
+    Q = np.vstack([P[rng.permutation(5)[:4]] + rng.normal(0, 0.3, (4, 2)), rng.uniform(0, 10, (2, 2))])
+    Ws, Wt = complete(P), complete(Q)
+    tol = 0.25 * Ws + 0.5
+    node_cost = rng.uniform(0, 0.5, (5, 6))
+    found = match_graphs(Ws, Wt, tol, max_unmatched=2, node_cost=node_cost, unmatched_penalty=1.2, keep=5)
+    truth = sorted(_brute_force_scores(Ws, Wt, tol, node_cost, 2, 1.2).items(), key=lambda kv: kv[1])[:5]
+    assert [m.score for m in found] == pytest.approx([s for _, s in truth], abs=1e-12)
+    assert tuple(found[0].assignment) == truth[0][0]
