@@ -610,7 +610,8 @@ def candidate_matchings(matchings: list[Matching], screen, target_weights: np.nd
         The best-scored ones, the best-screened among the others, and then the best-scored that
         are other hypotheses: the kept matchings are often variations of one assignment, and when
         a feature point goes to the wrong end of the body in every one of those, the right map
-        would never be tried (measured: dog0 -> dog10 with 0.2% noise, 61% -> 98% within 0.05).
+        would never be tried (measured on dog0 -> dog10 with 0.2% noise, when the right matching
+        was among the kept ones: 61% -> 98% within 0.05).
     """
     p = params
     if len(matchings) <= p.max_candidate_maps:
