@@ -12,10 +12,10 @@ through each of the ``Params.chain_intermediates`` other targets with the mildes
 the route whose worse leg distorts least is kept when that leg distorts at least 20% less than
 the direct map (``Params.chain_gain``: two maps compound their errors, and a distortion is
 measured to about +-0.01, so a route must be clearly milder).
-Measured on the Sumner cat and lion poses (100 landmarks within 0.05, all other poses of the
-family as possible intermediates): cat 05 30 -> 69%, cat 06 57 -> 81%, lion 05 43 -> 75%,
-lion 06 66 -> 85%, lion 04 83 -> 66% (the one loss); no map of the evaluation cases (TOSCA-5k,
-Sumner 02-03) reaches the threshold, their answers are unchanged.
+Measured on the Sumner cat and lion poses 02-09 from 01 (100 landmarks within 0.05, every other
+pose a possible intermediate): cat 77.1 -> 83.8% (04 66 -> 82, 05 30 -> 41, 06 57 -> 83), lion
+80.2 -> 83.7% (05 43 -> 74, 06 66 -> 76, and the one loss: 04 83 -> 70); no map of the evaluation
+cases (TOSCA-5k, Sumner 02-03) reaches the threshold, their answers are unchanged.
 """
 
 from __future__ import annotations
