@@ -113,6 +113,9 @@ class Params:
     distinct_separation : float
     distinct_screen_factor : float
         ... and whose screening distortion is at most this many times the best-screened one's.
+    distinct_pool : int
+        Matchings beyond ``matchings_kept`` searched for as other hypotheses only (the right one
+        can rank below many variations of a wrong one).
     chain_distortion : float
         A target whose map changes probe distances more than this (relative) is also reached
         through other targets of the family (see :mod:`ltmg_core.family`).
@@ -176,6 +179,7 @@ class Params:
     distinct_maps: int = 2
     distinct_separation: float = 0.3
     distinct_screen_factor: float = 1.5
+    distinct_pool: int = 8
     chain_distortion: float = 0.12
     chain_intermediates: int = 3
     chain_gain: float = 0.8

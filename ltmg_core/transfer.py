@@ -306,9 +306,11 @@ class TargetSession:
             self.anchors()
         return self._map_distortion
 
-    def matchings(self, nodes: np.ndarray) -> list[Matching]:
-        """Best matchings of the source subgraph on ``nodes`` into the target's full graph (6.1-6.2)."""
-        key = tuple(int(i) for i in nodes)
+    def matchings(self, nodes: np.ndarray, keep: int | None = None) -> list[Matching]:
+        """Best matchings of the source subgraph on ``nodes`` into the target's full graph (6.1-6.2),
+        the ``keep`` best-scored (default ``Params.matchings_kept``)."""
+        keep = self.params.matchings_kept if keep is None else keep
+        key = (tuple(int(i) for i in nodes), keep)
         if key in self._matchings:
             return self._matchings[key]
         t0 = time.perf_counter()
@@ -328,7 +330,7 @@ class TargetSession:
         result = match_graphs(
             Ws, Wt, tol, max_unmatched=max_unmatched, node_cost=self._node_cost[nodes],
             orientation_penalty=p.orientation_penalty, unmatched_penalty=p.unmatched_penalty,
-            keep=p.matchings_kept, budget=p.search_budget, **orient,
+            keep=keep, budget=p.search_budget, **orient,
         )
         self._matchings[key] = result
         self.timings["match"] += time.perf_counter() - t0
@@ -372,7 +374,9 @@ class TargetSession:
         if self._anchors is not None:
             return self._anchors
         s, t, p = self.source, self.target, self.params
-        matchings = [m for m in self.matchings(np.arange(s.n_features)) if m.n_matched >= 3]
+        found = self.matchings(np.arange(s.n_features), p.matchings_kept + p.distinct_pool)
+        matchings = [m for m in found[: p.matchings_kept] if m.n_matched >= 3]
+        further = [m for m in found[p.matchings_kept:] if m.n_matched >= 3]
         if not matchings:
             return None
         t0 = time.perf_counter()
@@ -395,7 +399,7 @@ class TargetSession:
         w_s = s.vertex_area[src.samples]
         fits = source_fits(s, src, p.spectral_k)
         k_coarse = min(p.coarse_k, p.spectral_k)
-        matchings = candidate_matchings(matchings, lambda m: self._screen(src, m), t.weights / t.scale, p)
+        matchings = candidate_matchings(matchings, lambda m: self._screen(src, m), t.weights / t.scale, p, further)
         best = None
         for m in matchings:
             s_nodes, t_nodes = m.pairs()
@@ -591,7 +595,7 @@ class TargetSession:
 
 
 def candidate_matchings(matchings: list[Matching], screen, target_weights: np.ndarray,
-                        params: Params) -> list[Matching]:
+                        params: Params, further: Sequence[Matching] = ()) -> list[Matching]:
     """The matchings of the full graph that start a refinement (see :meth:`TargetSession.anchors`).
 
     Parameters
@@ -603,6 +607,9 @@ def candidate_matchings(matchings: list[Matching], screen, target_weights: np.nd
     target_weights : (K, K) float
         Distances between the target's feature points, relative to sqrt(area).
     params : Params
+    further : sequence of Matching
+        The next best-scored matchings, considered only as other hypotheses (screened only when
+        they are one).
 
     Returns
     -------
@@ -619,13 +626,16 @@ def candidate_matchings(matchings: list[Matching], screen, target_weights: np.nd
     top = matchings[: p.max_candidate_maps - p.screened_maps]
     screened = sorted(((screen(m), i) for i, m in enumerate(matchings[len(top):], start=len(top))))
     chosen = top + [matchings[i] for _, i in screened[: p.screened_maps]]
+    values = {i: v for v, i in screened}
     # Other hypotheses whose IDW coordinates already distort the probes much more than the
     # best-screened matching are not worth their coarse maps.
-    worth = {i for value, i in screened if value <= p.distinct_screen_factor * screened[0][0]}
-    for i, m in enumerate(matchings):
+    limit = p.distinct_screen_factor * screened[0][0]
+    for i, m in enumerate([*matchings, *further]):
         if len(chosen) >= p.max_candidate_maps + p.distinct_maps:
             break
-        if i in worth and all(hypothesis_gap(m, c, target_weights) > p.distinct_separation for c in chosen):
+        if i < len(top) or not all(hypothesis_gap(m, c, target_weights) > p.distinct_separation for c in chosen):
+            continue
+        if (values[i] if i in values else screen(m)) <= limit:
             chosen.append(m)
     return chosen
 

@@ -128,6 +128,17 @@ def test_candidates_include_another_hypothesis_when_the_best_ones_agree():
     # A hypothesis that screens much worse than the best (0.07 > 1.2 * 0.05) is not worth a map.
     poor = candidate_matchings([*same, other], screen, W, params.replace(distinct_screen_factor=1.2))
     assert all(c is not other for c in poor)
+    # Beyond the kept matchings ("further"), only other hypotheses are screened, and taken.
+    asked = []
+
+    def counting(m):
+        asked.append(m)
+        return screen(m)
+
+    extra_same = Matching(np.array([0, -1, 3, 2]), 2.5, 3)
+    chosen = candidate_matchings(same, counting, W, params, further=[extra_same, other])
+    assert chosen[-1] is other and len(chosen) == 5
+    assert sum(m is other for m in asked) == 1 and all(m is not extra_same for m in asked)
 
 
 def _brute_force_scores(Ws, Wt, tol, node_cost, max_unmatched, unmatched_penalty):
