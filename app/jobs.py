@@ -16,7 +16,7 @@ import numpy as np
 
 from ltmg_core import Params, Progress
 from ltmg_core.errors import LtmgError
-from ltmg_core.family import choose_route, through
+from ltmg_core.family import choose_routes, through
 from ltmg_core.prepare import PreparedMesh, iter_prepare
 from ltmg_core.surface import SurfacePoint
 from ltmg_core.transfer import Landmark, LandmarkResult, TargetSession, plan_landmark
@@ -216,9 +216,8 @@ class RouteJob(Job):
                 yield Progress("refine", None, i / len(members), f"{state.prepared[key].name}: matching and refining")
             direct.append(state.session(self.source_key, key).map_distortion)
         routes = []
-        for t, key in enumerate(members):
-            route = choose_route(t, direct, lambda m, t_: state.session(members[m], members[t_]).map_distortion,
-                                 self.params)
+        chosen = choose_routes(direct, lambda m, t: state.session(members[m], members[t]).map_distortion, self.params)
+        for key, route in zip(members, chosen, strict=True):
             via = members[route.via] if route.via is not None else None
             if via is None:
                 state.routes.pop((self.source_key, key), None)

@@ -255,7 +255,7 @@ def cmd_transfer(args) -> int:
                 for m in outcomes[-1].messages:
                     reporter.say(m)
                 reporter.advance()
-        if len(args.targets) > 1 and params.chain_intermediates > 0:
+        if len(args.targets) > 1:
             _route_through_family(args.targets, outcomes, params, reporter)
     finally:
         rows = [r for o in outcomes if o is not None for r in o.rows]
@@ -280,8 +280,6 @@ def _route_through_family(target_paths, outcomes: list[_TargetOutcome], params: 
     from .family import reroute
 
     direct = [o.distortion if o.results is not None else float("nan") for o in outcomes]
-    if not any(d > params.chain_distortion for d in direct):
-        return
 
     def prepared(i: int) -> PreparedMesh:
         o = outcomes[i]
@@ -292,7 +290,6 @@ def _route_through_family(target_paths, outcomes: list[_TargetOutcome], params: 
         return o.prepared
 
     results = [o.results if o.results is not None else [] for o in outcomes]
-    reporter.stage("routes through the family")
     for i, (route, answers) in enumerate(reroute(results, direct, prepared, params)):
         if route.via is None:
             continue

@@ -318,7 +318,7 @@ def evaluate_case(case: Case, params: Params, n_landmarks: int = 100, report=Non
                      session.map_distortion if target.n_features else float("nan"), timings))
     # As `ltmg transfer` does: far poses through milder ones (ltmg_core.family).
     direct = [d[4] for d in done]
-    if len(done) > 1 and params.chain_intermediates > 0 and any(x > params.chain_distortion for x in direct):
+    if len(done) > 1:
         t5 = time.perf_counter()
         routes = reroute([d[3] for d in done], direct, lambda i: done[i][2], params)
         route_seconds = time.perf_counter() - t5

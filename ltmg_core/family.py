@@ -83,6 +83,11 @@ def choose_route(target: int, direct: Sequence[float], leg: Callable[[int, int],
     return best or direct_route
 
 
+def choose_routes(direct: Sequence[float], leg: Callable[[int, int], float], params: Params) -> list[Route]:
+    """:func:`choose_route` for every target, in order."""
+    return [choose_route(t, direct, leg, params) for t in range(len(direct))]
+
+
 def through(intermediate: PreparedMesh, target: PreparedMesh, first_leg: Sequence[LandmarkResult],
             params: Params, session: TargetSession | None = None) -> list[LandmarkResult]:
     """Landmarks carried to ``target`` from their answers on ``intermediate``.
@@ -149,8 +154,7 @@ def reroute(direct_results: Sequence[Sequence[LandmarkResult]], direct: Sequence
         return session(m, t).map_distortion
 
     out = []
-    for t in range(len(direct)):
-        route = choose_route(t, direct, leg, params)
+    for t, route in enumerate(choose_routes(direct, leg, params)):
         if route.via is None:
             out.append((route, list(direct_results[t])))
         else:
