@@ -9,15 +9,21 @@ The radius is relative to sqrt(area), so the descriptor does not depend on units
 than ``Params.descriptor_max_samples`` are described at an even subset of vertices (one per voxel
 of a grid) and every other vertex takes the value of its nearest sample, so the cost stays flat
 as the resolution grows while the descriptor's support stays the same.
+
+The work per sample (a Dijkstra search bounded by the radius, then the level sets of every
+triangle in the ball) is one numba-compiled loop: the vectorized form, a dense (64, n) distance
+block per chunk and a dozen temporaries per (triangle, radius) pair, took twice as long. It is
+compiled on first use and cached on disk.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
+from numba import njit
 from scipy.sparse import csgraph
 
-from .geodesics import augmented_edge_graph, truncated_distances
+from .geodesics import augmented_edge_graph
 
 
 def isocurve_lengths(P: np.ndarray, d: np.ndarray, radii: np.ndarray) -> np.ndarray:
@@ -37,8 +43,9 @@ def isocurve_lengths(P: np.ndarray, d: np.ndarray, radii: np.ndarray) -> np.ndar
     (k,) float
         Total length of each level set.
     """
-    E2 = _opposite_edge_sq(P)
-    return _binned_isocurve_lengths(d, E2, np.zeros(len(d), dtype=np.int64), 1, radii)[0]
+    out = np.zeros(len(radii))
+    _add_isocurves(np.ascontiguousarray(d, dtype=float), _opposite_edge_sq(P), float(radii[0]), out)
+    return out
 
 
 def _opposite_edge_sq(P: np.ndarray) -> np.ndarray:
@@ -53,49 +60,133 @@ def _opposite_edge_sq(P: np.ndarray) -> np.ndarray:
     )
 
 
-def _binned_isocurve_lengths(d, E2, group, n_groups, radii):
-    """Level-set lengths of several fields at once; triangle t belongs to field ``group[t]``.
+@njit(cache=True, inline="always")
+def _add_face_isocurves(d0, d1, d2, e0, e1, e2, dr, out):
+    """Add one triangle's segments of the level sets r_i = (i + 1) dr to ``out``.
 
-    ``E2[t, c]`` is the squared length of the edge opposite corner c. The segment of a level set
-    in a triangle is alpha * a - beta * b with a, b the edges leaving the lowest corner, so its
-    length needs only the three edge lengths. Only the (triangle, radius) pairs where the radius
-    falls inside the triangle's value range are evaluated, about three per triangle.
+    ``e_c`` is the squared length of the edge opposite corner c. The segment of a level set in a
+    triangle is alpha * a - beta * b with a, b the edges leaving the lowest corner, so its length
+    needs only the three edge lengths.
     """
-    k = len(radii)
-    dr = radii[0]
-    # Sort each triangle's three values with a compare-swap network, carrying along the length of
-    # the edge opposite each corner. Then edge lo-hi is opposite mid, lo-mid opposite hi, and
-    # mid-hi opposite lo.
-    d0, d1, d2 = d[:, 0], d[:, 1], d[:, 2]
-    e0, e1, e2 = E2[:, 0], E2[:, 1], E2[:, 2]
-    swap = d0 > d1
-    d0, d1, e0, e1 = np.where(swap, d1, d0), np.where(swap, d0, d1), np.where(swap, e1, e0), np.where(swap, e0, e1)
-    swap = d1 > d2
-    d1, d2, e1, e2 = np.where(swap, d2, d1), np.where(swap, d1, d2), np.where(swap, e2, e1), np.where(swap, e1, e2)
-    swap = d0 > d1
-    d0, d1, e0, e1 = np.where(swap, d1, d0), np.where(swap, d0, d1), np.where(swap, e1, e0), np.where(swap, e0, e1)
+    # Sort the three values, carrying along the edge opposite each corner. Then edge lo-hi is
+    # opposite mid, lo-mid opposite hi, and mid-hi opposite lo.
+    if d0 > d1:
+        d0, d1, e0, e1 = d1, d0, e1, e0
+    if d1 > d2:
+        d1, d2, e1, e2 = d2, d1, e2, e1
+    if d0 > d1:
+        d0, d1, e0, e1 = d1, d0, e1, e0
     e_lh, e_lm, e_mh = e1, e2, e0
     dot = 0.5 * (e_lh + e_lm - e_mh)
+    k = out.shape[0]
     # radius index i (0-based) has value (i + 1) dr; keep lo <= (i + 1) dr < hi.
-    first = np.maximum(np.ceil(d0 / dr).astype(np.int64) - 1, 0)
-    last = np.minimum(np.ceil(d2 / dr).astype(np.int64) - 2, k - 1)
-    count = np.maximum(last - first + 1, 0)
-    tri = np.repeat(np.arange(len(d)), count)
-    offset = np.arange(len(tri)) - np.repeat(np.cumsum(count) - count, count)
-    ri = first[tri] + offset
-    r = (ri + 1) * dr
-    lo, mid, hi = d0[tri], d1[tri], d2[tri]
-    t_long = (r - lo) / np.maximum(hi - lo, 1e-300)
-    lower = r < mid
-    t_a = (r - lo) / np.maximum(mid - lo, 1e-300)
-    t_b = (r - mid) / np.maximum(hi - mid, 1e-300)
-    alpha = np.where(lower, t_long, t_long - t_b)
-    beta = np.where(lower, t_a, 1.0 - t_b)
-    seg2 = alpha**2 * e_lh[tri] + beta**2 * e_lm[tri] - 2.0 * alpha * beta * dot[tri]
-    seg = np.sqrt(np.maximum(seg2, 0.0))
-    valid = (r >= lo) & (r < hi)
-    flat = group[tri] * k + ri
-    return np.bincount(flat[valid], weights=seg[valid], minlength=n_groups * k).reshape(n_groups, k)
+    first = max(int(np.ceil(d0 / dr)) - 1, 0)
+    last = min(int(np.ceil(d2 / dr)) - 2, k - 1)
+    for i in range(first, last + 1):
+        r = (i + 1) * dr
+        if r < d0 or r >= d2:
+            continue
+        t_long = (r - d0) / max(d2 - d0, 1e-300)
+        if r < d1:
+            alpha = t_long
+            beta = (r - d0) / max(d1 - d0, 1e-300)
+        else:
+            t_b = (r - d1) / max(d2 - d1, 1e-300)
+            alpha = t_long - t_b
+            beta = 1.0 - t_b
+        seg2 = alpha * alpha * e_lh + beta * beta * e_lm - 2.0 * alpha * beta * dot
+        out[i] += np.sqrt(max(seg2, 0.0))
+
+
+@njit(cache=True)
+def _add_isocurves(d, E2, dr, out):
+    for t in range(len(d)):
+        _add_face_isocurves(d[t, 0], d[t, 1], d[t, 2], E2[t, 0], E2[t, 1], E2[t, 2], dr, out)
+
+
+@njit(cache=True)
+def _wave_lengths(indptr, indices, weights, face_ptr, face_of, F, E2, samples, radius, limit, dr, k):
+    """Isocurve lengths around each sample, (s, k).
+
+    Per sample: a Dijkstra search on the (augmented edge) graph up to ``limit``, then every
+    triangle with a corner within ``radius`` adds its level-set segments; corners beyond the
+    search count as ``2 limit``.
+    """
+    n = len(indptr) - 1
+    out = np.zeros((len(samples), k))
+    dist = np.full(n, np.inf)
+    done = np.zeros(n, dtype=np.bool_)
+    reached = np.empty(n, dtype=np.int64)
+    face_seen = np.full(len(F), -1, dtype=np.int64)
+    cap = len(indices) + 1
+    heap_d = np.empty(cap)
+    heap_v = np.empty(cap, dtype=np.int64)
+    for si in range(len(samples)):
+        s = samples[si]
+        n_reached = 0
+        dist[s] = 0.0
+        reached[n_reached] = s
+        n_reached += 1
+        heap_d[0] = 0.0
+        heap_v[0] = s
+        size = 1
+        while size > 0:
+            du = heap_d[0]
+            u = heap_v[0]
+            size -= 1
+            if size > 0:  # pop: move the last item down from the root
+                hd, hv = heap_d[size], heap_v[size]
+                i = 0
+                while True:
+                    c = 2 * i + 1
+                    if c >= size:
+                        break
+                    if c + 1 < size and heap_d[c + 1] < heap_d[c]:
+                        c += 1
+                    if heap_d[c] >= hd:
+                        break
+                    heap_d[i], heap_v[i] = heap_d[c], heap_v[c]
+                    i = c
+                heap_d[i], heap_v[i] = hd, hv
+            if done[u] or du > dist[u]:
+                continue
+            done[u] = True
+            for e in range(indptr[u], indptr[u + 1]):
+                v = indices[e]
+                dv = du + weights[e]
+                if dv <= limit and dv < dist[v]:
+                    if dist[v] == np.inf:
+                        reached[n_reached] = v
+                        n_reached += 1
+                    dist[v] = dv
+                    i = size  # push: sift up
+                    size += 1
+                    while i > 0:
+                        parent = (i - 1) // 2
+                        if heap_d[parent] <= dv:
+                            break
+                        heap_d[i], heap_v[i] = heap_d[parent], heap_v[parent]
+                        i = parent
+                    heap_d[i], heap_v[i] = dv, v
+        row = out[si]
+        for j in range(n_reached):
+            u = reached[j]
+            if dist[u] > radius:
+                continue
+            for q in range(face_ptr[u], face_ptr[u + 1]):
+                f = face_of[q]
+                if face_seen[f] == si:
+                    continue
+                face_seen[f] = si
+                a, b, c = F[f, 0], F[f, 1], F[f, 2]
+                da = dist[a] if dist[a] < np.inf else 2.0 * limit
+                db = dist[b] if dist[b] < np.inf else 2.0 * limit
+                dc = dist[c] if dist[c] < np.inf else 2.0 * limit
+                _add_face_isocurves(da, db, dc, E2[f, 0], E2[f, 1], E2[f, 2], dr, row)
+        for j in range(n_reached):
+            dist[reached[j]] = np.inf
+            done[reached[j]] = False
+    return out
 
 
 def grid_samples(V: np.ndarray, n_max: int) -> np.ndarray:
@@ -121,8 +212,11 @@ def grid_samples(V: np.ndarray, n_max: int) -> np.ndarray:
     best = None
     for _ in range(40):
         cell = np.sqrt(cell_lo * cell_hi)
-        keys = np.floor((V - lo) / cell).astype(np.int64)
-        _, first = np.unique(keys, axis=0, return_index=True)
+        cells = np.floor((V - lo) / cell).astype(np.int64)
+        # One integer per voxel (a 1-D unique is ~10x faster than np.unique(axis=0)).
+        dims = cells.max(axis=0) + 1
+        keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+        _, first = np.unique(keys, return_index=True)
         if len(first) > n_max:
             cell_lo = cell
         else:
@@ -141,7 +235,6 @@ def wave_descriptor(
     radius: float,
     n_isocurves: int = 16,
     samples: np.ndarray | None = None,
-    chunk: int = 64,
     graph: sp.csr_matrix | None = None,
 ) -> np.ndarray:
     """Intrinsic wave descriptor at the given vertices (section 4.2).
@@ -155,8 +248,6 @@ def wave_descriptor(
     n_isocurves : int
     samples : (s,) int, optional
         Vertices to describe; all by default.
-    chunk : int
-        Sources per truncated Dijkstra call (memory O(chunk * n)).
     graph : sparse, optional
         A precomputed :func:`augmented_edge_graph`.
 
@@ -168,27 +259,22 @@ def wave_descriptor(
         samples = np.arange(len(V))
     if graph is None:
         graph = augmented_edge_graph(V, F)
+    graph = graph.tocsr()
     radii = radius * np.arange(1, n_isocurves + 1) / n_isocurves
-    m = len(F)
-    inc = sp.csr_matrix(
-        (np.ones(3 * m, dtype=bool), (F.ravel(), np.repeat(np.arange(m), 3))), shape=(len(V), m)
-    )
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    order = np.argsort(F.ravel(), kind="stable")
+    face_of = order // 3
+    face_ptr = np.concatenate([[0], np.cumsum(np.bincount(F.ravel(), minlength=len(V)))])
     # Corners just outside the ball are needed for the outermost isocurve; a few long slivers
     # beyond this margin only shorten that last curve slightly.
     edge_typical = float(np.median(graph.data)) if graph.nnz else 0.0
     limit = radius + 3.0 * edge_typical
     E2 = _opposite_edge_sq(V[F])
-    out = np.empty((len(samples), n_isocurves))
-    for start in range(0, len(samples), chunk):
-        src = samples[start : start + chunk]
-        D = truncated_distances(graph, src, limit)
-        near = sp.csr_matrix(radius >= D)
-        touched = (near.astype(np.int32) @ inc.astype(np.int32)).tocoo()
-        row, face = touched.row, touched.col
-        corners = F[face]
-        dc = D[row[:, None], corners]
-        dc = np.where(np.isfinite(dc), dc, 2.0 * limit)
-        out[start : start + len(src)] = _binned_isocurve_lengths(dc, E2[face], row, len(src), radii)
+    out = _wave_lengths(
+        graph.indptr.astype(np.int64), graph.indices.astype(np.int64), graph.data.astype(float), face_ptr,
+        face_of.astype(np.int64), F, E2, np.asarray(samples, dtype=np.int64), float(radius), limit,
+        float(radii[0]), n_isocurves,
+    )
     return out / (2.0 * np.pi * radii)[None, :]
 
 

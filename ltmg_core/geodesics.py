@@ -5,10 +5,11 @@ The paper uses exact MMP geodesics; we use the heat method (Crane et al. 2013) t
 factorization per mesh, then ~1 ms per source on 5k vertices. Never an n x n matrix: callers ask
 for the k fields they need, (k, n).
 
-Stages that only need a neighbourhood (the descriptor of 4.2) use :func:`truncated_distances`,
-a Dijkstra search limited to a radius on the edge graph augmented with the "across-edge"
-diagonals of every pair of adjacent triangles, which cuts the metric error of plain edge
-Dijkstra roughly in half at no real cost.
+Stages that only need a neighbourhood (the descriptor of 4.2) use a Dijkstra search limited to a
+radius (:func:`truncated_distances`; the descriptor runs its own compiled copy fused with the
+isocurve lengths) on the edge graph augmented with the "across-edge" diagonals of every pair of
+adjacent triangles, which cuts the metric error of plain edge Dijkstra roughly in half at no real
+cost.
 """
 
 from __future__ import annotations

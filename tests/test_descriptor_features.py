@@ -2,11 +2,12 @@
 
 import numpy as np
 import pytest
-from shapes import capsule, grid, icosphere
+from shapes import capsule, creature, grid, icosphere
 
 from ltmg_core import Params, clean_mesh, prepare_mesh
 from ltmg_core.descriptor import convexity, grid_samples, isocurve_lengths, wave_descriptor
 from ltmg_core.features import feature_clusters
+from ltmg_core.geodesics import augmented_edge_graph, truncated_distances
 from ltmg_core.mesh import vertex_adjacency, vertex_areas
 
 
@@ -35,6 +36,27 @@ def test_convexity_on_a_sphere_is_sin_x_over_x():
     r = 0.8 * np.arange(1, 17) / 16
     expected = np.sin(r) / r  # l(r) = 2 pi sin(r) on the unit sphere
     np.testing.assert_allclose(D[0][4:], expected[4:], atol=0.06)
+
+
+def test_descriptor_equals_truncated_dijkstra_then_isocurve_lengths():
+    # The descriptor fuses a bounded Dijkstra search and the level-set lengths per sample; it must
+    # give what the two steps give separately: Dijkstra to radius + 3 median edges, corners
+    # beyond that at twice the limit, every triangle with a corner inside the ball.
+    V, F = creature(3)
+    V, F, _ = clean_mesh(V, F)
+    G = augmented_edge_graph(V, F)
+    radius = 0.6
+    samples = np.array([0, 17, 123, len(V) - 1])
+    D = wave_descriptor(V, F, radius=radius, n_isocurves=16, samples=samples, graph=G)
+    limit = radius + 3.0 * np.median(G.data)
+    radii = radius * np.arange(1, 17) / 16
+    for row, s in zip(D, samples, strict=True):
+        d = truncated_distances(G, [s], limit)[0]
+        faces = np.any(d[F] <= radius, axis=1)
+        dc = np.where(np.isfinite(d), d, 2.0 * limit)[F[faces]]
+        expected = isocurve_lengths(V[F[faces]], dc, radii) / (2 * np.pi * radii)
+        np.testing.assert_allclose(row, expected, rtol=1e-12, atol=1e-12)
+        assert row[0] > 0.5
 
 
 def test_capsule_feature_points_are_its_two_tips():
