@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 @dataclass(frozen=True)
@@ -76,8 +77,8 @@ def _face_fits(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, coords: np.
     """Eq. 6b on every face for every weighting: the best point with non-negative barycentric
     weights, the interior solution when it is inside the face, else the best point of its edges.
 
-    The least squares of a face needs only six weighted sums over the nodes, so each weighting
-    costs one small matrix product instead of a pass over (faces, nodes).
+    The least squares of a face needs only six weighted sums over the nodes (compiled: the
+    vectorized form spent most of its time on (nodes, faces, 6) temporaries).
 
     Parameters
     ----------
@@ -94,38 +95,63 @@ def _face_fits(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, coords: np.
     cost : (d, c) float
         Weighted sum of squared residuals.
     """
-    A = fields[:, F[faces]]  # (k, c, 3)
-    m0, m1 = A[:, :, 0] - A[:, :, 2], A[:, :, 1] - A[:, :, 2]
-    e = A[:, :, 2] - coords[:, None]
-    k, c = e.shape
-    P = np.stack([m0 * m0, m0 * m1, m1 * m1, m0 * e, m1 * e, e * e], axis=2)  # (k, c, 6)
-    S = (np.asarray(weights, dtype=float) @ P.reshape(k, 6 * c)).reshape(-1, c, 6)
-    s00, s01, s11, s0e, s1e, see = np.moveaxis(S, 2, 0)  # each (d, c)
-    # Interior: value = a2 + w1 (a0 - a2) + w2 (a1 - a2), residual w.S.w + 2 w.s_e + see.
-    det = s00 * s11 - s01 * s01
-    safe = np.abs(det) > 1e-12 * np.maximum(s00 * s11, 1e-300)
-    det_s = np.where(safe, det, 1.0)
-    w1 = (-s11 * s0e + s01 * s1e) / det_s
-    w2 = (-s00 * s1e + s01 * s0e) / det_s
-    bary = np.stack([w1, w2, 1 - w1 - w2], axis=-1)
-    inside = safe & np.all(bary >= 0, axis=-1)
-    cost = np.where(inside, w1 * w1 * s00 + 2 * w1 * w2 * s01 + w2 * w2 * s11 + 2 * (w1 * s0e + w2 * s1e) + see, np.inf)
-    # Edges p-q: value = a_q + t (a_p - a_q); sums of (d^2, e_q d, e_q^2) from the same six.
-    edges = (
-        (0, 1, s00 - 2 * s01 + s11, s01 - s11 + s0e - s1e, s11 + 2 * s1e + see),
-        (1, 2, s11, s1e, see),
-        (2, 0, s00, -s00 - s0e, s00 + 2 * s0e + see),
-    )
-    for p, q, dd, ed, ee in edges:
-        t = np.clip(-ed / np.maximum(dd, 1e-300), 0.0, 1.0)
-        edge_cost = ee + 2 * t * ed + t * t * dd
-        better = ~inside & (edge_cost < cost)
-        b = np.zeros(bary.shape)
-        b[..., p] = t
-        b[..., q] = 1 - t
-        bary = np.where(better[..., None], b, bary)
-        cost = np.where(better, edge_cost, cost)
-    return bary, np.maximum(cost, 0.0)
+    A = np.ascontiguousarray(fields[:, F[np.asarray(faces, dtype=np.int64)]].transpose(1, 0, 2))  # (c, k, 3)
+    return _face_fits_kernel(A, np.asarray(coords, dtype=float), np.ascontiguousarray(weights, dtype=float))
+
+
+@njit(cache=True)
+def _face_fits_kernel(A, coords, weights):
+    c, k = A.shape[0], A.shape[1]
+    d_count = weights.shape[0]
+    bary = np.zeros((d_count, c, 3))
+    cost = np.empty((d_count, c))
+    for f in range(c):
+        for d in range(d_count):
+            s00 = s01 = s11 = s0e = s1e = see = 0.0
+            for i in range(k):
+                w = weights[d, i]
+                m0 = A[f, i, 0] - A[f, i, 2]
+                m1 = A[f, i, 1] - A[f, i, 2]
+                e = A[f, i, 2] - coords[i]
+                s00 += w * m0 * m0
+                s01 += w * m0 * m1
+                s11 += w * m1 * m1
+                s0e += w * m0 * e
+                s1e += w * m1 * e
+                see += w * e * e
+            # Interior: value = a2 + w1 (a0 - a2) + w2 (a1 - a2), residual w.S.w + 2 w.s_e + see.
+            det = s00 * s11 - s01 * s01
+            best = np.inf
+            b0 = b1 = b2 = 0.0
+            if abs(det) > 1e-12 * max(s00 * s11, 1e-300):
+                w1 = (-s11 * s0e + s01 * s1e) / det
+                w2 = (-s00 * s1e + s01 * s0e) / det
+                w3 = 1.0 - w1 - w2
+                if w1 >= 0.0 and w2 >= 0.0 and w3 >= 0.0:
+                    best = w1 * w1 * s00 + 2 * w1 * w2 * s01 + w2 * w2 * s11 + 2 * (w1 * s0e + w2 * s1e) + see
+                    b0, b1, b2 = w1, w2, w3
+            if best == np.inf:
+                # Edges p-q: value = a_q + t (a_p - a_q); sums of (d^2, e_q d, e_q^2) from the same six.
+                for edge in range(3):
+                    if edge == 0:
+                        dd, ed, ee = s00 - 2 * s01 + s11, s01 - s11 + s0e - s1e, s11 + 2 * s1e + see
+                    elif edge == 1:
+                        dd, ed, ee = s11, s1e, see
+                    else:
+                        dd, ed, ee = s00, -s00 - s0e, s00 + 2 * s0e + see
+                    t = min(max(-ed / max(dd, 1e-300), 0.0), 1.0)
+                    edge_cost = ee + 2 * t * ed + t * t * dd
+                    if edge_cost < best:
+                        best = edge_cost
+                        if edge == 0:
+                            b0, b1, b2 = t, 1.0 - t, 0.0
+                        elif edge == 1:
+                            b0, b1, b2 = 0.0, t, 1.0 - t
+                        else:
+                            b0, b1, b2 = 1.0 - t, 0.0, t
+            bary[d, f, 0], bary[d, f, 1], bary[d, f, 2] = b0, b1, b2
+            cost[d, f] = max(best, 0.0)
+    return bary, cost
 
 
 def fit_on_faces(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, coords: np.ndarray,
@@ -190,11 +216,32 @@ def direction_signature(fields: np.ndarray, F: np.ndarray, faces: np.ndarray,
         ``out[f, i, j] = n . (g_i x g_j)`` with g the unit gradients: its sign is the turning
         sense from node i's direction to node j's.
     """
-    g = np.einsum("kcj,cjd->ckd", fields[:, F[faces]], face_grad[faces])
-    g /= np.maximum(np.linalg.norm(g, axis=2, keepdims=True), 1e-300)
-    # n . (g_i x g_j) = (n x g_i) . g_j: one cross product per node instead of per pair.
-    turned = np.cross(face_normal[faces][:, None, :], g)
-    return np.einsum("cid,cjd->cij", turned, g)
+    faces = np.asarray(faces, dtype=np.int64)
+    A = np.ascontiguousarray(fields[:, F[faces]].transpose(1, 0, 2))  # (c, k, 3)
+    return _signature_kernel(A, np.ascontiguousarray(face_grad[faces]), np.ascontiguousarray(face_normal[faces]))
+
+
+@njit(cache=True)
+def _signature_kernel(A, G, N):
+    c, k = A.shape[0], A.shape[1]
+    out = np.empty((c, k, k))
+    g = np.empty((k, 3))
+    turned = np.empty((k, 3))
+    for f in range(c):
+        for i in range(k):
+            for d in range(3):
+                g[i, d] = A[f, i, 0] * G[f, 0, d] + A[f, i, 1] * G[f, 1, d] + A[f, i, 2] * G[f, 2, d]
+            norm = max(np.sqrt(g[i, 0] ** 2 + g[i, 1] ** 2 + g[i, 2] ** 2), 1e-300)
+            for d in range(3):
+                g[i, d] /= norm
+            # n . (g_i x g_j) = (n x g_i) . g_j: one cross product per node instead of per pair.
+            turned[i, 0] = N[f, 1] * g[i, 2] - N[f, 2] * g[i, 1]
+            turned[i, 1] = N[f, 2] * g[i, 0] - N[f, 0] * g[i, 2]
+            turned[i, 2] = N[f, 0] * g[i, 1] - N[f, 1] * g[i, 0]
+        for i in range(k):
+            for j in range(k):
+                out[f, i, j] = turned[i, 0] * g[j, 0] + turned[i, 1] * g[j, 1] + turned[i, 2] * g[j, 2]
+    return out
 
 
 def orientation_disagreement(sig_s: np.ndarray, sig_t: np.ndarray, weights: np.ndarray) -> np.ndarray:

@@ -401,13 +401,15 @@ class TargetSession:
         k_coarse = min(p.coarse_k, p.spectral_k)
         matchings = candidate_matchings(matchings, lambda m: self._screen(src, m), t.weights / t.scale, p, further)
         best = None
+        P_s = s.V[src.samples]
+        nearest = cKDTree(P_s).query(P_s, k=min(max(ORIENTATION_RANKS) + 1, len(P_s)))[1]
         for m in matchings:
             s_nodes, t_nodes = m.pairs()
             corrected = self.corrected_fields(s_nodes, t_nodes)
             for init, k_start in self._initial_maps(s_nodes, corrected, src.samples, tsamp_c):
                 C, coarse = zoomout(Bs, Bt_c, init, k_start, k_coarse, p.zoomout_step, weights=w_s, source_fit=fits)
-                kept = map_orientation(s.V[src.samples], t.V[tsamp_c[coarse]], s.vertex_normals[src.samples],
-                                       t.vertex_normals[tsamp_c[coarse]])
+                kept = map_orientation(P_s, t.V[tsamp_c[coarse]], s.vertex_normals[src.samples],
+                                       t.vertex_normals[tsamp_c[coarse]], nearest=nearest)
                 score = self._distortion(src, C) + (1.0 if kept < 0.5 else 0.0)
                 if best is None or score < best[0]:
                     best = (score, m, coarse)
@@ -673,8 +675,12 @@ def s_nodes_fields(mesh: PreparedMesh, nodes: np.ndarray, vertices: np.ndarray) 
     return mesh.feature_fields[np.ix_(nodes, vertices)]
 
 
+# Ranks of the two neighbours that make each sample's small triangle in map_orientation.
+ORIENTATION_RANKS = (4, 7)
+
+
 def map_orientation(P_s: np.ndarray, P_t: np.ndarray, N_s: np.ndarray, N_t: np.ndarray,
-                    neighbours: tuple[int, int] = (4, 7)) -> float:
+                    neighbours: tuple[int, int] = ORIENTATION_RANKS, nearest: np.ndarray | None = None) -> float:
     """Share of small source triangles whose image keeps its turning sense.
 
     Each sample forms a triangle with two of its nearest samples (ranks ``neighbours``, far enough
@@ -688,13 +694,16 @@ def map_orientation(P_s: np.ndarray, P_t: np.ndarray, N_s: np.ndarray, N_t: np.n
     N_s, N_t : (p, 3) float
         Normals there.
     neighbours : (int, int)
+    nearest : (p, > max(neighbours)) int, optional
+        The samples nearest each source sample, nearest first (when several maps of the same
+        samples are judged); found here otherwise.
 
     Returns
     -------
     float in [0, 1]
     """
     k = max(neighbours) + 1
-    _, nb = cKDTree(P_s).query(P_s, k=min(k, len(P_s)))
+    nb = nearest if nearest is not None else cKDTree(P_s).query(P_s, k=min(k, len(P_s)))[1]
     if nb.ndim < 2 or nb.shape[1] <= max(neighbours):
         return 1.0
     i = np.arange(len(P_s))
