@@ -22,16 +22,19 @@ Every term only grows along a branch, so a branch stops as soon as its score plu
 of what its undecided nodes will add reaches the ``keep``-th best leaf: each undecided node adds
 at least the cheaper of staying unmatched and its cheapest remaining target given the nodes
 matched so far (node cost plus edges to them, kept up to date along the branch). Measured: the
-dogs' searches (11 feature points) went from 20,000 expansions (the budget, 0.4 s) to 8,000-
-11,000 (0.2-0.26 s), and they now end with the true best matchings.
+dogs' searches (11 feature points) went from 20,000 expansions (the budget) to 8,000-11,000, and
+they now end with the true best matchings. The search of :func:`match_graphs` is compiled
+(numba): 0.22-0.26 s -> 0.012 s on those dogs, the same matchings.
 """
 
 from __future__ import annotations
 
 import functools
+from collections import namedtuple
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 @dataclass(frozen=True)
@@ -89,20 +92,6 @@ class _Search:
         self.keep, self.budget, self.count_limit = keep, budget, count_limit
         self.expansions = 0
         self.count = 0
-        self.best: list[tuple[int, float, np.ndarray]] = []
-        self._kept_keys: list[bytes] = []
-
-    def worst_kept(self) -> float:
-        return self.best[-1][1] if len(self.best) >= self.keep else np.inf
-
-    def offer(self, n_matched, score, assign):
-        key = assign.tobytes()
-        if any(key == k for k in self._kept_keys):
-            return
-        self.best.append((n_matched, score, assign.copy()))
-        self.best.sort(key=lambda t: t[1])
-        del self.best[self.keep :]
-        self._kept_keys = [b[2].tobytes() for b in self.best]
 
     def orientation(self, i, matched, targets):
         """(m,) share of oriented triples (i, j, k), j, k matched, that disagree; None if none."""
@@ -173,10 +162,23 @@ def match_graphs(
     """
     s = _Search(Ws, Wt, tol, max_unmatched, node_cost, orient_s, orient_t, orientation_penalty,
                 unmatched_penalty, keep, budget, 0)
-    if s.n == 0 or s.m == 0:
+    if s.n == 0 or s.m == 0 or keep <= 0:
         return []
-    _descend(s, np.full(s.n, -1, dtype=np.int64), np.zeros(s.n, bool), s.domain0, 0.0, 0, 0, s.node_cost.copy())
-    return [Matching(assignment=a, score=float(sc), n_matched=k) for k, sc, a in s.best if k > 0]
+    oriented = s.orient_s is not None
+    state = _SearchState(
+        compat=np.ascontiguousarray(s.compat), edge_cost=np.ascontiguousarray(s.edge_cost),
+        orient_s=np.ascontiguousarray(s.orient_s if oriented else np.zeros((0, 0, 0)), dtype=float),
+        orient_t=np.ascontiguousarray(s.orient_t if oriented else np.zeros((0, 0, 0)), dtype=float),
+        oriented=oriented, orientation_penalty=float(orientation_penalty), unmatched_cost=float(s.unmatched_cost),
+        max_unmatched=s.max_unmatched, budget=int(budget), expansions=np.zeros(1, dtype=np.int64),
+        best_score=np.full(keep, np.inf), best_assign=np.full((keep, s.n), -1, dtype=np.int64),
+        best_matched=np.zeros(keep, dtype=np.int64), n_best=np.zeros(1, dtype=np.int64),
+    )
+    _descend(state, np.full(s.n, -1, dtype=np.int64), np.zeros(s.n, dtype=np.bool_), s.domain0.copy(), 0.0, 0, 0,
+             s.node_cost.copy())
+    return [Matching(assignment=state.best_assign[j].copy(), score=float(state.best_score[j]),
+                     n_matched=int(state.best_matched[j]))
+            for j in range(int(state.n_best[0])) if state.best_matched[j] > 0]
 
 
 def count_matchings(
@@ -218,52 +220,125 @@ def _pick(domain, decided):
     return int(np.argmin(sizes))
 
 
-def _descend(s: _Search, assign, decided, domain, score, n_matched, n_unmatched, cost_to_matched):
+_SearchState = namedtuple("_SearchState", [
+    "compat", "edge_cost", "orient_s", "orient_t", "oriented", "orientation_penalty", "unmatched_cost",
+    "max_unmatched", "budget", "expansions", "best_score", "best_assign", "best_matched", "n_best"])
+
+
+@njit(cache=True)
+def _offer(st, n_matched, score, assign):
+    """Keep the ``keep`` best distinct leaves, lowest score first (ties: the earlier found)."""
+    n_best = st.n_best[0]
+    for j in range(n_best):
+        if np.array_equal(st.best_assign[j], assign):
+            return
+    keep = len(st.best_score)
+    pos = n_best
+    while pos > 0 and st.best_score[pos - 1] > score:
+        pos -= 1
+    if pos >= keep:
+        return
+    last = min(n_best, keep - 1)
+    for j in range(last, pos, -1):
+        st.best_score[j] = st.best_score[j - 1]
+        st.best_assign[j] = st.best_assign[j - 1]
+        st.best_matched[j] = st.best_matched[j - 1]
+    st.best_score[pos] = score
+    st.best_assign[pos] = assign
+    st.best_matched[pos] = n_matched
+    st.n_best[0] = min(n_best + 1, keep)
+
+
+@njit(cache=True)
+def _disagreement(st, i, assign, cand):
+    """Share of the reliable oriented triples (i, j, k), j < k matched, whose turning sense a
+    pair (i, a) reverses, for each candidate a; None-like (-1 everywhere) when there are none."""
+    out = np.full(len(cand), -1.0)
+    if not st.oriented:
+        return out
+    matched = np.flatnonzero(assign >= 0)
+    if len(matched) < 2:
+        return out
+    count = np.zeros(len(cand))
+    reliable = 0
+    for p in range(len(matched)):
+        for q in range(p + 1, len(matched)):
+            o_s = st.orient_s[i, matched[p], matched[q]]
+            if o_s == 0:
+                continue
+            reliable += 1
+            tp, tq = assign[matched[p]], assign[matched[q]]
+            for c in range(len(cand)):
+                if np.sign(st.orient_t[cand[c], tp, tq]) * np.sign(o_s) < 0:
+                    count[c] += 1.0
+    if reliable == 0:
+        return out
+    return count / reliable
+
+
+@njit(cache=True)
+def _descend(st, assign, decided, domain, score, n_matched, n_unmatched, cost_to_matched):
     """Depth-first branch and bound. ``cost_to_matched[i, a]``: what matching source node i to
     target node a would add (its node cost and its edges to the nodes matched so far)."""
-    if s.expansions >= s.budget:
+    if st.expansions[0] >= st.budget:
         return
-    s.expansions += 1
+    st.expansions[0] += 1
+    n, m = domain.shape
     undecided = np.flatnonzero(~decided)
-    if not len(undecided):
-        s.offer(n_matched, score, assign)
+    if len(undecided) == 0:
+        _offer(st, n_matched, score, assign)
         return
-    # Nodes with no possibility left must stay unmatched.
-    possible = domain[undecided]
-    forced_unmatched = len(undecided) - int(np.count_nonzero(possible.any(axis=1)))
-    if n_unmatched + forced_unmatched > s.max_unmatched:
+    # Nodes with no possibility left must stay unmatched. Bound: each undecided node adds at
+    # least the cheaper of staying unmatched and its cheapest pair given the nodes matched so
+    # far (edges to nodes matched later and orientation only add).
+    forced_unmatched = 0
+    bound = 0.0
+    for u in undecided:
+        cheapest = np.inf
+        for a in range(m):
+            if domain[u, a] and cost_to_matched[u, a] < cheapest:
+                cheapest = cost_to_matched[u, a]
+        if not np.any(domain[u]):
+            forced_unmatched += 1
+        bound += min(cheapest, st.unmatched_cost)
+    if n_unmatched + forced_unmatched > st.max_unmatched:
         return
-    # Bound: each undecided node adds at least the cheaper of staying unmatched and its cheapest
-    # pair given the nodes matched so far (edges to nodes matched later and orientation only add).
-    cheapest = np.where(possible, cost_to_matched[undecided], np.inf).min(axis=1)
-    if score + float(np.minimum(cheapest, s.unmatched_cost).sum()) >= s.worst_kept():
+    worst = st.best_score[-1] if st.n_best[0] >= len(st.best_score) else np.inf
+    if score + bound >= worst:
         return
-    i = _pick(domain, decided)
+    # Fail first: the undecided node with the fewest possibilities.
+    i = -1
+    fewest = m + 1
+    for u in undecided:
+        size = np.count_nonzero(domain[u])
+        if size < fewest:
+            fewest, i = size, u
     cand = np.flatnonzero(domain[i])
-    matched = np.flatnonzero(assign >= 0)
-    targets = assign[matched]
     incr = cost_to_matched[i, cand].copy()
-    frac = s.orientation(i, matched, targets)
-    if frac is not None:
-        f = frac[cand]
-        if not np.isfinite(s.orientation_penalty):
-            keep = f <= 0.5
+    frac = _disagreement(st, i, assign, cand)
+    if len(frac) and frac[0] >= 0:
+        if np.isinf(st.orientation_penalty):
+            keep = frac <= 0.5
             cand, incr = cand[keep], incr[keep]
         else:
-            incr += s.orientation_penalty * f / s.n
-    order = np.argsort(incr, kind="stable")
+            incr += st.orientation_penalty * frac / n
+    order = np.argsort(incr, kind="mergesort")
     decided[i] = True
-    for a, inc in zip(cand[order], incr[order], strict=True):
+    for o in order:
+        a = cand[o]
         assign[i] = a
-        _descend(s, assign, decided, _refine(s, domain, i, a), score + inc, n_matched + 1, n_unmatched,
-                 cost_to_matched + s.edge_cost[:, :, i, a])
+        refined = domain & st.compat[i, a]
+        refined[i] = False
+        refined[i, a] = True
+        _descend(st, assign, decided, refined, score + incr[o], n_matched + 1, n_unmatched,
+                 cost_to_matched + st.edge_cost[:, :, i, a])
         assign[i] = -1
-        if s.expansions >= s.budget:
+        if st.expansions[0] >= st.budget:
             break
-    if n_unmatched < s.max_unmatched and s.expansions < s.budget:
+    if n_unmatched < st.max_unmatched and st.expansions[0] < st.budget:
         d = domain.copy()
         d[i] = False
-        _descend(s, assign, decided, d, score + s.unmatched_cost, n_matched, n_unmatched + 1, cost_to_matched)
+        _descend(st, assign, decided, d, score + st.unmatched_cost, n_matched, n_unmatched + 1, cost_to_matched)
     decided[i] = False
 
 
