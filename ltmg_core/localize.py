@@ -149,6 +149,8 @@ def _face_fits_kernel(A, coords, weights):
                             b0, b1, b2 = 0.0, t, 1.0 - t
                         else:
                             b0, b1, b2 = 1.0 - t, 0.0, t
+            if best == np.inf:  # non-finite distances: a valid point, never preferred
+                b0 = b1 = b2 = 1.0 / 3.0
             bary[d, f, 0], bary[d, f, 1], bary[d, f, 2] = b0, b1, b2
             cost[d, f] = max(best, 0.0)
     return bary, cost
