@@ -301,8 +301,13 @@ def edges(F: np.ndarray) -> np.ndarray:
     (e, 2) int
         Each row sorted, rows unique.
     """
-    E = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    return np.unique(np.sort(E, axis=1), axis=0)
+    E = np.sort(np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1).astype(np.int64)
+    if len(E) == 0:
+        return E.reshape(0, 2)
+    # One integer per edge, ordered as the rows (a 1-D unique is ~10x faster than axis=0).
+    n = int(E.max()) + 1
+    key = np.unique(E[:, 0] * n + E[:, 1])
+    return np.stack([key // n, key % n], axis=1)
 
 
 def vertex_adjacency(F: np.ndarray, n: int) -> sp.csr_matrix:
