@@ -151,53 +151,49 @@ class ExactDistances:
     def __init__(self, V: np.ndarray, F: np.ndarray):
         import pygeodesic.geodesic as geodesic
 
-        self.V, self.F = V, F
-        self.algo = geodesic.PyGeodesicAlgorithmExact(V, F.astype(np.int32))
+        self._geodesic = geodesic
+        self.V, self.F = np.asarray(V, dtype=float), np.asarray(F, dtype=np.int32)
 
     def to_point(self, vertex: int, face: int, bary) -> float:
         """Geodesic distance from a vertex to a surface point (face, barycentric coordinates)."""
-        corners = self.F[int(face)].astype(np.int32)
-        d, _ = self.algo.geodesicDistances(np.array([vertex], dtype=np.int32), corners)
-        field = np.zeros(len(self.V))
-        field[corners] = np.asarray(d, dtype=float)
-        return point_distance(field, self.V, self.F, face, bary)
+        return float(self.from_vertices_to_point([vertex], face, bary)[0])
 
+    def from_vertices_to_point(self, vertices, face: int, bary) -> np.ndarray:
+        """Exact geodesic distance from each vertex to one surface point, (k,) float.
 
-def point_distance(field: np.ndarray, V: np.ndarray, F: np.ndarray, face: int, bary) -> float:
-    """Geodesic distance at a point inside a face given the exact distances at its corners.
-
-    The face is laid out in the plane and the source placed where its distances to two corners
-    are right (the side that best fits the third): the usual fast-marching update. Falls back to
-    the smallest corner distance plus the straight path when the source is inside the face.
-    """
-    corners = F[int(face)]
-    d = field[corners]
-    b = np.asarray(bary, dtype=float)
-    p = b @ V[corners]
-    direct = float(np.min(d + np.linalg.norm(V[corners] - p, axis=1)))
-    e0 = V[corners[1]] - V[corners[0]]
-    L = np.linalg.norm(e0)
-    if L <= 0:
-        return direct
-    ex = e0 / L
-    rel2 = V[corners[2]] - V[corners[0]]
-    x2 = rel2 @ ex
-    y2 = np.linalg.norm(rel2 - x2 * ex)
-    if y2 <= 0:
-        return direct
-    ey = (rel2 - x2 * ex) / y2
-    sx = (d[0] ** 2 - d[1] ** 2 + L**2) / (2 * L)
-    sy2 = d[0] ** 2 - sx**2
-    if sy2 < 0:
-        return direct
-    px, py = (p - V[corners[0]]) @ ex, (p - V[corners[0]]) @ ey
-    sy = np.sqrt(sy2)
-    # The virtual source is on one side of edge 0-1; the side that explains corner 2's distance.
-    fits = [abs(np.hypot(sx - x2, s * sy - y2) - d[2]) for s in (1.0, -1.0)]
-    side = 1.0 if fits[0] <= fits[1] else -1.0
-    if min(fits) > 0.05 * max(d[2], L):
-        return direct
-    return min(direct, float(np.hypot(sx - px, side * sy - py)))
+        The point is made a vertex of a copy of the mesh (its triangle split in three, or the
+        triangles of its edge in two) and MMP measures the distance to it. Unfolding the point's
+        triangle from exact corner distances, as done before, was off by up to 20% for points on
+        edges (measured: 0.050 and 0.062 from the two triangles of one edge, 0.053 exact).
+        """
+        b = np.clip(np.asarray(bary, dtype=float), 0.0, None)
+        b = b / b.sum()
+        b = np.where(b < 1e-6, 0.0, b)
+        b = b / b.sum()
+        corners = self.F[int(face)]
+        inside = np.flatnonzero(b > 0)
+        n = len(self.V)
+        if len(inside) == 1:
+            V2, F2, target = self.V, self.F, int(corners[inside[0]])
+        else:
+            V2, target = np.vstack([self.V, b @ self.V[corners]]), n
+            if len(inside) == 3:
+                a, c, d = corners
+                F2 = np.vstack([np.delete(self.F, int(face), axis=0), [[a, c, n], [c, d, n], [d, a, n]]])
+            else:
+                i, j = corners[inside]
+                triangles = self.F
+                on_edge = np.any(triangles == i, axis=1) & np.any(triangles == j, axis=1)
+                halves = []
+                for f in triangles[on_edge]:  # (i, j, k) -> (i, n, k) and (n, j, k): orientation kept
+                    halves += [np.where(f == j, n, f), np.where(f == i, n, f)]
+                F2 = np.vstack([triangles[~on_edge], *halves])
+        algo = self._geodesic.PyGeodesicAlgorithmExact(V2, np.ascontiguousarray(F2, dtype=np.int32))
+        out = np.empty(len(vertices))
+        for k, v in enumerate(vertices):
+            d, _ = algo.geodesicDistances(np.array([int(v)], dtype=np.int32), np.array([target], dtype=np.int32))
+            out[k] = float(d[0])
+        return out
 
 
 def fps_landmarks(solver: GeodesicSolver, candidates: np.ndarray, k: int) -> np.ndarray:
@@ -258,10 +254,10 @@ def landmark_errors(Vt: np.ndarray, Ft: np.ndarray, points, truth: np.ndarray,
             strict.append(np.inf)
             forgiven.append(np.inf)
             continue
-        e = exact.to_point(int(truth[k]), *p) / scale
-        em = exact.to_point(int(mirror[k]), *p) / scale if mirror is not None else e
-        strict.append(e)
-        forgiven.append(min(e, em))
+        sources = [int(truth[k])] + ([int(mirror[k])] if mirror is not None else [])
+        d = exact.from_vertices_to_point(sources, *p) / scale
+        strict.append(d[0])
+        forgiven.append(min(d))
     return np.array(strict), np.array(forgiven)
 
 
