@@ -163,7 +163,7 @@ class ExactDistances:
 
         The point is made a vertex of a copy of the mesh (its triangle split in three, or the
         triangles of its edge in two) and MMP measures the distance to it. Unfolding the point's
-        triangle from exact corner distances, as done before, was off by up to 20% for points on
+        triangle from exact corner distances, as done before, depended on the triangle for points on
         edges (measured: 0.050 and 0.062 from the two triangles of one edge, 0.053 exact).
         """
         b = np.clip(np.asarray(bary, dtype=float), 0.0, None)
