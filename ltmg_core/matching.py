@@ -29,7 +29,6 @@ they now end with the true best matchings. The search of :func:`match_graphs` is
 
 from __future__ import annotations
 
-import functools
 from collections import namedtuple
 from dataclasses import dataclass
 
@@ -61,8 +60,9 @@ class Matching:
 
 
 class _Search:
-    def __init__(self, Ws, Wt, tol, max_unmatched, node_cost, orient_s, orient_t,
-                 orientation_penalty, unmatched_penalty, keep, budget, count_limit):
+    """The arrays of one search: pair compatibility and costs, the initial domains M^0."""
+
+    def __init__(self, Ws, Wt, tol, max_unmatched, node_cost, orient_s, orient_t, unmatched_penalty):
         Ws = np.asarray(Ws, float)
         Wt = np.asarray(Wt, float)
         tol = np.asarray(tol, float)
@@ -87,33 +87,7 @@ class _Search:
         domain &= np.isfinite(self.node_cost)
         self.domain0 = domain
         self.orient_s, self.orient_t = orient_s, orient_t
-        self.orientation_penalty = orientation_penalty
         self.unmatched_cost = unmatched_penalty / n if n else 0.0
-        self.keep, self.budget, self.count_limit = keep, budget, count_limit
-        self.expansions = 0
-        self.count = 0
-
-    def orientation(self, i, matched, targets):
-        """(m,) share of oriented triples (i, j, k), j, k matched, that disagree; None if none."""
-        if self.orient_s is None or len(matched) < 2:
-            return None
-        jj, kk = _pairs(len(matched))
-        os_ = self.orient_s[i][matched[jj], matched[kk]]
-        reliable = os_ != 0
-        if not np.any(reliable):
-            return None
-        jj, kk, os_ = jj[reliable], kk[reliable], os_[reliable]
-        ot = self.orient_t[:, targets[jj], targets[kk]]
-        disagree = (np.sign(ot) * np.sign(os_)[None, :]) < 0
-        return disagree.mean(axis=1)
-
-
-@functools.lru_cache(maxsize=64)
-def _pairs(k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Index pairs j < k of ``k`` items (cached: the search asks for the same few sizes)."""
-    jj, kk = np.triu_indices(k, 1)
-    jj.flags.writeable = kk.flags.writeable = False
-    return jj, kk
 
 
 def match_graphs(
@@ -160,8 +134,7 @@ def match_graphs(
     list of Matching
         Lowest score first; empty when nothing fits.
     """
-    s = _Search(Ws, Wt, tol, max_unmatched, node_cost, orient_s, orient_t, orientation_penalty,
-                unmatched_penalty, keep, budget, 0)
+    s = _Search(Ws, Wt, tol, max_unmatched, node_cost, orient_s, orient_t, unmatched_penalty)
     if s.n == 0 or s.m == 0 or keep <= 0:
         return []
     oriented = s.orient_s is not None
@@ -199,30 +172,26 @@ def count_matchings(
     -------
     int
     """
-    s = _Search(Ws, Wt, tol, 0, None, orient_s, orient_t, np.inf, 0.0, 0, budget, limit)
+    s = _Search(Ws, Wt, tol, 0, None, orient_s, orient_t, 0.0)
     if s.n == 0:
         return 0
-    _count(s, np.full(s.n, -1, dtype=np.int64), np.zeros(s.n, bool), s.domain0)
-    return min(s.count, limit)
-
-
-def _refine(s: _Search, domain, i, a):
-    d = domain & s.compat[i, a]
-    d[i] = False
-    d[i, a] = True
-    return d
-
-
-def _pick(domain, decided):
-    """Undecided source node with the fewest possibilities (fail first)."""
-    sizes = domain.sum(axis=1)
-    sizes = np.where(decided, np.iinfo(np.int64).max, sizes)
-    return int(np.argmin(sizes))
+    oriented = s.orient_s is not None
+    state = _CountState(
+        compat=np.ascontiguousarray(s.compat),
+        orient_s=np.ascontiguousarray(s.orient_s if oriented else np.zeros((0, 0, 0)), dtype=float),
+        orient_t=np.ascontiguousarray(s.orient_t if oriented else np.zeros((0, 0, 0)), dtype=float),
+        oriented=oriented, budget=int(budget), count_limit=int(limit), expansions=np.zeros(1, dtype=np.int64),
+        count=np.zeros(1, dtype=np.int64),
+    )
+    _count(state, np.full(s.n, -1, dtype=np.int64), np.zeros(s.n, dtype=np.bool_), s.domain0.copy())
+    return int(min(state.count[0], limit))
 
 
 _SearchState = namedtuple("_SearchState", [
     "compat", "edge_cost", "orient_s", "orient_t", "oriented", "orientation_penalty", "unmatched_cost",
     "max_unmatched", "budget", "expansions", "best_score", "best_assign", "best_matched", "n_best"])
+_CountState = namedtuple("_CountState", [
+    "compat", "orient_s", "orient_t", "oriented", "budget", "count_limit", "expansions", "count"])
 
 
 @njit(cache=True)
@@ -342,26 +311,36 @@ def _descend(st, assign, decided, domain, score, n_matched, n_unmatched, cost_to
     decided[i] = False
 
 
-def _count(s: _Search, assign, decided, domain):
-    if s.expansions >= s.budget or s.count >= s.count_limit:
+@njit(cache=True)
+def _count(st, assign, decided, domain):
+    """Depth-first count of complete matchings (countMatching of Algorithm 1), mirror ones left out."""
+    if st.expansions[0] >= st.budget or st.count[0] >= st.count_limit:
         return
-    s.expansions += 1
-    if np.all(decided):
-        s.count += 1
+    st.expansions[0] += 1
+    undecided = np.flatnonzero(~decided)
+    if len(undecided) == 0:
+        st.count[0] += 1
         return
-    if not np.all(domain[~decided].any(axis=1)):
-        return
-    i = _pick(domain, decided)
+    i = -1
+    fewest = domain.shape[1] + 1
+    for u in undecided:
+        size = np.count_nonzero(domain[u])
+        if size == 0:
+            return
+        if size < fewest:
+            fewest, i = size, u
     cand = np.flatnonzero(domain[i])
-    matched = np.flatnonzero(assign >= 0)
-    frac = s.orientation(i, matched, assign[matched])
-    if frac is not None:
-        cand = cand[frac[cand] <= 0.5]
+    frac = _disagreement(st, i, assign, cand)
+    if len(frac) and frac[0] >= 0:
+        cand = cand[frac <= 0.5]
     decided[i] = True
     for a in cand:
         assign[i] = a
-        _count(s, assign, decided, _refine(s, domain, i, a))
+        refined = domain & st.compat[i, a]
+        refined[i] = False
+        refined[i, a] = True
+        _count(st, assign, decided, refined)
         assign[i] = -1
-        if s.count >= s.count_limit or s.expansions >= s.budget:
+        if st.count[0] >= st.count_limit or st.expansions[0] >= st.budget:
             break
     decided[i] = False
