@@ -23,8 +23,9 @@ of what its undecided nodes will add reaches the ``keep``-th best leaf: each und
 at least the cheaper of staying unmatched and its cheapest remaining target given the nodes
 matched so far (node cost plus edges to them, kept up to date along the branch). Measured: the
 dogs' searches (11 feature points) went from 20,000 expansions (the budget) to 8,000-11,000, and
-they now end with the true best matchings. The search of :func:`match_graphs` is compiled
-(numba): 0.22-0.26 s -> 0.012 s on those dogs, the same matchings.
+they now end with the true best matchings. Both searches (:func:`match_graphs` and
+:func:`count_matchings`) are compiled (numba): 0.22-0.26 s -> 0.012 s on those dogs, the same
+matchings.
 """
 
 from __future__ import annotations
