@@ -15,6 +15,22 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
     .venv/bin/python -m pip install --quiet -e ".[test]"
     touch "$stamp"
 fi
+# Compile the numba kernels (about 10 s, cached in ltmg_core/__pycache__) here rather than in
+# the first transfer: a transfer on the bundled sample, refined and paper methods.
+compiled=.venv/.ltmg-compiled
+if [ ! -f "$compiled" ] || [ "$stamp" -nt "$compiled" ]; then
+    .venv/bin/python - <<'PY'
+from ltmg_core import Params, read_mesh, transfer
+from ltmg_core.inputs import load_landmarks
+
+Vs, Fs, _ = read_mesh("resources/sample/cat0.off")
+Vt, Ft, _ = read_mesh("resources/sample/cat1.off")
+landmarks = load_landmarks("resources/sample/cat0_landmarks.csv", Vs, Fs)[:3]
+for params in (Params(), Params.paper()):
+    transfer((Vs, Fs), landmarks, [(Vt, Ft)], params)
+PY
+    touch "$compiled"
+fi
 
 # System libraries for Qt (xcb platform) and an X server for machines without a display.
 need=()
