@@ -184,7 +184,12 @@ def test_gui_stays_responsive_and_a_new_landmark_is_painted_fast(qtbot, window):
     timer.start(10)  # from here on the four are prepared (and matched, refined) in the background
     qtbot.waitUntil(lambda: idle(win) and all(t.ready for t in win.model.targets), timeout=WAIT)
     timer.stop()
-    assert len(gaps) > 50 and max(gaps[1:]) < 0.100, f"event loop stalled {max(gaps):.3f} s"
+    # Under Xvfb one software-rendered repaint of a view takes up to ~0.1 s (the largest gaps
+    # measured: 0.07-0.12 s, with or without work in the background); engine work on the GUI
+    # thread would stall it for seconds. Ordinary turns stay short.
+    gaps = np.array(gaps[1:])
+    assert len(gaps) > 50 and gaps.max() < 0.25, f"event loop stalled {gaps.max():.3f} s"
+    assert np.quantile(gaps, 0.95) < 0.05, f"slow event-loop turns: 95% within {np.quantile(gaps, 0.95):.3f} s"
     view = win.source_view
     for vertex in (facing_vertex(view), int(np.argmax(view.V[:, 1]))):
         t0 = time.perf_counter()
