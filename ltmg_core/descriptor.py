@@ -115,7 +115,6 @@ def _wave_lengths(indptr, indices, weights, face_ptr, face_of, F, E2, samples, r
     n = len(indptr) - 1
     out = np.zeros((len(samples), k))
     dist = np.full(n, np.inf)
-    done = np.zeros(n, dtype=np.bool_)
     reached = np.empty(n, dtype=np.int64)
     face_seen = np.full(len(F), -1, dtype=np.int64)
     cap = len(indices) + 1
@@ -148,9 +147,8 @@ def _wave_lengths(indptr, indices, weights, face_ptr, face_of, F, E2, samples, r
                     heap_d[i], heap_v[i] = heap_d[c], heap_v[c]
                     i = c
                 heap_d[i], heap_v[i] = hd, hv
-            if done[u] or du > dist[u]:
+            if du > dist[u]:  # a stale entry: u was reached more cheaply since (and settled)
                 continue
-            done[u] = True
             for e in range(indptr[u], indptr[u + 1]):
                 v = indices[e]
                 dv = du + weights[e]
@@ -185,7 +183,6 @@ def _wave_lengths(indptr, indices, weights, face_ptr, face_of, F, E2, samples, r
                 _add_face_isocurves(da, db, dc, E2[f, 0], E2[f, 1], E2[f, 2], dr, row)
         for j in range(n_reached):
             dist[reached[j]] = np.inf
-            done[reached[j]] = False
     return out
 
 

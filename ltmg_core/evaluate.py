@@ -153,6 +153,7 @@ class ExactDistances:
 
         self._geodesic = geodesic
         self.V, self.F = np.asarray(V, dtype=float), np.asarray(F, dtype=np.int32)
+        self._mesh_algo = None  # for answers at a vertex, made once
 
     def to_point(self, vertex: int, face: int, bary) -> float:
         """Geodesic distance from a vertex to a surface point (face, barycentric coordinates)."""
@@ -174,7 +175,9 @@ class ExactDistances:
         inside = np.flatnonzero(b > 0)
         n = len(self.V)
         if len(inside) == 1:
-            V2, F2, target = self.V, self.F, int(corners[inside[0]])
+            if self._mesh_algo is None:
+                self._mesh_algo = self._geodesic.PyGeodesicAlgorithmExact(self.V, self.F)
+            algo, target = self._mesh_algo, int(corners[inside[0]])
         else:
             V2, target = np.vstack([self.V, b @ self.V[corners]]), n
             if len(inside) == 3:
@@ -188,7 +191,7 @@ class ExactDistances:
                 for f in triangles[on_edge]:  # (i, j, k) -> (i, n, k) and (n, j, k): orientation kept
                     halves += [np.where(f == j, n, f), np.where(f == i, n, f)]
                 F2 = np.vstack([triangles[~on_edge], *halves])
-        algo = self._geodesic.PyGeodesicAlgorithmExact(V2, np.ascontiguousarray(F2, dtype=np.int32))
+            algo = self._geodesic.PyGeodesicAlgorithmExact(V2, np.ascontiguousarray(F2, dtype=np.int32))
         out = np.empty(len(vertices))
         for k, v in enumerate(vertices):
             d, _ = algo.geodesicDistances(np.array([int(v)], dtype=np.int32), np.array([target], dtype=np.int32))
