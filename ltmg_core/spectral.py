@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
+from numba import njit
 from scipy.linalg import solve_triangular
 
 
@@ -85,8 +86,42 @@ def nearest_rows(queries: np.ndarray, points: np.ndarray, chunk: int = 2048) -> 
     pn = np.einsum("ij,ij->i", points, points)
     out = np.empty(len(queries), dtype=np.int64)
     for s in range(0, len(queries), chunk):
-        q = queries[s : s + chunk]
-        out[s : s + chunk] = np.argmin(pn[None, :] - 2.0 * q @ points.T, axis=1)
+        block = queries[s : s + chunk] @ points.T
+        block *= -2.0  # in place: these blocks are megabytes, allocated once
+        block += pn[None, :]
+        out[s : s + chunk] = np.argmin(block, axis=1)
+    return out
+
+
+@njit(cache=True)
+def nearest_candidates(queries: np.ndarray, points: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    """For each query, the nearest of its own candidate rows of ``points``.
+
+    Parameters
+    ----------
+    queries : (q, d) float32
+    points : (p, d) float32
+    candidates : (q, c) int
+        Rows of ``points`` each query may choose from.
+
+    Returns
+    -------
+    (q,) int
+        The chosen row of ``points`` (first of equals).
+    """
+    q, d = queries.shape
+    out = np.empty(q, dtype=np.int64)
+    for i in range(q):
+        best, best_j = np.inf, -1
+        for c in range(candidates.shape[1]):
+            j = candidates[i, c]
+            dist = 0.0
+            for a in range(d):
+                diff = np.float64(points[j, a]) - np.float64(queries[i, a])
+                dist += diff * diff
+            if dist < best:
+                best, best_j = dist, j
+        out[i] = best_j
     return out
 
 
@@ -182,10 +217,8 @@ def zoomout(
         if neighbours is None:
             p2p = nearest_rows(basis_s[:, :k], pulled)
         else:
-            cand = neighbours[p2p]  # (p, c)
-            sq = np.einsum("ij,ij->i", pulled, pulled)
-            dots = np.einsum("pck,pk->pc", pulled[cand], basis_s[:, :k].astype(np.float32))
-            p2p = cand[np.arange(len(cand)), np.argmin(sq[cand] - 2.0 * dots, axis=1)]
+            queries = np.ascontiguousarray(basis_s[:, :k], dtype=np.float32)
+            p2p = nearest_candidates(queries, pulled, neighbours[p2p])
     return fit(k_end, p2p), p2p
 
 

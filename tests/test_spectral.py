@@ -4,7 +4,7 @@ import numpy as np
 from shapes import capsule
 
 from ltmg_core.mesh import vertex_areas
-from ltmg_core.spectral import WeightedLeastSquares, laplacian_eigenbasis, zoomout
+from ltmg_core.spectral import WeightedLeastSquares, laplacian_eigenbasis, nearest_candidates, nearest_rows, zoomout
 
 
 def _capsule_basis(k=20):
@@ -68,3 +68,15 @@ def test_fits_shared_by_a_source_give_the_same_maps_as_fits_made_per_refinement(
         C_shared, p_shared = zoomout(B, B, noisy, 4, k_end, 2, weights=area, source_fit=shared)
         np.testing.assert_array_equal(p_shared, p_own)
         np.testing.assert_allclose(C_shared, C_own, atol=1e-10)
+
+
+def test_nearest_rows_and_nearest_candidates_agree_with_brute_force():
+    rng = np.random.default_rng(4)
+    points = rng.standard_normal((300, 12)).astype(np.float32)
+    queries = rng.standard_normal((50, 12)).astype(np.float32)
+    dist = np.linalg.norm(queries[:, None, :].astype(float) - points[None, :, :], axis=2)
+    np.testing.assert_array_equal(nearest_rows(queries, points, chunk=7), np.argmin(dist, axis=1))
+    candidates = rng.integers(0, 300, size=(50, 9)).astype(np.int32)
+    own = np.take_along_axis(dist, candidates, axis=1)
+    expected = candidates[np.arange(50), np.argmin(own, axis=1)]
+    np.testing.assert_array_equal(nearest_candidates(queries, points, candidates), expected)
