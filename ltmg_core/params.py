@@ -90,6 +90,9 @@ class Params:
         Nodes (feature points and anchors) nearest to a landmark used to localize it.
     anchor_cycle_tolerance : float
         An anchor whose image maps back farther than this from it is not used.
+    feature_map_tolerance : float
+        A matched feature point is not used when the refined map sends its source point farther
+        than this from its target match.
     alternatives : int
         Other plausible positions returned per landmark (the mirror-side one first).
     alternative_separation : float
@@ -168,6 +171,7 @@ class Params:
     n_anchors: int = 128
     anchor_neighbors: int = 8
     anchor_cycle_tolerance: float = 0.03
+    feature_map_tolerance: float = 0.05
     alternatives: int = 0
     bootstrap_draws: int = 6
     alternative_separation: float = 0.05

@@ -260,6 +260,10 @@ class TargetAnchors:
         How many of the nodes are feature points.
     source_vertices, target_vertices : (N,) int
         Where the nodes are on each mesh.
+    reliable : (N,) bool
+        Nodes a landmark may be localized from.
+    drift : (N,) float
+        How far each anchor maps back from itself (0 for feature points), relative to sqrt(area).
     """
 
     source_fields: np.ndarray
@@ -369,7 +373,9 @@ class TargetSession:
            and a functional map preserving geodesic bumps around the matched feature points) and
            refined to a small basis; the map with the least probe distortion, among those that
            keep the turning sense of small triangles (a mirror map does not), wins.
-        3. It is refined to the full basis and places the anchors.
+        3. It is refined to the full basis and places the anchors. Anchors that do not map back
+           near themselves, and matched feature points that the map sends away from their match,
+           are marked unreliable.
         """
         if self._anchors is not None:
             return self._anchors
@@ -426,6 +432,11 @@ class TargetSession:
         drift = src.fields[np.arange(len(src.vertices)), back] / s.scale
         reliable = drift <= p.anchor_cycle_tolerance
         anchor_fields = self._target_fields(target_vertices)
+        # A matched feature point that the refined map sends elsewhere (two ear tips swapped by
+        # the matching, which the map put right) would pull its landmarks to the wrong place.
+        feature_images = nearest_rows(s.basis[s.feature_vertices[s_nodes], :k], self._pulled)
+        feature_gap = t.feature_fields[t_nodes, feature_images] / t.scale
+        feature_ok = feature_gap <= p.feature_map_tolerance
         self._field_cache.clear()
         self._anchors = TargetAnchors(
             source_fields=np.vstack([s.feature_fields[s_nodes], src.fields]),
@@ -433,7 +444,7 @@ class TargetSession:
             n_features=len(s_nodes),
             source_vertices=np.concatenate([s.feature_vertices[s_nodes], src.vertices]),
             target_vertices=np.concatenate([t.feature_vertices[t_nodes], target_vertices]),
-            reliable=np.concatenate([np.ones(len(s_nodes), dtype=bool), reliable]),
+            reliable=np.concatenate([feature_ok, reliable]),
             drift=np.concatenate([np.zeros(len(s_nodes)), drift]),
         )
         self._map_distortion = float(best[0])

@@ -87,6 +87,18 @@ def test_confidence_orders_landmarks_by_their_real_error(prepared_sample):
     assert np.corrcoef(rank(gap), rank(err))[0, 1] > 0.2
 
 
+def test_a_copy_of_the_source_gets_every_landmark_exactly_back(prepared_sample):
+    params, source, _ = prepared_sample
+    copy = prepare_mesh(source.V.copy(), source.F.copy(), params, "copy")
+    session = TargetSession(source, copy, params)
+    lms = _landmarks_and_truth(source, 60)[0]
+    results = [session.transfer(plan_landmark(source, lm, params)) for lm in lms]
+    moved = [np.linalg.norm(r.point.xyz - lm.point.xyz) / source.scale for r, lm in zip(results, lms, strict=True)]
+    # Before matched feature points were checked against the refined map, the two ear tips of
+    # the matching stayed swapped and three landmarks near them moved 0.03-0.11.
+    assert max(moved) < 1e-6
+
+
 def test_a_subdivided_target_gives_the_same_answers_on_its_finer_surface(prepared_sample):
     params, source, target = prepared_sample
     V, F = target.V, target.F
