@@ -28,7 +28,15 @@ from .landmarks_io import TRANSFER_COLUMNS, atomic_write_text, format_rows
 from .mesh import read_mesh
 from .params import Params
 from .prepare import PreparedMesh, Progress, iter_prepare, prepare_mesh
-from .transfer import TargetResult, TargetSession, plan_landmark, source_anchors, source_fits
+from .transfer import (
+    TargetResult,
+    TargetSession,
+    plan_landmark,
+    refinement_samples,
+    sample_fits,
+    source_anchors,
+    spatial_neighbours,
+)
 
 EXIT_OK, EXIT_USAGE, EXIT_PARTIAL = 0, 2, 3
 
@@ -192,8 +200,10 @@ def _run_parallel(args, source: PreparedMesh, plans, labels, params, reporter) -
     import concurrent.futures as cf
     import multiprocessing as mp
 
-    # The source's anchors and fits are made here once, not in every worker.
-    source_fits(source, source_anchors(source, params), params.spectral_k)
+    # The source's anchors, fits and neighbours (for the reverse maps) are made here once, not
+    # in every worker.
+    sample_fits(source, source_anchors(source, params).samples, params.spectral_k)
+    spatial_neighbours(source, refinement_samples(source, len(source.V)), params.zoomout_neighbours)
     pool = cf.ProcessPoolExecutor(max_workers=args.jobs, mp_context=mp.get_context("spawn"),
                                   initializer=_init_worker, initargs=(source, plans, labels, params))
     outcomes: list[_TargetOutcome | None] = [None] * len(args.targets)

@@ -238,12 +238,13 @@ def source_anchors(source: PreparedMesh, params: Params) -> SourceAnchors:
     return source.cache[key]
 
 
-def source_fits(source: PreparedMesh, src: SourceAnchors, k: int) -> WeightedLeastSquares:
-    """Area-weighted least squares on the source basis at its refinement samples, cached."""
-    key = ("zoomout_fits", len(src.samples), k)
-    if key not in source.cache:
-        source.cache[key] = WeightedLeastSquares(source.basis[src.samples, :k], source.vertex_area[src.samples])
-    return source.cache[key]
+def sample_fits(mesh: PreparedMesh, samples: np.ndarray, k: int) -> WeightedLeastSquares:
+    """Area-weighted least squares on a mesh's basis at its refinement samples
+    (:func:`refinement_samples`), cached: the fits of ZoomOut from that mesh."""
+    key = ("zoomout_fits", len(samples), k)
+    if key not in mesh.cache:
+        mesh.cache[key] = WeightedLeastSquares(mesh.basis[samples, :k], mesh.vertex_area[samples])
+    return mesh.cache[key]
 
 
 @dataclass(frozen=True)
@@ -294,6 +295,7 @@ class TargetSession:
         self._field_cache: dict[int, np.ndarray] = {}
         self._map_distortion = float("nan")
         self._pulled: np.ndarray | None = None
+        self._pushed: np.ndarray | None = None
         self._node_cost = descriptor_cost(source, target) if target.n_features and source.n_features else None
         # Source lengths are compared with target lengths in units of sqrt(area): the method
         # assumes isometry up to a global scale, so a target scanned in other units (or a bigger
@@ -375,7 +377,7 @@ class TargetSession:
            keep the turning sense of small triangles (a mirror map does not), wins.
         3. It is refined to the full basis and places the anchors. Anchors that do not map back
            near themselves, and matched feature points that the map sends away from their match,
-           are marked unreliable.
+           are marked unreliable. A reverse map is refined too (:meth:`_reverse_map`).
         """
         if self._anchors is not None:
             return self._anchors
@@ -403,7 +405,7 @@ class TargetSession:
         # partners, 95.0 -> 93.5% on the 22 others (its cats lose, their tips are meshed densely).
         # Fitting both ways and keeping the map with less probe distortion did not do better.
         w_s = s.vertex_area[src.samples]
-        fits = source_fits(s, src, p.spectral_k)
+        fits = sample_fits(s, src.samples, p.spectral_k)
         k_coarse = min(p.coarse_k, p.spectral_k)
         matchings = candidate_matchings(matchings, lambda m: self._screen(src, m), t.weights / t.scale, p, further)
         best = None
@@ -422,11 +424,12 @@ class TargetSession:
         _, m, coarse = best
         s_nodes, t_nodes = m.pairs()
         self._chosen = m
-        C, _ = zoomout(Bs, Bt, csub[coarse], k_coarse + p.zoomout_step, p.spectral_k, p.zoomout_step,
+        C, refined = zoomout(Bs, Bt, csub[coarse], k_coarse + p.zoomout_step, p.spectral_k, p.zoomout_step,
                        neighbours=spatial_neighbours(t, tsamp, p.zoomout_neighbours), weights=w_s, source_fit=fits)
         k = C.shape[0]
         self._pulled = (t.basis[:, :k] @ C.T).astype(np.float32)  # kept for each landmark's map gap
         target_vertices = nearest_rows(s.basis[src.vertices, :k], self._pulled)  # as map_points
+        self._pushed = self._reverse_map(src, tsamp[refined], k)
         # Cycle check: an anchor whose image maps back far from it sits where the map is unsure.
         back = nearest_rows(t.basis[target_vertices, :k], s.basis[:, :k] @ C)
         drift = src.fields[np.arange(len(src.vertices)), back] / s.scale
@@ -450,6 +453,40 @@ class TargetSession:
         self._map_distortion = float(best[0])
         self.timings["refine"] += time.perf_counter() - t0
         return self._anchors
+
+    def _reverse_map(self, src: SourceAnchors, images: np.ndarray, k: int) -> np.ndarray:
+        """Source basis pulled back by a map refined on its own from target to source, (n_s, k).
+
+        It starts where the forward map puts each target sample (the source sample whose image
+        is nearest in space) and is refined by ZoomOut from the same coarse size as the forward
+        map, so it settles where the surfaces say rather than where the forward map did: where
+        the two disagree about a landmark, the answer is not pinned down (its round trip, a
+        term of :func:`confidence_of`).
+
+        Parameters
+        ----------
+        src : SourceAnchors
+        images : (p,) int
+            Target vertex of each source sample under the forward map.
+        k : int
+            Basis size of the forward map.
+        """
+        s, t, p = self.source, self.target, self.params
+        tsamp = refinement_samples(t, p.zoomout_samples)
+        _, start = cKDTree(t.V[images]).query(t.V[tsamp])
+        all_s = refinement_samples(s, len(s.V))
+        Cr, _ = zoomout(t.basis[tsamp], s.basis, src.samples[start], p.coarse_k + p.zoomout_step, k,
+                        p.zoomout_step, neighbours=spatial_neighbours(s, all_s, p.zoomout_neighbours),
+                        weights=t.vertex_area[tsamp], source_fit=sample_fits(t, tsamp, p.spectral_k))
+        return (s.basis[:, : Cr.shape[0]] @ Cr.T).astype(np.float32)
+
+    def round_trip(self, point: SurfacePoint, origin: np.ndarray) -> float:
+        """How far from ``origin`` (source xyz) the reverse map sends a target point, relative
+        to sqrt(source area) (Euclidean: the distances that matter are short)."""
+        t, s = self.target, self.source
+        k = self._pushed.shape[1]
+        back = nearest_rows((point.bary @ t.basis[t.F[point.face], :k])[None], self._pushed)[0]
+        return float(np.linalg.norm(s.V[back] - origin)) / s.scale
 
     def _initial_maps(self, s_nodes, corrected, samples, tsamp):
         """(image of each source sample among the target samples, first basis size), one per way
@@ -595,12 +632,14 @@ class TargetSession:
             # fits the distances as well as the answer, but turns the wrong way.
             alt = SurfacePoint.on(t.V, t.F, face, bary)
             alt_gap = float(np.linalg.norm(alt.xyz - direct)) / t.scale
-            alt_conf = confidence_of(res / t.scale, boot, drift, self._map_distortion, alt_gap) * (1.0 - disagreement)
+            alt_conf = confidence_of(res / t.scale, boot, drift, self._map_distortion, alt_gap,
+                                     self.round_trip(alt, lm.xyz)) * (1.0 - disagreement)
             alternatives.append((t.full_point(alt), alt_conf, kind))
         map_gap = float(np.linalg.norm(here.xyz - direct)) / t.scale
-        conf = confidence_of(residual, boot, drift, self._map_distortion, map_gap)
+        round_trip = self.round_trip(here, lm.xyz)
+        conf = confidence_of(residual, boot, drift, self._map_distortion, map_gap, round_trip)
         diag = {"residual": residual, "bootstrap": boot, "drift": drift, "map_distortion": self._map_distortion,
-                "map_gap": map_gap, "mirror_ratio": float(mirror_ratio)}
+                "map_gap": map_gap, "round_trip": round_trip, "mirror_ratio": float(mirror_ratio)}
         return LandmarkResult(label, t.full_point(here), conf, 0, "ok", s_nodes, t_nodes, residual,
                               s.full_vertices(anchors.source_vertices[nearest]),
                               t.full_vertices(anchors.target_vertices[nearest]),
@@ -728,19 +767,22 @@ def map_orientation(P_s: np.ndarray, P_t: np.ndarray, N_s: np.ndarray, N_t: np.n
 
 
 def confidence_of(residual: float, bootstrap: float, drift: float, map_distortion: float,
-                  map_gap: float = 0.0) -> float:
+                  map_gap: float = 0.0, round_trip: float = 0.0) -> float:
     """Confidence of a refined-method answer, in [0, 1].
 
-    Five measures of doubt, each divided by its typical value on the evaluation sets (their
+    Six measures of doubt, each divided by its typical value on the evaluation sets (their
     medians, rounded; lengths in units of sqrt(area)): the localization residual (0.006), the
     bootstrap spread of the answer over subsets of its nodes (0.008), how far its nodes map back
     from themselves (cycle drift, 0.005), how much the chosen map distorts probe distances (0.06,
-    shared by every landmark of the target) and how far the answer lies from where the refined
-    map sends the landmark directly (map gap, 0.009). Their sum s gives exp(-s / 8): about 0.5
-    for a typical landmark, below 0.3 for the doubtful tenth. Measured on TOSCA-5k and Sumner
-    (1400 landmarks): rank correlation with the true error 0.57 (0.52 without the map gap).
+    shared by every landmark of the target), how far the answer lies from where the refined
+    map sends the landmark directly (map gap, 0.009) and how far from the landmark a map refined
+    on its own from the target back to the source sends the answer (round trip, 0.010). Their
+    sum s gives exp(-s / 8). Measured on TOSCA-5k and Sumner (1400 landmarks, exact errors):
+    rank correlation with the true error 0.58, and the 10% least confident hold 58% of the 59
+    landmarks off by more than 0.05 (before the round trip: 0.57, and 45% of 62).
     """
-    terms = [residual / 0.006, bootstrap / 0.008, drift / 0.005, map_distortion / 0.06, map_gap / 0.009]
+    terms = [residual / 0.006, bootstrap / 0.008, drift / 0.005, map_distortion / 0.06, map_gap / 0.009,
+             round_trip / 0.010]
     s = float(sum(x for x in terms if np.isfinite(x)))
     return float(np.clip(np.exp(-s / 8.0), 0.0, 1.0))
 
