@@ -37,7 +37,7 @@ from .matching import Matching, match_graphs
 from .minimal_graph import MinimalGraph, minimal_graph
 from .params import Params
 from .prepare import PreparedMesh, Progress, iter_prepare
-from .spectral import WeightedLeastSquares, fmap_from_functions, map_points, nearest_rows, zoomout
+from .spectral import NearestRows, WeightedLeastSquares, fmap_from_functions, map_points, nearest_rows, zoomout
 from .surface import SurfacePoint
 
 log = logging.getLogger(__name__)
@@ -294,8 +294,8 @@ class TargetSession:
         self._chosen: Matching | None = None
         self._field_cache: dict[int, np.ndarray] = {}
         self._map_distortion = float("nan")
-        self._pulled: np.ndarray | None = None
-        self._pushed: np.ndarray | None = None
+        self._pulled: NearestRows | None = None
+        self._pushed: NearestRows | None = None
         self._node_cost = descriptor_cost(source, target) if target.n_features and source.n_features else None
         # Source lengths are compared with target lengths in units of sqrt(area): the method
         # assumes isometry up to a global scale, so a target scanned in other units (or a bigger
@@ -427,8 +427,8 @@ class TargetSession:
         C, refined = zoomout(Bs, Bt, csub[coarse], k_coarse + p.zoomout_step, p.spectral_k, p.zoomout_step,
                        neighbours=spatial_neighbours(t, tsamp, p.zoomout_neighbours), weights=w_s, source_fit=fits)
         k = C.shape[0]
-        self._pulled = (t.basis[:, :k] @ C.T).astype(np.float32)  # kept for each landmark's map gap
-        target_vertices = nearest_rows(s.basis[src.vertices, :k], self._pulled)  # as map_points
+        self._pulled = NearestRows(t.basis[:, :k] @ C.T)  # kept for each landmark's map gap
+        target_vertices = self._pulled(s.basis[src.vertices, :k])  # as map_points
         self._pushed = self._reverse_map(src, tsamp[refined], k)
         # Cycle check: an anchor whose image maps back far from it sits where the map is unsure.
         back = nearest_rows(t.basis[target_vertices, :k], s.basis[:, :k] @ C)
@@ -437,7 +437,7 @@ class TargetSession:
         anchor_fields = self._target_fields(target_vertices)
         # A matched feature point that the refined map sends elsewhere (two ear tips swapped by
         # the matching, which the map put right) would pull its landmarks to the wrong place.
-        feature_images = nearest_rows(s.basis[s.feature_vertices[s_nodes], :k], self._pulled)
+        feature_images = self._pulled(s.basis[s.feature_vertices[s_nodes], :k])
         feature_gap = t.feature_fields[t_nodes, feature_images] / t.scale
         feature_ok = feature_gap <= p.feature_map_tolerance
         self._field_cache.clear()
@@ -454,7 +454,7 @@ class TargetSession:
         self.timings["refine"] += time.perf_counter() - t0
         return self._anchors
 
-    def _reverse_map(self, src: SourceAnchors, images: np.ndarray, k: int) -> np.ndarray:
+    def _reverse_map(self, src: SourceAnchors, images: np.ndarray, k: int) -> NearestRows:
         """Source basis pulled back by a map refined on its own from target to source, (n_s, k).
 
         It starts where the forward map puts each target sample (the source sample whose image
@@ -478,14 +478,14 @@ class TargetSession:
         Cr, _ = zoomout(t.basis[tsamp], s.basis, src.samples[start], p.coarse_k + p.zoomout_step, k,
                         p.zoomout_step, neighbours=spatial_neighbours(s, all_s, p.zoomout_neighbours),
                         weights=t.vertex_area[tsamp], source_fit=sample_fits(t, tsamp, p.spectral_k))
-        return (s.basis[:, : Cr.shape[0]] @ Cr.T).astype(np.float32)
+        return NearestRows(s.basis[:, : Cr.shape[0]] @ Cr.T)
 
     def round_trip(self, point: SurfacePoint, origin: np.ndarray) -> float:
         """How far from ``origin`` (source xyz) the reverse map sends a target point, relative
         to sqrt(source area) (Euclidean: the distances that matter are short)."""
         t, s = self.target, self.source
         k = self._pushed.shape[1]
-        back = nearest_rows((point.bary @ t.basis[t.F[point.face], :k])[None], self._pushed)[0]
+        back = self._pushed((point.bary @ t.basis[t.F[point.face], :k])[None])[0]
         return float(np.linalg.norm(s.V[back] - origin)) / s.scale
 
     def _initial_maps(self, s_nodes, corrected, samples, tsamp):
@@ -596,7 +596,7 @@ class TargetSession:
         # Where the refined map itself sends the landmark: the localization from nearby nodes
         # should agree with it (Euclidean, relative to sqrt(area)).
         k = self._pulled.shape[1]
-        direct = t.V[nearest_rows((lm.bary @ s.basis[s.F[lm.face], :k])[None], self._pulled)[0]]
+        direct = t.V[self._pulled((lm.bary @ s.basis[s.F[lm.face], :k])[None])[0]]
         # How firmly the neighbourhood pins the landmark down: the same localization from random
         # subsets of the nearest nodes, searched around the answer (bootstrap spread).
         pool = np.argsort(coords_all, kind="stable")[: 2 * p.anchor_neighbors]
@@ -715,7 +715,7 @@ def spatial_neighbours(mesh: PreparedMesh, samples: np.ndarray, count: int) -> n
     key = ("neighbours", len(samples), count)
     if key not in mesh.cache:
         P = mesh.V[samples]
-        _, nb = cKDTree(P).query(P, k=count)
+        _, nb = cKDTree(P).query(P, k=count, workers=-1)
         mesh.cache[key] = nb.astype(np.int32)
     return mesh.cache[key]
 
