@@ -168,7 +168,7 @@ def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, para
 # -- parallel preparation (--jobs N): the prepared source and its plans go to each worker once --
 
 _WORKER: dict = {}
-_BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+_BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
 
 def _init_worker(source: PreparedMesh, plans: list, labels: list, params: Params) -> None:
@@ -182,8 +182,9 @@ def _worker_target(target_path: str) -> _TargetOutcome:
 
 @contextlib.contextmanager
 def _one_blas_thread():
-    """One BLAS thread in the processes started inside: the processes are the parallelism (with
-    two BLAS threads each, two workers on two cores ran 1.6x slower than one process)."""
+    """One BLAS (and numba) thread in the processes started inside: the processes are the
+    parallelism (with two BLAS threads each, two workers on two cores ran 1.6x slower than one
+    process)."""
     saved = {k: os.environ.get(k) for k in _BLAS_THREADS}
     os.environ.update({k: "1" for k in _BLAS_THREADS})
     try:

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from numba import njit
+from numba import get_num_threads, njit, prange
 from scipy.sparse import csgraph
 
 from .geodesics import augmented_edge_graph
@@ -104,86 +104,94 @@ def _add_isocurves(d, E2, dr, out):
         _add_face_isocurves(d[t, 0], d[t, 1], d[t, 2], E2[t, 0], E2[t, 1], E2[t, 2], dr, out)
 
 
-@njit(cache=True)
-def _wave_lengths(indptr, indices, weights, face_ptr, face_of, F, E2, samples, radius, limit, dr, k):
+@njit(cache=True, parallel=True)
+def _wave_lengths(indptr, indices, weights, face_ptr, face_of, F, E2, samples, radius, limit, dr, k, n_chunks):
     """Isocurve lengths around each sample, (s, k).
 
     Per sample: a Dijkstra search on the (augmented edge) graph up to ``limit``, then every
     triangle with a corner within ``radius`` adds its level-set segments; corners beyond the
-    search count as ``2 limit``.
+    search count as ``2 limit``. The samples are shared out in ``n_chunks`` (one per thread), each
+    with its own work arrays (every sample's lengths are computed alone, so the result does not depend on
+    how many threads there are).
     """
     n = len(indptr) - 1
     out = np.zeros((len(samples), k))
-    dist = np.full(n, np.inf)
-    reached = np.empty(n, dtype=np.int64)
-    face_seen = np.full(len(F), -1, dtype=np.int64)
-    cap = len(indices) + 1
-    heap_d = np.empty(cap)
-    heap_v = np.empty(cap, dtype=np.int64)
-    for si in range(len(samples)):
-        s = samples[si]
-        n_reached = 0
-        dist[s] = 0.0
-        reached[n_reached] = s
-        n_reached += 1
-        heap_d[0] = 0.0
-        heap_v[0] = s
-        size = 1
-        while size > 0:
-            du = heap_d[0]
-            u = heap_v[0]
-            size -= 1
-            if size > 0:  # pop: move the last item down from the root
-                hd, hv = heap_d[size], heap_v[size]
-                i = 0
-                while True:
-                    c = 2 * i + 1
-                    if c >= size:
-                        break
-                    if c + 1 < size and heap_d[c + 1] < heap_d[c]:
-                        c += 1
-                    if heap_d[c] >= hd:
-                        break
-                    heap_d[i], heap_v[i] = heap_d[c], heap_v[c]
-                    i = c
-                heap_d[i], heap_v[i] = hd, hv
-            if du > dist[u]:  # a stale entry: u was reached more cheaply since (and settled)
-                continue
-            for e in range(indptr[u], indptr[u + 1]):
-                v = indices[e]
-                dv = du + weights[e]
-                if dv <= limit and dv < dist[v]:
-                    if dist[v] == np.inf:
-                        reached[n_reached] = v
-                        n_reached += 1
-                    dist[v] = dv
-                    i = size  # push: sift up
-                    size += 1
-                    while i > 0:
-                        parent = (i - 1) // 2
-                        if heap_d[parent] <= dv:
-                            break
-                        heap_d[i], heap_v[i] = heap_d[parent], heap_v[parent]
-                        i = parent
-                    heap_d[i], heap_v[i] = dv, v
-        row = out[si]
-        for j in range(n_reached):
-            u = reached[j]
-            if dist[u] > radius:
-                continue
-            for q in range(face_ptr[u], face_ptr[u + 1]):
-                f = face_of[q]
-                if face_seen[f] == si:
-                    continue
-                face_seen[f] = si
-                a, b, c = F[f, 0], F[f, 1], F[f, 2]
-                da = dist[a] if dist[a] < np.inf else 2.0 * limit
-                db = dist[b] if dist[b] < np.inf else 2.0 * limit
-                dc = dist[c] if dist[c] < np.inf else 2.0 * limit
-                _add_face_isocurves(da, db, dc, E2[f, 0], E2[f, 1], E2[f, 2], dr, row)
-        for j in range(n_reached):
-            dist[reached[j]] = np.inf
+    for chunk in prange(n_chunks):
+        dist = np.full(n, np.inf)
+        reached = np.empty(n, dtype=np.int64)
+        face_seen = np.full(len(F), -1, dtype=np.int64)
+        heap_d = np.empty(len(indices) + 1)
+        heap_v = np.empty(len(indices) + 1, dtype=np.int64)
+        for si in range(chunk * len(samples) // n_chunks, (chunk + 1) * len(samples) // n_chunks):
+            _sample_lengths(indptr, indices, weights, face_ptr, face_of, F, E2, samples[si], si, radius,
+                            limit, dr, dist, reached, face_seen, heap_d, heap_v, out[si])
     return out
+
+
+@njit(cache=True)
+def _sample_lengths(indptr, indices, weights, face_ptr, face_of, F, E2, s, si, radius, limit, dr,
+                    dist, reached, face_seen, heap_d, heap_v, row):
+    """One sample of :func:`_wave_lengths` (``dist`` all inf on entry and on return)."""
+    n_reached = 0
+    dist[s] = 0.0
+    reached[n_reached] = s
+    n_reached += 1
+    heap_d[0] = 0.0
+    heap_v[0] = s
+    size = 1
+    while size > 0:
+        du = heap_d[0]
+        u = heap_v[0]
+        size -= 1
+        if size > 0:  # pop: move the last item down from the root
+            hd, hv = heap_d[size], heap_v[size]
+            i = 0
+            while True:
+                c = 2 * i + 1
+                if c >= size:
+                    break
+                if c + 1 < size and heap_d[c + 1] < heap_d[c]:
+                    c += 1
+                if heap_d[c] >= hd:
+                    break
+                heap_d[i], heap_v[i] = heap_d[c], heap_v[c]
+                i = c
+            heap_d[i], heap_v[i] = hd, hv
+        if du > dist[u]:  # a stale entry: u was reached more cheaply since (and settled)
+            continue
+        for e in range(indptr[u], indptr[u + 1]):
+            v = indices[e]
+            dv = du + weights[e]
+            if dv <= limit and dv < dist[v]:
+                if dist[v] == np.inf:
+                    reached[n_reached] = v
+                    n_reached += 1
+                dist[v] = dv
+                i = size  # push: sift up
+                size += 1
+                while i > 0:
+                    parent = (i - 1) // 2
+                    if heap_d[parent] <= dv:
+                        break
+                    heap_d[i], heap_v[i] = heap_d[parent], heap_v[parent]
+                    i = parent
+                heap_d[i], heap_v[i] = dv, v
+    for j in range(n_reached):
+        u = reached[j]
+        if dist[u] > radius:
+            continue
+        for q in range(face_ptr[u], face_ptr[u + 1]):
+            f = face_of[q]
+            if face_seen[f] == si:
+                continue
+            face_seen[f] = si
+            a, b, c = F[f, 0], F[f, 1], F[f, 2]
+            da = dist[a] if dist[a] < np.inf else 2.0 * limit
+            db = dist[b] if dist[b] < np.inf else 2.0 * limit
+            dc = dist[c] if dist[c] < np.inf else 2.0 * limit
+            _add_face_isocurves(da, db, dc, E2[f, 0], E2[f, 1], E2[f, 2], dr, row)
+    for j in range(n_reached):
+        dist[reached[j]] = np.inf
 
 
 def grid_samples(V: np.ndarray, n_max: int) -> np.ndarray:
@@ -270,7 +278,7 @@ def wave_descriptor(
     out = _wave_lengths(
         graph.indptr.astype(np.int64), graph.indices.astype(np.int64), graph.data.astype(float), face_ptr,
         face_of.astype(np.int64), F, E2, np.asarray(samples, dtype=np.int64), float(radius), limit,
-        float(radii[0]), n_isocurves,
+        float(radii[0]), n_isocurves, max(1, min(get_num_threads(), len(samples))),
     )
     return out / (2.0 * np.pi * radii)[None, :]
 
