@@ -110,9 +110,9 @@ def _wave_lengths(indptr, indices, weights, face_ptr, face_of, F, E2, samples, r
 
     Per sample: a Dijkstra search on the (augmented edge) graph up to ``limit``, then every
     triangle with a corner within ``radius`` adds its level-set segments; corners beyond the
-    search count as ``2 limit``. The samples are shared out in ``n_chunks`` (one per thread), each
-    with its own work arrays (every sample's lengths are computed alone, so the result does not depend on
-    how many threads there are).
+    search count as ``2 limit``. The samples are shared out in ``n_chunks`` (one per thread),
+    each with its own work arrays; every sample's lengths are computed alone, so the result does
+    not depend on how many threads there are.
     """
     n = len(indptr) - 1
     out = np.zeros((len(samples), k))

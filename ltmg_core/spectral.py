@@ -113,7 +113,7 @@ class NearestRows:
         return out
 
 
-@njit(cache=True, fastmath=True)  # fastmath: the float64 sums vectorized (4x), still float64 exact
+@njit(cache=True, fastmath=True)  # fastmath lets the float64 sums be reordered into SIMD lanes: 4x
 def nearest_candidates(queries: np.ndarray, points: np.ndarray, candidates: np.ndarray) -> np.ndarray:
     """For each query, the nearest of its own candidate rows of ``points``.
 

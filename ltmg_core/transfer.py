@@ -455,7 +455,8 @@ class TargetSession:
         return self._anchors
 
     def _reverse_map(self, src: SourceAnchors, images: np.ndarray, k: int) -> NearestRows:
-        """Source basis pulled back by a map refined on its own from target to source, (n_s, k).
+        """A map refined on its own from target to source: nearest-row queries against the source
+        basis pulled back by it, (n_s, k).
 
         It starts where the forward map puts each target sample (the source sample whose image
         is nearest in space) and is refined by ZoomOut from the same coarse size as the forward

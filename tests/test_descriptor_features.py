@@ -59,6 +59,22 @@ def test_descriptor_equals_truncated_dijkstra_then_isocurve_lengths():
         assert row[0] > 0.5
 
 
+def test_descriptor_is_the_same_with_one_thread():
+    import numba
+
+    V, F = creature(3)
+    V, F, _ = clean_mesh(V, F)
+    samples = np.arange(0, len(V), 7)
+    shared = wave_descriptor(V, F, radius=0.6, n_isocurves=16, samples=samples)
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        alone = wave_descriptor(V, F, radius=0.6, n_isocurves=16, samples=samples)
+    finally:
+        numba.set_num_threads(threads)
+    np.testing.assert_array_equal(alone, shared)
+
+
 def test_capsule_feature_points_are_its_two_tips():
     V, F = capsule()
     V, F, _ = clean_mesh(V, F)
