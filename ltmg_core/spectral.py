@@ -163,13 +163,16 @@ class WeightedLeastSquares:
         p = len(basis)
         self.root = np.ones(p) if weights is None else np.sqrt(weights / np.mean(weights))
         self.Q, self.R = np.linalg.qr(self.root[:, None] * basis)
+        # The leading k x k block of R^-1 is the inverse of R's leading block (R is triangular),
+        # so one small inverse serves every k; products are cheaper than a triangular solve with
+        # p right-hand sides per k (which OpenBLAS runs slower on two threads than on one).
+        self.R_inv = solve_triangular(self.R, np.eye(self.R.shape[0]))
         self._pinv: dict[int, np.ndarray] = {}
 
     def pinv(self, k: int) -> np.ndarray:
         """(k, p) matrix mapping values at the rows to their fit's coefficients."""
         if k not in self._pinv:
-            self._pinv[k] = np.ascontiguousarray(
-                solve_triangular(self.R[:k, :k], self.Q[:, :k].T) * self.root[None, :])
+            self._pinv[k] = (self.R_inv[:k, :k] @ self.Q[:, :k].T) * self.root[None, :]
         return self._pinv[k]
 
     def fit(self, k: int, values: np.ndarray) -> np.ndarray:
