@@ -778,14 +778,15 @@ def confidence_of(residual: float, bootstrap: float, drift: float, map_distortio
     shared by every landmark of the target), how far the answer lies from where the refined
     map sends the landmark directly (map gap, 0.009) and how far from the landmark a map refined
     on its own from the target back to the source sends the answer (round trip, 0.010). Their
-    sum s gives exp(-s / 8). Measured on TOSCA-5k and Sumner (1400 landmarks, exact errors):
+    sum s gives exp(-s / 10): about 0.5 for a typical landmark (median 0.53), below 0.3 for the
+    doubtful eighth (12.5%). Measured on TOSCA-5k and Sumner (1400 landmarks, exact errors):
     rank correlation with the true error 0.58, and the 10% least confident hold 58% of the 59
     landmarks off by more than 0.05 (before the round trip: 0.57, and 45% of 62).
     """
     terms = [residual / 0.006, bootstrap / 0.008, drift / 0.005, map_distortion / 0.06, map_gap / 0.009,
              round_trip / 0.010]
     s = float(sum(x for x in terms if np.isfinite(x)))
-    return float(np.clip(np.exp(-s / 8.0), 0.0, 1.0))
+    return float(np.clip(np.exp(-s / 10.0), 0.0, 1.0))
 
 
 def confidence(residual: float, n_matched: int, n_nodes: int) -> float:
