@@ -135,3 +135,39 @@ def test_midpoint_subdivision_keeps_the_shape():
     V2, F2 = subdivide_midpoint(V, F)
     assert len(F2) == 16 and len(V2) == 10
     assert mesh_area(V2, F2) == pytest.approx(mesh_area(V, F))
+
+
+OBJ_VARIANTS = {
+    "plain": "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0.5\nf 1 2 3\nf 2 4 3\n",
+    "slashes and other records": "# cube part\nmtllib a.mtl\nv 0 0 0\nvt 0 0\nv 1 0 0\nvn 0 0 1\nv 0 1 0\n"
+                                 "v 1 1 0.5\ns off\nf 1/1/1 2/1/1 3/1/1\nf 2//1 4//1 3//1\n",
+    "crlf": "v 0 0 0\r\nv 1 0 0\r\nv 0 1 0\r\nv 1 1 0.5\r\nf 1 2 3\r\nf 2 4 3\r\n",
+    "relative indices": "v 0 0 0\nv 1 0 0\nv 0 1 0\nf -3 -2 -1\nv 1 1 0.5\nf 2 4 3\n",
+    "a quad": "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0.5\nf 1 2 4 3\n",
+    "vertex colours": "v 0 0 0 1 0 0\nv 1 0 0 1 0 0\nv 0 1 0 1 0 0\nv 1 1 0.5 1 0 0\nf 1 2 3\nf 2 4 3\n",
+}
+OFF_VARIANTS = {
+    "plain": "OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n1 1 0.5\n3 0 1 2\n3 1 3 2\n",
+    "counts on the first line": "OFF 4 2 0\n0 0 0\n1 0 0\n0 1 0\n1 1 0.5\n3 0 1 2\n3 1 3 2\n",
+    "comments": "OFF\n# made by hand\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n1 1 0.5 # top\n3 0 1 2\n3 1 3 2\n",
+    "face colours": "OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n1 1 0.5\n3 0 1 2 255 0 0\n3 1 3 2 0 255 0\n",
+    "a quad": "OFF\n4 1 0\n0 0 0\n1 0 0\n0 1 0\n1 1 0.5\n4 0 1 3 2\n",
+}
+
+
+@pytest.mark.parametrize("ext, name", [(".obj", k) for k in OBJ_VARIANTS] + [(".off", k) for k in OFF_VARIANTS])
+def test_bulk_and_line_by_line_readers_agree(ext, name, monkeypatch):
+    # The bulk readers take the common files (triangles, no extras) and give the rest to the
+    # line-by-line readers; either way the same arrays come out.
+    import ltmg_core.mesh_io as mio
+
+    text = (OBJ_VARIANTS if ext == ".obj" else OFF_VARIANTS)[name]
+    read, bulk = (mio._read_obj, mio._read_obj_triangles) if ext == ".obj" else (mio._read_off, mio._read_off_triangles)
+    common = name in ("plain", "slashes and other records", "crlf", "counts on the first line")
+    assert (bulk(text) is not None) == common
+    V_bulk, P_bulk = read(text)
+    monkeypatch.setattr(mio, "_read_obj_triangles", lambda text: None)
+    monkeypatch.setattr(mio, "_read_off_triangles", lambda text: None)
+    V_line, P_line = read(text)
+    np.testing.assert_array_equal(V_bulk, V_line)
+    assert np.asarray(P_bulk).tolist() == [list(p) for p in P_line]
