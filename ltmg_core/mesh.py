@@ -333,11 +333,11 @@ def _face_adjacency_pairs(F: np.ndarray):
     m = len(F)
     he = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     face_of = np.tile(np.arange(m), 3)
-    key = np.sort(he, axis=1)
-    order = np.lexsort((key[:, 1], key[:, 0]))
+    lo, hi = np.minimum(he[:, 0], he[:, 1]), np.maximum(he[:, 0], he[:, 1])
+    key = lo.astype(np.int64) * (int(hi.max(initial=0)) + 1) + hi  # one integer per undirected edge
+    order = np.argsort(key, kind="stable")  # the order of a lexsort by (lo, hi)
     key_s, he_s, face_s = key[order], he[order], face_of[order]
-    same_as_next = np.all(key_s[1:] == key_s[:-1], axis=1)
-    i = np.nonzero(same_as_next)[0]
+    i = np.nonzero(key_s[1:] == key_s[:-1])[0]
     fa, fb = face_s[i], face_s[i + 1]
     same_dir = np.all(he_s[i] == he_s[i + 1], axis=1)
     return fa, fb, same_dir
