@@ -32,10 +32,9 @@ from .transfer import (
     TargetResult,
     TargetSession,
     plan_landmark,
-    refinement_samples,
     sample_fits,
     source_anchors,
-    spatial_neighbours,
+    vertex_neighbours,
 )
 
 EXIT_OK, EXIT_USAGE, EXIT_PARTIAL = 0, 2, 3
@@ -168,7 +167,7 @@ def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, para
 # -- parallel preparation (--jobs N): the prepared source and its plans go to each worker once --
 
 _WORKER: dict = {}
-_BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
 
 def _init_worker(source: PreparedMesh, plans: list, labels: list, params: Params) -> None:
@@ -181,12 +180,12 @@ def _worker_target(target_path: str) -> _TargetOutcome:
 
 
 @contextlib.contextmanager
-def _one_blas_thread():
+def _one_thread_each():
     """One BLAS (and numba) thread in the processes started inside: the processes are the
     parallelism (with two BLAS threads each, two workers on two cores ran 1.6x slower than one
     process)."""
-    saved = {k: os.environ.get(k) for k in _BLAS_THREADS}
-    os.environ.update({k: "1" for k in _BLAS_THREADS})
+    saved = {k: os.environ.get(k) for k in _THREAD_VARS}
+    os.environ.update({k: "1" for k in _THREAD_VARS})
     try:
         yield
     finally:
@@ -204,13 +203,13 @@ def _run_parallel(args, source: PreparedMesh, plans, labels, params, reporter) -
     # The source's anchors, fits and neighbours (for the reverse maps) are made here once, not
     # in every worker.
     sample_fits(source, source_anchors(source, params).samples, params.spectral_k)
-    spatial_neighbours(source, refinement_samples(source, len(source.V)), params.zoomout_neighbours)
+    vertex_neighbours(source, params)
     pool = cf.ProcessPoolExecutor(max_workers=args.jobs, mp_context=mp.get_context("spawn"),
                                   initializer=_init_worker, initargs=(source, plans, labels, params))
     outcomes: list[_TargetOutcome | None] = [None] * len(args.targets)
     with pool:
         # Workers are spawned as jobs are submitted, so the environment is kept until then.
-        with _one_blas_thread():
+        with _one_thread_each():
             futures = {pool.submit(_worker_target, path): i for i, path in enumerate(args.targets)}
         for fut in cf.as_completed(futures):
             i = futures[fut]

@@ -301,13 +301,19 @@ def edges(F: np.ndarray) -> np.ndarray:
     (e, 2) int
         Each row sorted, rows unique.
     """
-    E = np.sort(np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1).astype(np.int64)
-    if len(E) == 0:
-        return E.reshape(0, 2)
-    # One integer per edge, ordered as the rows (a 1-D unique is ~10x faster than axis=0).
-    n = int(E.max()) + 1
-    key = np.unique(E[:, 0] * n + E[:, 1])
+    E = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    key, n = _undirected_keys(E)
+    key = np.unique(key)  # a 1-D unique is ~10x faster than one with axis=0
     return np.stack([key // n, key % n], axis=1)
+
+
+def _undirected_keys(pairs: np.ndarray) -> tuple[np.ndarray, int]:
+    """One int64 per vertex pair, the same for (a, b) and (b, a), ordered as the sorted pairs
+    (lexicographically), and the base n with key = min * n + max."""
+    lo = np.minimum(pairs[:, 0], pairs[:, 1]).astype(np.int64)
+    hi = np.maximum(pairs[:, 0], pairs[:, 1]).astype(np.int64)
+    n = int(hi.max(initial=0)) + 1
+    return lo * n + hi, n
 
 
 def vertex_adjacency(F: np.ndarray, n: int) -> sp.csr_matrix:
@@ -333,8 +339,7 @@ def _face_adjacency_pairs(F: np.ndarray):
     m = len(F)
     he = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     face_of = np.tile(np.arange(m), 3)
-    lo, hi = np.minimum(he[:, 0], he[:, 1]), np.maximum(he[:, 0], he[:, 1])
-    key = lo.astype(np.int64) * (int(hi.max(initial=0)) + 1) + hi  # one integer per undirected edge
+    key, _ = _undirected_keys(he)
     order = np.argsort(key, kind="stable")  # the order of a lexsort by (lo, hi)
     key_s, he_s, face_s = key[order], he[order], face_of[order]
     i = np.nonzero(key_s[1:] == key_s[:-1])[0]

@@ -475,9 +475,8 @@ class TargetSession:
         s, t, p = self.source, self.target, self.params
         tsamp = refinement_samples(t, p.zoomout_samples)
         _, start = cKDTree(t.V[images]).query(t.V[tsamp])
-        all_s = refinement_samples(s, len(s.V))
         Cr, _ = zoomout(t.basis[tsamp], s.basis, src.samples[start], p.coarse_k + p.zoomout_step, k,
-                        p.zoomout_step, neighbours=spatial_neighbours(s, all_s, p.zoomout_neighbours),
+                        p.zoomout_step, neighbours=vertex_neighbours(s, p),
                         weights=t.vertex_area[tsamp], source_fit=sample_fits(t, tsamp, p.spectral_k))
         return NearestRows(s.basis[:, : Cr.shape[0]] @ Cr.T)
 
@@ -719,6 +718,12 @@ def spatial_neighbours(mesh: PreparedMesh, samples: np.ndarray, count: int) -> n
         _, nb = cKDTree(P).query(P, k=count, workers=-1)
         mesh.cache[key] = nb.astype(np.int32)
     return mesh.cache[key]
+
+
+def vertex_neighbours(mesh: PreparedMesh, params: Params) -> np.ndarray | None:
+    """:func:`spatial_neighbours` of all the mesh's vertices, as the final ZoomOut into the mesh
+    (forward into a target, reverse into a source) searches them."""
+    return spatial_neighbours(mesh, refinement_samples(mesh, len(mesh.V)), params.zoomout_neighbours)
 
 
 def s_nodes_fields(mesh: PreparedMesh, nodes: np.ndarray, vertices: np.ndarray) -> np.ndarray:
