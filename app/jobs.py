@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 import os
+import queue
 import threading
 import traceback
 from collections.abc import Iterator
@@ -22,6 +23,8 @@ from ltmg_core.surface import SurfacePoint
 from ltmg_core.transfer import Landmark, LandmarkResult, TargetSession, plan_landmark
 
 log = logging.getLogger(__name__)
+
+PARENT_CHECK_SECONDS = 1.0  # how often an idle worker checks that the window is still there
 
 
 def frozen(a: np.ndarray) -> np.ndarray:
@@ -283,8 +286,14 @@ def _worker_main(jobs, results, cancel_below) -> None:
         # at a lower priority it still gets every idle cycle, and the event loop never waits for it.
         os.nice(5)
     state = WorkerState()
+    window = os.getppid()
     while True:
-        job = jobs.get()
+        try:
+            job = jobs.get(timeout=PARENT_CHECK_SECONDS)
+        except queue.Empty:
+            if os.getppid() != window:  # the window died without stopping us (killed, a crash)
+                return
+            continue
         if job is None:
             return
         if job.id < cancel_below.value:

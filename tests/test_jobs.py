@@ -1,7 +1,13 @@
 """The app's worker jobs (no Qt): what they hand the window is about the meshes as given."""
 
+import os
+import signal
+import subprocess
+import sys
+import time
+
 import numpy as np
-from conftest import SAMPLE
+from conftest import ROOT, SAMPLE
 
 from app.jobs import MeshData, PreparedInfo, PrepareJob, TransferBatch, TransferJob, WorkerState
 from ltmg_core import Params, read_mesh
@@ -39,3 +45,48 @@ def test_jobs_on_meshes_worked_on_through_a_proxy_speak_of_the_full_meshes():
         assert 0 <= res.point.face < len(meshes["cat1"].F)     # a face of the full target
         expected = direct.transfer(plan_landmark(state.prepared["cat0"], lm, params))
         np.testing.assert_allclose(res.point.xyz, expected.point.xyz, atol=1e-9)
+
+
+_WINDOW = """
+import multiprocessing as mp, sys, time
+sys.path.insert(0, {root!r})
+from app.jobs import _worker_main
+
+if __name__ == "__main__":
+    ctx = mp.get_context("spawn")
+    jobs, results, cancel = ctx.Queue(), ctx.Queue(), ctx.Value("q", 0)
+    worker = ctx.Process(target=_worker_main, args=(jobs, results, cancel), daemon=True)
+    worker.start()
+    print(worker.pid, flush=True)
+    time.sleep(600)
+"""
+
+
+def test_the_worker_process_ends_when_the_window_dies_without_stopping_it(tmp_path):
+    # A window killed (or crashing in native code) never sends the worker its stop: the worker
+    # must notice on its own rather than wait for jobs forever.
+    script = tmp_path / "window.py"
+    script.write_text(_WINDOW.format(root=str(ROOT)))
+    window = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        worker_pid = int(window.stdout.readline())
+        time.sleep(1.0)
+        os.kill(worker_pid, 0)  # alive while the window is
+        window.send_signal(signal.SIGKILL)
+        window.wait(10)
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline:
+            try:
+                os.kill(worker_pid, 0)
+            except ProcessLookupError:
+                break
+            with open(f"/proc/{worker_pid}/stat") as f:  # a zombie (exited, not reaped) counts as gone
+                if f.read().split(")")[-1].split()[0] == "Z":
+                    break
+            time.sleep(0.2)
+        else:
+            os.kill(worker_pid, signal.SIGKILL)
+            raise AssertionError("the worker outlived its window by 15 s")
+    finally:
+        if window.poll() is None:
+            window.kill()
