@@ -17,6 +17,7 @@ import argparse
 import contextlib
 import logging
 import os
+import pickle
 import sys
 import time
 from dataclasses import dataclass
@@ -164,19 +165,36 @@ def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, para
                               messages)
 
 
-# -- parallel preparation (--jobs N): the prepared source and its plans go to each worker once --
+# -- parallel preparation (--jobs N): the workers start while the source is prepared; the prepared
+# source and its plans then go to each of them once --
 
 _WORKER: dict = {}
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
 
-def _init_worker(source: PreparedMesh, plans: list, labels: list, params: Params) -> None:
-    _WORKER.update(source=source, plans=plans, labels=labels, params=params)
+def _start_worker() -> int:
+    """The first task of each worker: by the time it runs, the worker has imported the engine."""
+    return os.getpid()
 
 
-def _worker_target(target_path: str) -> _TargetOutcome:
+def _worker_target(token: str, job: bytes, target_path: str) -> _TargetOutcome:
     w = _WORKER
+    if w.get("token") != token:  # unpickled once per worker (the heat solver re-factors then)
+        source, plans, labels, params = pickle.loads(job)
+        w.update(token=token, source=source, plans=plans, labels=labels, params=params)
     return _transfer_target(w["source"], w["plans"], w["labels"], target_path, w["params"])
+
+
+def _start_workers(n: int):
+    """A pool of n worker processes, started now (spawned with one thread each)."""
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    pool = cf.ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn"))
+    with _one_thread_each():  # a worker is spawned by each submit that finds none idle
+        for _ in range(n):
+            pool.submit(_start_worker)
+    return pool
 
 
 @contextlib.contextmanager
@@ -196,30 +214,40 @@ def _one_thread_each():
                 os.environ[k] = v
 
 
-def _run_parallel(args, source: PreparedMesh, plans, labels, params, reporter) -> list[_TargetOutcome]:
+def auto_jobs(n_targets: int, cores: int | None = None) -> int:
+    """Processes for ``--jobs`` when it is not given: one per core (at most 8: each holds a
+    prepared target) from 3 targets on. Measured on this 2-core machine (TOSCA cats, 100
+    landmarks, one process against two): 2 targets 4.8 / 4.6 s, 3 targets 6.0 / 5.5 s,
+    4 targets 7.7 / 6.4 s, 8 targets 13.3-14.0 / 9.9-10.5 s."""
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if n_targets < 3 or cores < 2:
+        return 1
+    return min(cores, 8, n_targets)
+
+
+def _run_parallel(pool, args, source: PreparedMesh, plans, labels, params, reporter) -> list[_TargetOutcome]:
     import concurrent.futures as cf
-    import multiprocessing as mp
+    import uuid
 
     # The source's anchors, fits and neighbours (for the reverse maps) are made here once, not
     # in every worker.
     sample_fits(source, source_anchors(source, params).samples, params.spectral_k)
     vertex_neighbours(source, params)
-    pool = cf.ProcessPoolExecutor(max_workers=args.jobs, mp_context=mp.get_context("spawn"),
-                                  initializer=_init_worker, initargs=(source, plans, labels, params))
+    job = pickle.dumps((source, plans, labels, params), protocol=pickle.HIGHEST_PROTOCOL)
+    token = uuid.uuid4().hex
     outcomes: list[_TargetOutcome | None] = [None] * len(args.targets)
-    with pool:
-        # Workers are spawned as jobs are submitted, so the environment is kept until then.
-        with _one_thread_each():
-            futures = {pool.submit(_worker_target, path): i for i, path in enumerate(args.targets)}
-        for fut in cf.as_completed(futures):
-            i = futures[fut]
-            try:
-                outcomes[i] = fut.result()
-            except Exception as exc:  # a worker died
-                outcomes[i] = _TargetOutcome(_failed_rows(args.targets[i], labels,
-                                                          f"internal error: {exc.__class__.__name__}"), True, [])
-            reporter.stage(os.path.basename(args.targets[i]))
-            reporter.advance()
+    with _one_thread_each():  # should a worker have to be started again
+        futures = {pool.submit(_worker_target, token, job, path): i for i, path in enumerate(args.targets)}
+    for fut in cf.as_completed(futures):
+        i = futures[fut]
+        try:
+            outcomes[i] = fut.result()
+        except Exception as exc:  # a worker died
+            outcomes[i] = _TargetOutcome(_failed_rows(args.targets[i], labels,
+                                                      f"internal error: {exc.__class__.__name__}"), True, [])
+        reporter.stage(os.path.basename(args.targets[i]))
+        reporter.advance()
     return outcomes
 
 
@@ -229,6 +257,8 @@ def cmd_transfer(args) -> int:
     out_dir = os.path.dirname(os.path.abspath(args.output))
     if not os.path.isdir(out_dir):
         raise _UsageError(f"{args.output}: the folder {out_dir} does not exist")
+    if args.jobs is None:
+        args.jobs = auto_jobs(len(args.targets))
     if args.jobs < 1:
         raise _UsageError("--jobs must be at least 1")
     try:
@@ -241,9 +271,18 @@ def cmd_transfer(args) -> int:
         landmarks = load_landmarks(args.landmarks, Vs, Fs, mesh=args.source)
     except LtmgError as exc:
         raise _UsageError(str(exc)) from None
-    labels = [lm.label for lm in landmarks]
 
     t0 = time.perf_counter()
+    pool = _start_workers(args.jobs) if args.jobs > 1 and len(args.targets) > 1 else None
+    try:
+        return _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+
+
+def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0) -> int:
+    labels = [lm.label for lm in landmarks]
     reporter.start(len(args.targets) + 1, "ltmg")
     reporter.stage("preparing the source")
     source = _run_prepare(iter_prepare(Vs, Fs, params, os.path.basename(args.source)), reporter)
@@ -257,8 +296,8 @@ def cmd_transfer(args) -> int:
     outcomes: list[_TargetOutcome] = []
     try:
         plans = [plan_landmark(source, lm, params) for lm in landmarks]
-        if args.jobs > 1 and len(args.targets) > 1:
-            outcomes = _run_parallel(args, source, plans, labels, params, reporter)
+        if pool is not None:
+            outcomes = _run_parallel(pool, args, source, plans, labels, params, reporter)
         else:
             for target_path in args.targets:
                 outcomes.append(_transfer_target(source, plans, labels, target_path, params, reporter))
@@ -337,7 +376,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--dense", action="store_true", help="with --method paper: one full-graph matching per target")
     t.add_argument("--alternatives", type=int, default=0, metavar="K",
                    help="also write up to K other plausible positions per landmark (rank 1..K, the mirror one first)")
-    t.add_argument("--jobs", type=int, default=1, metavar="N", help="prepare targets in N processes")
+    t.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="prepare targets in N processes (default: one per core, up to 8, for 3 targets or more)")
     t.set_defaults(func=cmd_transfer)
 
     from .evaluate import add_evaluate_parser

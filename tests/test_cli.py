@@ -84,3 +84,11 @@ def test_progress_goes_to_stderr_unless_quiet(tmp_path):
     proc = run_cli("transfer", SRC, LMS, str(SAMPLE / "cat2.off"), "-o", str(tmp_path / "o.csv"))
     assert proc.returncode == 0 and proc.stdout == ""
     assert "12/12 landmarks transferred" in proc.stderr
+
+
+def test_transfer_runs_in_parallel_by_default_only_where_it_pays():
+    from ltmg_core.cli import auto_jobs
+
+    assert [auto_jobs(n, cores=2) for n in (1, 2, 3, 4, 9)] == [1, 1, 2, 2, 2]
+    assert auto_jobs(6, cores=4) == 4 and auto_jobs(30, cores=32) == 8 and auto_jobs(3, cores=16) == 3
+    assert auto_jobs(12, cores=1) == 1
