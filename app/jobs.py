@@ -10,6 +10,7 @@ import os
 import queue
 import threading
 import traceback
+from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -25,6 +26,7 @@ from ltmg_core.transfer import Landmark, LandmarkResult, TargetSession, plan_lan
 log = logging.getLogger(__name__)
 
 PARENT_CHECK_SECONDS = 1.0  # how often an idle worker checks that the window is still there
+TRANSFER_GRACE_SECONDS = 0.2  # how long after preparing a target the worker waits for its transfers
 
 
 def frozen(a: np.ndarray) -> np.ndarray:
@@ -278,6 +280,16 @@ class PathsJob(Job):
         yield Paths(self.mesh_key, self.tag, tuple(lines))
 
 
+def next_job(pending: deque) -> Job:
+    """Take the job to run next: transfers and paths (what the user waits for on prepared meshes)
+    before preparations and routes, each kind in submission order. A target's transfers are asked
+    for once it is prepared, so with many targets opened at once the first is painted while the
+    others are still being prepared, instead of after all of them."""
+    job = next((j for j in pending if isinstance(j, TransferJob | PathsJob)), pending[0])
+    pending.remove(job)
+    return job
+
+
 def _worker_main(jobs, results, cancel_below) -> None:
     """The worker process: run jobs until told to stop, skipping and interrupting cancelled ones."""
     logging.basicConfig(level=logging.WARNING)
@@ -287,15 +299,26 @@ def _worker_main(jobs, results, cancel_below) -> None:
         os.nice(5)
     state = WorkerState()
     window = os.getppid()
+    pending: deque[Job] = deque()
+    grace = 0.0
     while True:
+        incoming = []
         try:
-            job = jobs.get(timeout=PARENT_CHECK_SECONDS)
+            if not pending or grace:
+                incoming.append(jobs.get(timeout=PARENT_CHECK_SECONDS if not pending else grace))
+            while True:
+                incoming.append(jobs.get_nowait())
         except queue.Empty:
+            pass
+        if None in incoming:
+            return
+        pending.extend(incoming)
+        if not pending:
             if os.getppid() != window:  # the window died without stopping us (killed, a crash)
                 return
             continue
-        if job is None:
-            return
+        job = next_job(pending)
+        grace = 0.0
         if job.id < cancel_below.value:
             results.put(("done", job.id, None))
             continue
@@ -304,11 +327,13 @@ def _worker_main(jobs, results, cancel_below) -> None:
                 if job.id < cancel_below.value:
                     break
                 results.put(("event", job.id, payload))
+                if isinstance(payload, PreparedInfo) and job.index is not None:
+                    # The window answers a prepared target with its transfers within
+                    # milliseconds: wait that long for them before preparing the next one.
+                    grace = TRANSFER_GRACE_SECONDS
         except LtmgError as exc:
             results.put(("failed", job.id, str(exc)))
         except Exception as exc:  # a bug in one job must not kill the worker
             log.error("job %s failed:\n%s", job.kind, traceback.format_exc())
             results.put(("failed", job.id, f"internal error: {exc.__class__.__name__}: {exc}"))
         results.put(("done", job.id, None))
-
-

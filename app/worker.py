@@ -3,7 +3,8 @@
 The GUI sends jobs made of immutable data (arrays it no longer writes, tuples, ``Params``); the
 worker alone owns the engine's state (prepared meshes, target sessions, geodesic path solvers)
 and hands back plain results (``LandmarkResult``, vertex arrays, polylines). Jobs run one at a
-time in submission order; between the steps of a job (the ``Progress`` events of the engine's
+time, transfers and paths before preparations and routes, each kind in submission order (see
+:func:`app.jobs.next_job`); between the steps of a job (the ``Progress`` events of the engine's
 generators) the worker checks whether the job was cancelled, and a cancelled job emits nothing
 more. Only the GUI thread touches VTK.
 

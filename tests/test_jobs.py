@@ -90,3 +90,18 @@ def test_the_worker_process_ends_when_the_window_dies_without_stopping_it(tmp_pa
     finally:
         if window.poll() is None:
             window.kill()
+
+
+def test_the_worker_runs_transfers_and_paths_before_preparations_each_in_order():
+    from collections import deque
+
+    from app.jobs import PathsJob, RouteJob, next_job
+
+    mesh = MeshData("m", "m", np.zeros((3, 3)), np.array([[0, 1, 2]]))
+    p = Params()
+    jobs = [PrepareJob(mesh, p, 0), PrepareJob(mesh, p, 1), TransferJob("s", "a", 0, p, ()),
+            PathsJob("m", "graph:L1", mesh.V, mesh.F, ()), RouteJob("s", ("a", "b"), p),
+            TransferJob("s", "b", 1, p, ())]
+    pending = deque(jobs)
+    order = [next_job(pending) for _ in jobs]
+    assert [jobs.index(j) for j in order] == [2, 3, 5, 0, 1, 4]
