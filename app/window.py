@@ -18,6 +18,7 @@ from ltmg_core.landmarks_io import (
     NamedPoint,
     atomic_write_text,
     format_rows,
+    format_specimens,
     write_landmarks,
 )
 from ltmg_core.mesh import MESH_EXTENSIONS
@@ -835,10 +836,18 @@ class MainWindow(QtWidgets.QMainWindow):
         self.run_transfers()
 
     def export_landmarks(self, path: str) -> list[str]:
-        """One CSV with every mesh, plus .fcsv, .mrk.json and .pp per mesh next to it."""
+        """One CSV with every mesh, plus .fcsv, .mrk.json and .pp per mesh next to it, and every
+        mesh in one .tps and one Morphologika file (the source first, missing landmarks NA)."""
         m = self.model
         rows, written = [], []
         per_mesh: list[tuple[MeshEntry, list[NamedPoint]]] = []
+        specimens = []
+        if m.source is not None:
+            specimens.append((os.path.splitext(m.source.name)[0], [lm.point.xyz for lm in m.landmarks]))
+            for t in m.targets:
+                found = [t.results.get(lm.label) for lm in m.landmarks]
+                specimens.append((os.path.splitext(t.mesh.name)[0],
+                                  [r.point.xyz if r is not None and r.point is not None else None for r in found]))
         if m.source is not None:
             pts = []
             for lm in m.landmarks:
@@ -870,6 +879,11 @@ class MainWindow(QtWidgets.QMainWindow):
                 for ext in (".fcsv", ".mrk.json", ".pp"):
                     out = os.path.join(folder, stem + ext)
                     write_landmarks(out, pts, mesh_name=mesh.name)
+                    written.append(out)
+            if specimens and m.landmarks:
+                stem = os.path.splitext(path)[0]
+                for fmt, out in (("tps", stem + ".tps"), ("morphologika", stem + ".morphologika.txt")):
+                    atomic_write_text(out, format_specimens(specimens, fmt))
                     written.append(out)
         except OSError as exc:
             self.report_error(f"cannot write {path}: {exc.strerror or exc}")

@@ -6,6 +6,8 @@
     Exit status: 0 when everything transferred; 3 when some landmarks or targets failed (their
     rows carry the reason in ``status`` and empty coordinates, the other rows are complete);
     2 for unusable input (source mesh, landmark file, options), with a one-line message.
+    ``--tps FILE`` / ``--morphologika FILE`` also write the source and every target in one file
+    for geometric morphometrics (missing landmarks NA).
 
 ``ltmg evaluate DATA [...]``
     Measures transfers on folders with ground truth (see :mod:`ltmg_core.evaluate`).
@@ -25,7 +27,7 @@ from dataclasses import dataclass
 from . import __version__
 from .errors import LtmgError, MeshError
 from .inputs import load_landmarks
-from .landmarks_io import TRANSFER_COLUMNS, atomic_write_text, format_rows
+from .landmarks_io import TRANSFER_COLUMNS, atomic_write_text, format_rows, format_specimens
 from .mesh import read_mesh
 from .params import Params
 from .prepare import PreparedMesh, Progress, iter_prepare, prepare_mesh
@@ -254,9 +256,10 @@ def _run_parallel(pool, args, source: PreparedMesh, plans, labels, params, repor
 def cmd_transfer(args) -> int:
     reporter = _Reporter(args.quiet)
     params = _params_from(args)
-    out_dir = os.path.dirname(os.path.abspath(args.output))
-    if not os.path.isdir(out_dir):
-        raise _UsageError(f"{args.output}: the folder {out_dir} does not exist")
+    for out in (args.output, args.tps, args.morphologika):
+        out_dir = os.path.dirname(os.path.abspath(out)) if out else None
+        if out_dir and not os.path.isdir(out_dir):
+            raise _UsageError(f"{out}: the folder {out_dir} does not exist")
     if args.jobs is None:
         args.jobs = auto_jobs(len(args.targets))
     if args.jobs < 1:
@@ -309,6 +312,7 @@ def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0) -> int:
     finally:
         rows = [r for o in outcomes if o is not None for r in o.rows]
         atomic_write_text(args.output, format_rows(TRANSFER_COLUMNS, rows))
+        _write_specimens(args, landmarks, rows)
         reporter.close()
     if args.jobs > 1:
         for o in outcomes:
@@ -322,6 +326,23 @@ def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0) -> int:
         f"{time.perf_counter() - t0:.1f} s -> {args.output}"
     )
     return EXIT_PARTIAL if failed else EXIT_OK
+
+
+def _write_specimens(args, landmarks, rows: list[dict]) -> None:
+    """--tps / --morphologika: the source and every target in one file, landmarks in input order."""
+    wanted = [(fmt, path) for fmt, path in (("tps", args.tps), ("morphologika", args.morphologika)) if path]
+    if not wanted:
+        return
+    answers = {(r["target"], r["label"]): (r["x"], r["y"], r["z"]) for r in rows
+               if r["rank"] == 0 and r["status"] == "ok"}
+    specimens = [(_stem(args.source), [tuple(lm.point.xyz) for lm in landmarks])]
+    specimens += [(_stem(t), [answers.get((t, lm.label)) for lm in landmarks]) for t in args.targets]
+    for fmt, path in wanted:
+        atomic_write_text(path, format_specimens(specimens, fmt))
+
+
+def _stem(path: str) -> str:
+    return os.path.splitext(os.path.basename(path))[0]
 
 
 def _route_through_family(target_paths, outcomes: list[_TargetOutcome], params: Params, reporter) -> None:
@@ -376,6 +397,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--dense", action="store_true", help="with --method paper: one full-graph matching per target")
     t.add_argument("--alternatives", type=int, default=0, metavar="K",
                    help="also write up to K other plausible positions per landmark (rank 1..K, the mirror one first)")
+    t.add_argument("--tps", metavar="FILE",
+                   help="also write every mesh's landmarks to one .tps file (geomorph, MorphoJ)")
+    t.add_argument("--morphologika", metavar="FILE", help="also write them to one Morphologika file")
     t.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="prepare targets in N processes (default: one per core, up to 8, for 3 targets or more)")
     t.set_defaults(func=cmd_transfer)

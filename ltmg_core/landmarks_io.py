@@ -8,6 +8,10 @@ Formats (each one point list per file):
 * ``.mrk.json`` - 3D Slicer's markups JSON.
 * ``.pp`` - MeshLab's PickPoints XML.
 
+For geometric morphometrics, every mesh's landmarks in one file (:func:`format_specimens`):
+``.tps`` (tpsDig's LM3 blocks, read by geomorph's ``readland.tps`` and MorphoJ) and Morphologika
+text (geomorph's ``read.morphologika``, MorphoJ). Both identify landmarks by their order only.
+
 Slicer files state their coordinate system. Slicer reads mesh files as LPS, so a mesh's own
 coordinates are LPS coordinates: we write LPS, and read RAS files by negating x and y.
 
@@ -379,6 +383,46 @@ def write_landmarks(path: str | os.PathLike, points: Sequence[NamedPoint], mesh_
 
 def _num(x: float) -> str:
     return repr(float(x))
+
+
+SPECIMEN_FORMATS = ("tps", "morphologika")
+
+
+def format_specimens(specimens: Sequence[tuple[str, Sequence[Sequence[float] | None]]], fmt: str) -> str:
+    """Several meshes' landmarks in one file, in the formats of geometric morphometrics software.
+
+    Parameters
+    ----------
+    specimens : sequence of (name, points)
+        Each mesh's name and its landmarks in one order shared by all: (3,) coordinates, or None
+        where the landmark is missing (written as NA, which geomorph reads as missing).
+    fmt : {"tps", "morphologika"}
+
+    Returns
+    -------
+    str
+    """
+    counts = {len(points) for _, points in specimens}
+    if len(counts) > 1:
+        raise ValueError("every specimen needs the same landmarks")
+    n = counts.pop() if counts else 0
+
+    def rows(points):
+        return ["NA NA NA" if q is None else " ".join(_num(c) for c in q) for q in points]
+
+    lines: list[str] = []
+    if fmt == "tps":
+        for name, points in specimens:
+            lines += [f"LM3={n}", *rows(points), f"ID={name}"]
+    elif fmt == "morphologika":
+        lines += ["[individuals]", str(len(specimens)), "[landmarks]", str(n), "[dimensions]", "3", "[names]"]
+        lines += [name for name, _ in specimens]
+        lines.append("[rawpoints]")
+        for name, points in specimens:
+            lines += [f"'#{name}", *rows(points)]
+    else:
+        raise ValueError(f"unknown specimen format '{fmt}'")
+    return "\n".join(lines) + "\n"
 
 
 TRANSFER_COLUMNS = ("target", "label", "x", "y", "z", "face", "b0", "b1", "b2", "confidence", "rank", "status")

@@ -129,6 +129,14 @@ def test_transferred_markers_and_export_import_round_trip(qtbot, window, tmp_pat
     stems = {os.path.basename(p) for p in written}
     for stem in ("cat0", "cat1", "cat10"):
         assert {f"{stem}.fcsv", f"{stem}.mrk.json", f"{stem}.pp"} <= stems
+    # Every mesh in one .tps (geometric morphometrics), the source first, landmarks in table order.
+    assert {"landmarks.tps", "landmarks.morphologika.txt"} <= stems
+    blocks = (tmp_path / "landmarks.tps").read_text().strip().split("LM3=12\n")[1:]
+    assert [b.strip().splitlines()[-1] for b in blocks] == ["ID=cat0", "ID=cat1", "ID=cat10"]
+    expected = [[lm.point.xyz for lm in win.model.landmarks]]
+    expected += [[t.results[lm.label].point.xyz for lm in win.model.landmarks] for t in win.model.targets]
+    for block, pts in zip(blocks, expected, strict=True):
+        np.testing.assert_allclose(np.loadtxt(block.strip().splitlines()[:-1]), pts)
     # Importing each exported format onto the source gives back the source landmarks.
     before = {lm.label: lm.point.xyz for lm in win.model.landmarks}
     for ext in (".fcsv", ".mrk.json", ".pp", ".csv"):

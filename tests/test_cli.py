@@ -46,7 +46,9 @@ def test_transfer_writes_every_row_with_the_contract_columns(tmp_path, capsys):
 def test_a_failing_target_gives_exit_3_and_keeps_the_others(tmp_path, sphere_path):
     out = tmp_path / "out.csv"
     good = str(SAMPLE / "cat10.off")
-    code = main(["transfer", SRC, LMS, sphere_path, good, str(tmp_path / "missing.off"), "-o", str(out), "--quiet"])
+    tps = tmp_path / "all.tps"
+    code = main(["transfer", SRC, LMS, sphere_path, good, str(tmp_path / "missing.off"), "-o", str(out), "--quiet",
+                 "--tps", str(tps), "--morphologika", str(tmp_path / "all.txt")])
     assert code == 3
     rows = read_rows(out)[1:]
     by_target = {}
@@ -55,6 +57,12 @@ def test_a_failing_target_gives_exit_3_and_keeps_the_others(tmp_path, sphere_pat
     assert all(r[-1] == "ok" for r in by_target[good]) and len(by_target[good]) == 12
     assert all("no feature points" in r[-1] and r[2] == "" for r in by_target[sphere_path])
     assert all("no such file" in r[-1] for r in by_target[str(tmp_path / "missing.off")])
+    # The morphometrics file: the source, then each target in order; failed ones all NA.
+    blocks = [b.strip().splitlines() for b in tps.read_text().split("LM3=12\n")[1:]]
+    assert [b[-1] for b in blocks] == ["ID=cat0", "ID=sphere", "ID=cat10", "ID=missing"]
+    assert all(line == "NA NA NA" for b in (blocks[1], blocks[3]) for line in b[:-1])
+    np.testing.assert_allclose(np.loadtxt(blocks[2][:-1]), [[float(c) for c in r[2:5]] for r in by_target[good]])
+    assert (tmp_path / "all.txt").read_text().startswith("[individuals]\n4\n[landmarks]\n12\n")
 
 
 def run_cli(*args):

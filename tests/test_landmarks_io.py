@@ -105,3 +105,16 @@ def test_fuzzed_files_raise_only_the_documented_error(fmt, data):
         return
     assert points and all(isinstance(p, NamedPoint) and p.label for p in points)
     assert all(np.isfinite(p.xyz).all() for p in points)
+
+
+def test_specimen_files_hold_every_mesh_in_landmark_order_with_missing_ones_na():
+    from ltmg_core.landmarks_io import format_specimens
+
+    specimens = [("src", [(0.0, 1.0, 2.0), (3.0, 4.0, 5.5)]), ("t1", [None, (-1.0, 0.0, 1e-3)])]
+    assert format_specimens(specimens, "tps") == (
+        "LM3=2\n0.0 1.0 2.0\n3.0 4.0 5.5\nID=src\nLM3=2\nNA NA NA\n-1.0 0.0 0.001\nID=t1\n")
+    assert format_specimens(specimens, "morphologika") == (
+        "[individuals]\n2\n[landmarks]\n2\n[dimensions]\n3\n[names]\nsrc\nt1\n[rawpoints]\n"
+        "'#src\n0.0 1.0 2.0\n3.0 4.0 5.5\n'#t1\nNA NA NA\n-1.0 0.0 0.001\n")
+    with pytest.raises(ValueError):
+        format_specimens([("a", [(0.0, 0.0, 0.0)]), ("b", [])], "tps")
