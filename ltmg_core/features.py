@@ -154,7 +154,7 @@ def representatives(labels: np.ndarray, n_clusters: int, extremity: np.ndarray) 
     return reps
 
 
-def farthest_point_sampling(solver, k: int, start: int = 0) -> np.ndarray:
+def farthest_point_sampling(solver, k: int, start: int = 0, return_fields: bool = False):
     """k vertices spread by geodesic farthest-point sampling.
 
     Parameters
@@ -163,18 +163,25 @@ def farthest_point_sampling(solver, k: int, start: int = 0) -> np.ndarray:
     k : int
     start : int
         First vertex.
+    return_fields : bool
+        Also return the distance field of each chosen vertex (the sampling computes them anyway).
 
     Returns
     -------
     (k,) int
+    fields : (k, n) float
+        Only with ``return_fields``.
     """
     chosen = [int(start)]
-    dmin = solver.from_vertex(start)
+    fields = [solver.from_vertex(start)]
+    dmin = fields[0]
     for _ in range(1, k):
         nxt = int(np.argmax(dmin))
         chosen.append(nxt)
-        dmin = np.minimum(dmin, solver.from_vertex(nxt))
-    return np.array(chosen, dtype=np.int64)
+        fields.append(solver.from_vertex(nxt))
+        dmin = np.minimum(dmin, fields[-1])
+    chosen = np.array(chosen, dtype=np.int64)
+    return (chosen, np.array(fields)) if return_fields else chosen
 
 
 def average_geodesic_distance(solver, vertex_area: np.ndarray, n_samples: int = 24) -> np.ndarray:
@@ -192,8 +199,7 @@ def average_geodesic_distance(solver, vertex_area: np.ndarray, n_samples: int = 
     """
     # Start far from an arbitrary vertex so the result does not depend on vertex order.
     start = int(np.argmax(solver.from_vertex(0)))
-    samples = farthest_point_sampling(solver, n_samples, start)
-    fields = solver.from_vertices(samples)
+    _, fields = farthest_point_sampling(solver, n_samples, start, return_fields=True)
     # Weight each sample by the area of its Voronoi cell so dense regions do not dominate.
     owner = np.argmin(fields, axis=0)
     w = np.bincount(owner, weights=vertex_area, minlength=n_samples)

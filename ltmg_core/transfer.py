@@ -231,8 +231,7 @@ def source_anchors(source: PreparedMesh, params: Params) -> SourceAnchors:
     if key not in source.cache:
         start = int(source.feature_vertices[0]) if source.n_features else 0
         M = min(params.n_anchors, len(source.V))
-        verts = farthest_point_sampling(source.solver, M, start)
-        fields = source.solver.from_vertices(verts)
+        verts, fields = farthest_point_sampling(source.solver, M, start, return_fields=True)
         samples = refinement_samples(source, params.zoomout_samples)
         source.cache[key] = SourceAnchors(verts, fields, samples)
     return source.cache[key]

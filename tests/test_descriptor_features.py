@@ -122,3 +122,18 @@ def test_large_meshes_are_described_at_samples_and_spread():
     tips = np.sort(V[M.feature_vertices][:, 2])
     np.testing.assert_allclose(tips, [-5.0, 5.0], atol=0.2)
     assert vertex_adjacency(F, len(V)).shape[0] == len(V) and vertex_areas(V, F).sum() > 0
+
+
+def test_farthest_point_sampling_spreads_over_a_capsule_and_hands_back_its_own_fields():
+    from ltmg_core.features import farthest_point_sampling
+    from ltmg_core.geodesics import GeodesicSolver
+
+    V, F = capsule()
+    solver = GeodesicSolver(V, F)
+    chosen = farthest_point_sampling(solver, 6, start=0)
+    again, fields = farthest_point_sampling(solver, 6, start=0, return_fields=True)
+    np.testing.assert_array_equal(chosen, again)
+    np.testing.assert_array_equal(fields, solver.from_vertices(chosen))  # the fields it sampled with
+    # Vertex 0 is one tip (z = -5): the second sample is the other tip, the third on the waist.
+    np.testing.assert_allclose(V[chosen[:2]], [[0, 0, -5], [0, 0, 5]])
+    assert abs(V[chosen[2], 2]) < 0.5 and fields[0, chosen[1]] == fields[0].max()
