@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="ltmg-app", description="Landmark transfer with minimal graph")
     parser.add_argument("source", nargs="?", help="source mesh (default: the bundled sample)")
     parser.add_argument("targets", nargs="*", help="target meshes")
-    parser.add_argument("--landmarks", help="landmarks to place on the source (.csv, .fcsv, .mrk.json, .pp)")
+    parser.add_argument("--landmarks", help="landmarks to place on the source (.csv, .fcsv, .mrk.json, .pp, .tps)")
     parser.add_argument("--screenshot", help="save a screenshot of the window once everything is transferred, "
                         "then quit (for headless checks)")
     args = parser.parse_args(argv)

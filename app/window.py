@@ -47,7 +47,7 @@ from .worker import EngineWorker
 log = logging.getLogger(__name__)
 
 MESH_FILTER = "Meshes (*.obj *.off *.ply *.stl)"
-LANDMARK_FILTER = "Landmarks (*.csv *.fcsv *.mrk.json *.json *.pp)"
+LANDMARK_FILTER = "Landmarks (*.csv *.fcsv *.mrk.json *.json *.pp *.tps)"
 MAX_TARGET_COLUMNS = 3
 GHOST_ALTERNATIVES = 2  # alternatives per landmark drawn as ghost markers
 TARGET_HEIGHT = 300  # smallest target view: three rows of three visible at once in a 1000-pixel window

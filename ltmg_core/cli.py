@@ -388,7 +388,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("transfer", help="transfer landmarks from a source mesh to target meshes")
     t.add_argument("source", help="source mesh (.obj, .off, .ply, .stl)")
-    t.add_argument("landmarks", help="landmarks on the source (.csv with label,x,y,z; .fcsv; .mrk.json; .pp)")
+    t.add_argument("landmarks", help="landmarks on the source (.csv with label,x,y,z; .fcsv; .mrk.json; .pp; .tps)")
     t.add_argument("targets", nargs="+", help="target meshes")
     t.add_argument("-o", "--output", required=True, help="CSV file to write")
     t.add_argument("--quiet", action="store_true", help="no progress on stderr")

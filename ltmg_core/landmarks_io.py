@@ -7,6 +7,9 @@ Formats (each one point list per file):
 * ``.fcsv`` - 3D Slicer's markups fiducial CSV (legacy but still everywhere).
 * ``.mrk.json`` - 3D Slicer's markups JSON.
 * ``.pp`` - MeshLab's PickPoints XML.
+* ``.tps`` - tpsDig's format with ``LM3=`` blocks (geomorph, MorphoJ); landmarks have no names
+  there, so they are read as L1, L2, ... in their order (a missing one, NA, is skipped and its
+  number kept), from the specimen whose ``ID=`` names the mesh, else the first.
 
 For geometric morphometrics, every mesh's landmarks in one file (:func:`format_specimens`):
 ``.tps`` (tpsDig's LM3 blocks, read by geomorph's ``readland.tps`` and MorphoJ) and Morphologika
@@ -38,7 +41,7 @@ import numpy as np
 
 from .errors import LandmarkFileError
 
-LANDMARK_EXTENSIONS = (".csv", ".fcsv", ".mrk.json", ".pp")
+LANDMARK_EXTENSIONS = (".csv", ".fcsv", ".mrk.json", ".pp", ".tps")
 MAX_LANDMARK_FILE_BYTES = 64 * 1024 * 1024
 
 
@@ -57,7 +60,7 @@ class NamedPoint:
 
 
 def landmark_format(path: str | os.PathLike) -> str:
-    """The format of a landmark file from its name: "csv", "fcsv", "mrk.json" or "pp".
+    """The format of a landmark file from its name: "csv", "fcsv", "mrk.json", "pp" or "tps".
 
     Raises
     ------
@@ -65,7 +68,7 @@ def landmark_format(path: str | os.PathLike) -> str:
         For any other extension.
     """
     name = os.path.basename(os.fspath(path)).lower()
-    for ext in (".mrk.json", ".fcsv", ".csv", ".pp"):
+    for ext in (".mrk.json", ".fcsv", ".csv", ".pp", ".tps"):
         if name.endswith(ext):
             return ext[1:]
     if name.endswith(".json"):
@@ -116,7 +119,8 @@ def parse_landmarks(data: bytes, fmt: str, name: str = "landmarks", mesh: str | 
         raise LandmarkFileError(f"{name}: not a text file (invalid UTF-8)") from None
     if not text.strip():
         raise LandmarkFileError(f"{name}: the file is empty")
-    parsers = {"csv": _parse_csv, "fcsv": _parse_fcsv, "mrk.json": _parse_mrk_json, "pp": _parse_pp}
+    parsers = {"csv": _parse_csv, "fcsv": _parse_fcsv, "mrk.json": _parse_mrk_json, "pp": _parse_pp,
+               "tps": _parse_tps}
     try:
         points = parsers[fmt](text, name, mesh)
     except LandmarkFileError:
@@ -181,6 +185,48 @@ def _parse_csv(text: str, name: str, mesh: str | None) -> list[NamedPoint]:
             continue  # a landmark that could not be transferred: no coordinates
         xyz = tuple(_number(r[c], name, f"line {k}") for c in (ix, iy, iz))
         points.append(NamedPoint(r[label_col].strip(), xyz))
+    return points
+
+
+def _parse_tps(text: str, name: str, mesh: str | None) -> list[NamedPoint]:
+    lines = text.splitlines()
+    blocks = []  # (id, [(line number, fields)], scale)
+    k = 0
+    while k < len(lines):
+        head = lines[k].strip()
+        k += 1
+        key, _, value = head.partition("=")
+        key = key.strip().upper()
+        if key == "LM":
+            raise LandmarkFileError(f"{name}: line {k}: two-dimensional landmarks (LM=); a mesh needs LM3=")
+        if key == "LM3":
+            n = int(_number(value, name, f"line {k}"))
+            if n < 0:
+                raise LandmarkFileError(f"{name}: line {k}: LM3={n}")
+            rows = [(k + 1 + j, lines[k + j].split()) for j in range(min(n, len(lines) - k))]
+            if len(rows) < n:
+                raise LandmarkFileError(f"{name}: line {k}: LM3={n} but the file ends after {len(rows)} points")
+            blocks.append([None, rows, 1.0])
+            k += n
+        elif key in ("ID", "IMAGE") and blocks and (key == "ID" or blocks[-1][0] is None):
+            blocks[-1][0] = value.strip()
+        elif key == "SCALE" and blocks:
+            blocks[-1][2] = _number(value, name, f"line {k}")
+    if not blocks:
+        raise LandmarkFileError(f"{name}: no LM3= block")
+    chosen = blocks[0]
+    if mesh is not None:
+        wanted = {os.path.basename(mesh), os.path.splitext(os.path.basename(mesh))[0]}
+        chosen = next((b for b in blocks if b[0] is not None and {b[0], os.path.splitext(b[0])[0]} & wanted), chosen)
+    _, rows, scale = chosen
+    points = []
+    for j, (line, fields) in enumerate(rows, start=1):
+        if len(fields) < 3:
+            raise LandmarkFileError(f"{name}: line {line}: expected three coordinates")
+        if any(f.upper() == "NA" for f in fields[:3]):
+            continue  # missing on this specimen
+        xyz = tuple(scale * _number(f, name, f"line {line}") for f in fields[:3])
+        points.append(NamedPoint(f"L{j}", xyz))
     return points
 
 
@@ -365,6 +411,9 @@ def format_landmarks(points: Sequence[NamedPoint], fmt: str, mesh_name: str = ""
             ET.SubElement(root, "point", x=x, y=y, z=z, active="1", name=p.label)
         ET.indent(root, space=" ")
         return "<!DOCTYPE PickedPoints>\n" + ET.tostring(root, encoding="unicode") + "\n"
+    if fmt == "tps":
+        return format_specimens([(os.path.splitext(os.path.basename(mesh_name))[0] or "mesh",
+                                  [p.xyz for p in points])], "tps")
     raise LandmarkFileError(f"unknown landmark format '{fmt}'")
 
 

@@ -100,3 +100,18 @@ def test_transfer_runs_in_parallel_by_default_only_where_it_pays():
     assert [auto_jobs(n, cores=2) for n in (1, 2, 3, 4, 9)] == [1, 1, 2, 2, 2]
     assert auto_jobs(6, cores=4) == 4 and auto_jobs(30, cores=32) == 8 and auto_jobs(3, cores=16) == 3
     assert auto_jobs(12, cores=1) == 1
+
+
+def test_a_tps_landmark_file_gives_the_same_answers_as_the_csv_under_numbered_labels(tmp_path):
+    from ltmg_core.landmarks_io import format_specimens, read_landmarks
+
+    named = read_landmarks(LMS)
+    tps = tmp_path / "lab.tps"
+    tps.write_text(format_specimens([("other", [(0.0, 0.0, 0.0)] * len(named)),
+                                     ("cat0", [p.xyz for p in named])], "tps"))
+    tgt = str(SAMPLE / "cat10.off")
+    assert main(["transfer", SRC, LMS, tgt, "-o", str(tmp_path / "a.csv"), "--quiet"]) == 0
+    assert main(["transfer", SRC, str(tps), tgt, "-o", str(tmp_path / "b.csv"), "--quiet"]) == 0
+    a, b = read_rows(tmp_path / "a.csv")[1:], read_rows(tmp_path / "b.csv")[1:]
+    assert [r[1] for r in b] == [f"L{k}" for k in range(1, len(named) + 1)]  # the cat0 specimen, in order
+    assert [r[2:] for r in a] == [r[2:] for r in b]

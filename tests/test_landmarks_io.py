@@ -1,4 +1,4 @@
-"""Landmark files: CSV, Slicer .fcsv and .mrk.json, MeshLab .pp; round trips, errors and fuzzing."""
+"""Landmark files: CSV, Slicer .fcsv and .mrk.json, MeshLab .pp, .tps; round trips, errors and fuzzing."""
 
 import json
 import os
@@ -69,6 +69,12 @@ def test_failed_rows_without_coordinates_are_skipped(tmp_path):
         ("y.pp", "<html/>", "not a MeshLab PickedPoints"),
         ("b.pp", "\xff\xfe garbage", "not valid XML|not a text"),
         ("z.txt", "label,x,y,z\n", "unknown landmark format"),
+        ("a.tps", "LM=2\n1 2\n3 4\nID=a\n", "two-dimensional"),
+        ("c.tps", "LM3=3\n1 2 3\n4 5 6\n", "ends after 2 points"),
+        ("f.tps", "LM3=1\n1 2\n", "expected three coordinates"),
+        ("g.tps", "ID=x\n", "no LM3= block"),
+        ("h.tps", "LM3=1e300\n1 2 3\n", "ends after 1 points"),
+        ("m.tps", "LM3=-2\n1 2 3\n", "LM3=-2"),
     ],
 )
 def test_malformed_files_raise_the_documented_error(tmp_path, name, content, message):
@@ -94,7 +100,7 @@ def _mutations(fmt):
     )
 
 
-@pytest.mark.parametrize("fmt", ["csv", "fcsv", "mrk.json", "pp"])
+@pytest.mark.parametrize("fmt", ["csv", "fcsv", "mrk.json", "pp", "tps"])
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_fuzzed_files_raise_only_the_documented_error(fmt, data):
@@ -118,3 +124,18 @@ def test_specimen_files_hold_every_mesh_in_landmark_order_with_missing_ones_na()
         "'#src\n0.0 1.0 2.0\n3.0 4.0 5.5\n'#t1\nNA NA NA\n-1.0 0.0 0.001\n")
     with pytest.raises(ValueError):
         format_specimens([("a", [(0.0, 0.0, 0.0)]), ("b", [])], "tps")
+
+
+def test_tps_specimens_are_read_by_mesh_name_in_order_with_missing_ones_skipped(tmp_path):
+    path = tmp_path / "lab.tps"
+    path.write_text("LM3=3\n1 2 3\n4 5 6\n7 8 9\nID=cat0\n"
+                    "LM3=3\n1 1 1\nNA NA NA\n2 2 2\nIMAGE=cat1.jpg\nSCALE=0.5\n")
+    assert read_landmarks(path) == read_landmarks(path, mesh="/data/cat0.off") == [
+        NamedPoint("L1", (1.0, 2.0, 3.0)), NamedPoint("L2", (4.0, 5.0, 6.0)), NamedPoint("L3", (7.0, 8.0, 9.0))]
+    # cat1: named by its image, coordinates times its scale, the missing L2 left out
+    assert read_landmarks(path, mesh="cat1.obj") == [NamedPoint("L1", (0.5, 0.5, 0.5)),
+                                                     NamedPoint("L3", (1.0, 1.0, 1.0))]
+    one = tmp_path / "one.tps"
+    write_landmarks(one, POINTS, mesh_name="cat0.off")
+    assert one.read_text().splitlines()[-1] == "ID=cat0"
+    np.testing.assert_array_equal([p.xyz for p in read_landmarks(one)], [p.xyz for p in POINTS])
