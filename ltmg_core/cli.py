@@ -168,7 +168,7 @@ def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, para
 
 
 # -- parallel preparation (--jobs N): the workers start while the source is prepared; the prepared
-# source and its plans then go to each of them once --
+# source and its plans then go with every target, pickled once here and unpickled once per worker --
 
 _WORKER: dict = {}
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
@@ -179,10 +179,10 @@ def _start_worker() -> int:
     return os.getpid()
 
 
-def _worker_target(token: str, job: bytes, target_path: str) -> _TargetOutcome:
+def _worker_target(token: str, blob: bytes, target_path: str) -> _TargetOutcome:
     w = _WORKER
     if w.get("token") != token:  # unpickled once per worker (the heat solver re-factors then)
-        source, plans, labels, params = pickle.loads(job)
+        source, plans, labels, params = pickle.loads(blob)
         w.update(token=token, source=source, plans=plans, labels=labels, params=params)
     return _transfer_target(w["source"], w["plans"], w["labels"], target_path, w["params"])
 
@@ -236,11 +236,11 @@ def _run_parallel(pool, args, source: PreparedMesh, plans, labels, params, repor
     # in every worker.
     sample_fits(source, source_anchors(source, params).samples, params.spectral_k)
     vertex_neighbours(source, params)
-    job = pickle.dumps((source, plans, labels, params), protocol=pickle.HIGHEST_PROTOCOL)
+    blob = pickle.dumps((source, plans, labels, params), protocol=pickle.HIGHEST_PROTOCOL)
     token = uuid.uuid4().hex
     outcomes: list[_TargetOutcome | None] = [None] * len(args.targets)
     with _one_thread_each():  # should a worker have to be started again
-        futures = {pool.submit(_worker_target, token, job, path): i for i, path in enumerate(args.targets)}
+        futures = {pool.submit(_worker_target, token, blob, path): i for i, path in enumerate(args.targets)}
     for fut in cf.as_completed(futures):
         i = futures[fut]
         try:

@@ -190,7 +190,7 @@ def _parse_csv(text: str, name: str, mesh: str | None) -> list[NamedPoint]:
 
 def _parse_tps(text: str, name: str, mesh: str | None) -> list[NamedPoint]:
     lines = text.splitlines()
-    blocks = []  # (id, [(line number, fields)], scale)
+    blocks = []  # [specimen id, [(line number, fields)], scale] per LM3= block
     k = 0
     while k < len(lines):
         head = lines[k].strip()
@@ -432,9 +432,6 @@ def write_landmarks(path: str | os.PathLike, points: Sequence[NamedPoint], mesh_
 
 def _num(x: float) -> str:
     return repr(float(x))
-
-
-SPECIMEN_FORMATS = ("tps", "morphologika")
 
 
 def format_specimens(specimens: Sequence[tuple[str, Sequence[Sequence[float] | None]]], fmt: str) -> str:
