@@ -335,17 +335,24 @@ def vertex_adjacency(F: np.ndarray, n: int) -> sp.csr_matrix:
 
 
 def _face_adjacency_pairs(F: np.ndarray):
-    """Pairs of faces sharing an edge, with whether they traverse it in the same direction."""
+    """Pairs of faces sharing a manifold edge (one with exactly two faces), with whether they
+    traverse it in the same direction, and the number of edges with more than two faces.
+
+    An edge of three or more faces (two sheets glued along it: self-contact in a capture, a scan
+    artefact) says nothing about which side is out, so it links no faces here.
+    """
     m = len(F)
     he = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     face_of = np.tile(np.arange(m), 3)
     key, _ = _undirected_keys(he)
     order = np.argsort(key, kind="stable")  # the order of a lexsort by (lo, hi)
     key_s, he_s, face_s = key[order], he[order], face_of[order]
-    i = np.nonzero(key_s[1:] == key_s[:-1])[0]
+    starts = np.flatnonzero(np.r_[True, key_s[1:] != key_s[:-1]])
+    counts = np.diff(np.r_[starts, len(key_s)])
+    i = starts[counts == 2]
     fa, fb = face_s[i], face_s[i + 1]
     same_dir = np.all(he_s[i] == he_s[i + 1], axis=1)
-    return fa, fb, same_dir
+    return fa, fb, same_dir, int(np.count_nonzero(counts > 2))
 
 
 def _face_components(F: np.ndarray, n: int) -> np.ndarray:
@@ -373,7 +380,7 @@ def orient_faces(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, int, bool]:
         False when no consistent orientation exists (e.g. a Moebius strip).
     """
     m = len(F)
-    fa, fb, same_dir = _face_adjacency_pairs(F)
+    fa, fb, same_dir, _ = _face_adjacency_pairs(F)
     # Two faces sharing an edge must traverse it in opposite directions: the flip of a face is the
     # parity of "same direction" relations along its path to the root of a spanning forest.
     # Computed for all faces at once by pointer jumping along the predecessor tree.

@@ -171,3 +171,17 @@ def test_bulk_and_line_by_line_readers_agree(ext, name, monkeypatch):
     V_line, P_line = read(text)
     np.testing.assert_array_equal(V_bulk, V_line)
     assert np.asarray(P_bulk).tolist() == [list(p) for p in P_line]
+
+
+def test_orientation_is_kept_across_an_edge_where_two_closed_parts_touch():
+    # Two outward tetrahedra glued along one edge (parts of a capture touching): four faces share
+    # that edge, which says nothing about which side is out; nothing may be flipped.
+    V1, F1 = tetrahedron()
+    mirrored = V1[:2].mean(axis=0) * 2 - V1  # through the middle of edge 0-1: its ends swap
+    V = np.vstack([V1, mirrored[2:]])
+    F2 = np.array([1, 0, 4, 5])[F1[:, ::-1]]  # reversed, as a point reflection turns faces inward
+    assert signed_volume(V, F1) > 0 and signed_volume(V, F2) > 0
+    F = np.vstack([F1, F2])
+    out, n_flipped, orientable = orient_faces(V, F)
+    assert n_flipped == 0 and orientable
+    np.testing.assert_array_equal(out, F)
