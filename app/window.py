@@ -841,13 +841,6 @@ class MainWindow(QtWidgets.QMainWindow):
         m = self.model
         rows, written = [], []
         per_mesh: list[tuple[MeshEntry, list[NamedPoint]]] = []
-        specimens = []
-        if m.source is not None:
-            specimens.append((os.path.splitext(m.source.name)[0], [lm.point.xyz for lm in m.landmarks]))
-            for t in m.targets:
-                found = [t.results.get(lm.label) for lm in m.landmarks]
-                specimens.append((os.path.splitext(t.mesh.name)[0],
-                                  [r.point.xyz if r is not None and r.point is not None else None for r in found]))
         if m.source is not None:
             pts = []
             for lm in m.landmarks:
@@ -880,7 +873,11 @@ class MainWindow(QtWidgets.QMainWindow):
                     out = os.path.join(folder, stem + ext)
                     write_landmarks(out, pts, mesh_name=mesh.name)
                     written.append(out)
-            if specimens and m.landmarks:
+            if m.source is not None and m.landmarks:
+                specimens = []
+                for mesh, pts in per_mesh:  # the source first; a landmark a target lacks is None
+                    xyz = {p.label: p.xyz for p in pts}
+                    specimens.append((os.path.splitext(mesh.name)[0], [xyz.get(lm.label) for lm in m.landmarks]))
                 stem = os.path.splitext(path)[0]
                 for fmt, out in (("tps", stem + ".tps"), ("morphologika", stem + ".morphologika.txt")):
                     atomic_write_text(out, format_specimens(specimens, fmt))

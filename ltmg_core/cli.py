@@ -239,7 +239,7 @@ def _run_parallel(pool, args, source: PreparedMesh, plans, labels, params, repor
     blob = pickle.dumps((source, plans, labels, params), protocol=pickle.HIGHEST_PROTOCOL)
     token = uuid.uuid4().hex
     outcomes: list[_TargetOutcome | None] = [None] * len(args.targets)
-    with _one_thread_each():  # should a worker have to be started again
+    with _one_thread_each():  # a submit may still start a worker (one that was not yet needed)
         futures = {pool.submit(_worker_target, token, blob, path): i for i, path in enumerate(args.targets)}
     for fut in cf.as_completed(futures):
         i = futures[fut]

@@ -68,7 +68,7 @@ def landmark_format(path: str | os.PathLike) -> str:
         For any other extension.
     """
     name = os.path.basename(os.fspath(path)).lower()
-    for ext in (".mrk.json", ".fcsv", ".csv", ".pp", ".tps"):
+    for ext in sorted(LANDMARK_EXTENSIONS, key=len, reverse=True):  # ".fcsv" before ".csv"
         if name.endswith(ext):
             return ext[1:]
     if name.endswith(".json"):

@@ -336,7 +336,7 @@ def vertex_adjacency(F: np.ndarray, n: int) -> sp.csr_matrix:
 
 def _face_adjacency_pairs(F: np.ndarray):
     """Pairs of faces sharing a manifold edge (one with exactly two faces), with whether they
-    traverse it in the same direction, and the number of edges with more than two faces.
+    traverse it in the same direction.
 
     An edge of three or more faces (two sheets glued along it: self-contact in a capture, a scan
     artefact) says nothing about which side is out, so it links no faces here.
@@ -352,7 +352,7 @@ def _face_adjacency_pairs(F: np.ndarray):
     i = starts[counts == 2]
     fa, fb = face_s[i], face_s[i + 1]
     same_dir = np.all(he_s[i] == he_s[i + 1], axis=1)
-    return fa, fb, same_dir, int(np.count_nonzero(counts > 2))
+    return fa, fb, same_dir
 
 
 def _face_components(F: np.ndarray, n: int) -> np.ndarray:
@@ -380,7 +380,7 @@ def orient_faces(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, int, bool]:
         False when no consistent orientation exists (e.g. a Moebius strip).
     """
     m = len(F)
-    fa, fb, same_dir, _ = _face_adjacency_pairs(F)
+    fa, fb, same_dir = _face_adjacency_pairs(F)
     # Two faces sharing an edge must traverse it in opposite directions: the flip of a face is the
     # parity of "same direction" relations along its path to the root of a spanning forest.
     # Computed for all faces at once by pointer jumping along the predecessor tree.
