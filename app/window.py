@@ -23,7 +23,9 @@ from ltmg_core.landmarks_io import (
 )
 from ltmg_core.mesh import MESH_EXTENSIONS
 from ltmg_core.params import Params
+from ltmg_core.shared_mesh import same_triangulation
 from ltmg_core.surface import SurfacePoint
+from ltmg_core.transfer import Landmark, shared_triangulation_result
 
 from .jobs import (
     ForgetJob,
@@ -244,6 +246,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.source_view.set_mesh(mesh.V, mesh.F)
         self.source_view.set_title(f"source: {mesh.name}")
         self._submit(PrepareJob(MeshData(mesh.key, mesh.name, mesh.V, mesh.F), self._job_params(), None))
+        for i in range(len(self.model.targets)):
+            self._set_target_title(i)
         self._link_cameras()
         self.autosave()
         return True
@@ -260,8 +264,12 @@ class MainWindow(QtWidgets.QMainWindow):
             view.ghost_clicked.connect(lambda label, k, key=mesh.key: self._accept_alternative(key, label, k))
             view.marker_clicked.connect(self.model.select)
             self._target_views.append(view)
-            self._submit(PrepareJob(MeshData(mesh.key, mesh.name, mesh.V, mesh.F), self._job_params(), i))
-            view.set_progress(0.0)
+            self._set_target_title(i)
+            if self._shares_triangulation(i):
+                self._carry_shared(i)
+            else:
+                self._submit(PrepareJob(MeshData(mesh.key, mesh.name, mesh.V, mesh.F), self._job_params(), i))
+                view.set_progress(0.0)
             added += 1
         self.empty_hint.setVisible(not self._target_views)
         self._layout_targets()
@@ -382,14 +390,42 @@ class MainWindow(QtWidgets.QMainWindow):
     def _transfer_labels(self, labels) -> None:
         """Re-transfer only the landmarks that changed, on every prepared target."""
         m = self.model
-        if m.source is None or not m.source_prepared:
+        if m.source is None:
             return
         items = self._landmark_tuples(set(labels))
         if not items:
             return
         for i, t in enumerate(m.targets):
-            if t.prepared:
+            if self._shares_triangulation(i):
+                self._carry_shared(i, set(labels))
+            elif t.prepared and m.source_prepared:
                 self._submit(TransferJob(m.source.key, t.mesh.key, i, self._job_params(), items))
+
+    def _shares_triangulation(self, i: int) -> bool:
+        """Target ``i`` has the source's triangulation (frames of one animation, meshes registered
+        to one template): its landmarks are carried on their faces and barycentric coordinates
+        here, without the worker (:mod:`ltmg_core.shared_mesh`)."""
+        m = self.model
+        if m.source is None or not m.params.shared_triangulation:
+            return False
+        t = m.targets[i]
+        return same_triangulation(m.source.V, m.source.F, t.mesh.V, t.mesh.F)
+
+    def _carry_shared(self, i: int, labels=None) -> None:
+        m, t = self.model, self.model.targets[i]
+        current = [lm for lm in m.landmarks if labels is None or lm.label in labels]
+        result = shared_triangulation_result([Landmark(lm.label, lm.point) for lm in current], t.mesh.V, t.mesh.F)
+        t.prepared = True
+        t.route = None
+        m.set_target_results(i, [(lm.version, res) for lm, res in zip(current, result.landmarks, strict=True)], None)
+
+    def _set_target_title(self, i: int, via_name: str | None = None) -> None:
+        name = self.model.targets[i].mesh.name
+        if self._shares_triangulation(i):
+            name += " (source's triangulation: exact)"
+        elif via_name is not None:
+            name += f" (through {via_name})"
+        self._target_views[i].set_title(name)
 
     def run_transfers(self) -> None:
         """Prepare what is not prepared and transfer every stale landmark."""
@@ -400,7 +436,12 @@ class MainWindow(QtWidgets.QMainWindow):
             src = MeshData(m.source.key, m.source.name, m.source.V, m.source.F)
             self._submit(PrepareJob(src, self._job_params(), None))
         for i, t in enumerate(m.targets):
-            if not t.prepared:
+            self._set_target_title(i, None if t.route is None else self._mesh_name(t.route))
+            if self._shares_triangulation(i):
+                stale = m.stale_labels(i)
+                if stale:
+                    self._carry_shared(i, set(stale))
+            elif not t.prepared:
                 self._submit(PrepareJob(MeshData(t.mesh.key, t.mesh.name, t.mesh.V, t.mesh.F), self._job_params(), i))
             elif m.source_prepared:
                 stale = m.stale_labels(i)
@@ -414,9 +455,10 @@ class MainWindow(QtWidgets.QMainWindow):
         reached (a pose far from the source's may go through a milder target); again whenever the
         family or the parameters change."""
         m = self.model
-        if m.source is None or not m.source_prepared or len(m.targets) < 2 or not all(t.prepared for t in m.targets):
+        members = [t for i, t in enumerate(m.targets) if not self._shares_triangulation(i)]
+        if m.source is None or not m.source_prepared or len(members) < 2 or not all(t.prepared for t in members):
             return
-        family = tuple(t.mesh.key for t in m.targets)
+        family = tuple(t.mesh.key for t in members)
         signature = (m.source.key, family, self._job_params())
         if signature != self._routed:
             self._routed = signature
@@ -433,7 +475,9 @@ class MainWindow(QtWidgets.QMainWindow):
             if i < 0 or (via is not None and via not in names):
                 continue
             t = m.targets[i]
-            self._target_views[i].set_title(t.mesh.name if via is None else f"{t.mesh.name} (through {names[via]})")
+            if self._shares_triangulation(i):
+                continue
+            self._set_target_title(i, None if via is None else names[via])
             if t.route != via:
                 t.route = via
                 t.versions.clear()
@@ -523,14 +567,14 @@ class MainWindow(QtWidgets.QMainWindow):
                 t.prepared = True
                 t.feature_vertices = payload.feature_vertices
                 self._paint_features(payload.key)
-                if m.source_prepared:
+                if m.source_prepared and not self._shares_triangulation(i):
                     self._submit(TransferJob(m.source.key, t.mesh.key, i, self._job_params(), self._landmark_tuples()))
                     self._route_family()
         elif isinstance(payload, RouteInfo):
             self._apply_routes(payload)
         elif isinstance(payload, TransferBatch):
             i = m.target_index(payload.target_key)
-            if i >= 0:
+            if i >= 0 and not self._shares_triangulation(i):  # (a transfer asked for before the source changed)
                 m.set_target_results(i, list(payload.results), payload.error)
                 if m.selected and any(res.label == m.selected for _, res in payload.results):
                     self._request_graph_paths(only_key=payload.target_key)
@@ -629,7 +673,7 @@ class MainWindow(QtWidgets.QMainWindow):
             res = t.results.get(label)
             if res is None or res.point is None:
                 continue
-            if source_nodes is None:
+            if source_nodes is None and len(res.graph_source):
                 source_nodes, source_from = res.graph_source, t.mesh.key
             if only_key in (None, t.mesh.key):
                 pairs = _complete_pairs(res.graph_target)
@@ -649,6 +693,10 @@ class MainWindow(QtWidgets.QMainWindow):
             view.set_lines(paths.polylines, color=(0.9, 0.45, 0.1))
         else:
             view.set_lines(paths.polylines)
+
+    def _mesh_name(self, key: str) -> str:
+        i = self.model.target_index(key)
+        return self.model.targets[i].mesh.name if i >= 0 else "?"
 
     def _view_for(self, key: str):
         if self.model.source is not None and key == self.model.source.key:

@@ -7,7 +7,8 @@
     rows carry the reason in ``status`` and empty coordinates, the other rows are complete);
     2 for unusable input (source mesh, landmark file, options), with a one-line message.
     ``--tps FILE`` / ``--morphologika FILE`` also write the source and every target in one file
-    for geometric morphometrics (missing landmarks NA).
+    for geometric morphometrics (missing landmarks NA). A target with the source's triangulation
+    keeps each landmark on its face and barycentric coordinates (``--geometric``: transfer it).
 
 ``ltmg evaluate DATA [...]``
     Measures transfers on folders with ground truth (see :mod:`ltmg_core.evaluate`).
@@ -31,11 +32,13 @@ from .landmarks_io import TRANSFER_COLUMNS, atomic_write_text, format_rows, form
 from .mesh import read_mesh
 from .params import Params
 from .prepare import PreparedMesh, Progress, iter_prepare, prepare_mesh
+from .shared_mesh import same_triangulation
 from .transfer import (
     TargetResult,
     TargetSession,
     plan_landmark,
     sample_fits,
+    shared_triangulation_result,
     source_anchors,
     vertex_neighbours,
 )
@@ -87,6 +90,8 @@ def _params_from(args) -> Params:
         if args.method == "paper":
             raise _UsageError("--alternatives needs the refined method")
         p = p.replace(alternatives=args.alternatives)
+    if getattr(args, "geometric", False):
+        p = p.replace(shared_triangulation=False)
     return p
 
 
@@ -134,6 +139,7 @@ class _TargetOutcome:
     results: list | None = None  # the direct answers, for routes through the family
     distortion: float = float("nan")
     prepared: PreparedMesh | None = None  # only while routing (not kept for every target: memory)
+    shared: bool = False  # the source's triangulation: landmarks carried, not transferred
 
 
 def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, params: Params,
@@ -146,6 +152,10 @@ def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, para
             reporter.stage(f"{name}: loading")
         Vt, Ft, trep = read_mesh(target_path)
         messages += [f"ltmg: warning: {name}: {w}" for w in trep.warnings]
+        if params.shared_triangulation and same_triangulation(*source.full_mesh, Vt, Ft):
+            result = shared_triangulation_result([p.landmark for p in plans], Vt, Ft, name=name)
+            return _TargetOutcome(transfer_rows(target_path, result), False, messages, result.landmarks, 0.0,
+                                  shared=True)
         gen = iter_prepare(Vt, Ft, params, name)
         target = _run_prepare(gen, reporter or _Reporter(True))
         if target.n_features == 0:
@@ -318,6 +328,10 @@ def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0) -> int:
         for o in outcomes:
             for m in o.messages:
                 reporter.say(m)
+    n_shared = sum(o.shared for o in outcomes)
+    if n_shared:
+        reporter.say(f"ltmg: {n_shared} target(s) have the source's triangulation: their landmarks stay on the "
+                     "same faces at the same barycentric coordinates (exact; --geometric to transfer them)")
     failed = any(o.failed for o in outcomes)
     n_ok = sum(r["status"] == "ok" and r["rank"] == 0 for r in rows)
     n_all = sum(r["rank"] == 0 for r in rows)
@@ -400,6 +414,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--tps", metavar="FILE",
                    help="also write every mesh's landmarks to one .tps file (geomorph, MorphoJ)")
     t.add_argument("--morphologika", metavar="FILE", help="also write them to one Morphologika file")
+    t.add_argument("--geometric", action="store_true",
+                   help="transfer geometrically even to targets with the source's triangulation (by default "
+                   "their landmarks stay on the same faces at the same barycentric coordinates)")
     t.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="prepare targets in N processes (default: one per core, up to 8, for 3 targets or more)")
     t.set_defaults(func=cmd_transfer)

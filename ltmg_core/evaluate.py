@@ -7,7 +7,9 @@ Two layouts are recognized (those of ``shared/data``):
   ``test_pairs.txt``. Cases: per class, the first shape listed in ``test_pairs.txt`` as source and
   its first two partners as targets.
 * Pose families: folders of ``.obj`` poses sharing one triangulation (truth: vertex i <-> i).
-  Cases: per folder, the first pose as source and the next two as targets. There is no mirror
+  Cases: per folder, the first pose as source and the next two as targets. They are transferred
+  geometrically (``TargetSession``), as if their triangulations differed: ``ltmg transfer``
+  would carry their landmarks exactly (:mod:`ltmg_core.shared_mesh`), which measures nothing. There is no mirror
   truth in these files; it is derived from the family's most symmetric pose (its reflection
   plane fitted by iterative closest points; the residual is reported).
 

@@ -71,6 +71,11 @@ class Params:
         "refined": the paper's matching and IDW coordinates initialize a dense map refined
         spectrally (ZoomOut); landmarks are then localized from their nearest nodes among the
         feature points and anchors placed by that map (see docs/architecture.md).
+    shared_triangulation : bool
+        A target with the source's triangulation (same vertices and faces in the same order:
+        frames of one animation, meshes registered to one template) gets each landmark on the
+        same face at the same barycentric coordinates, exactly, instead of being transferred
+        geometrically (see :mod:`ltmg_core.shared_mesh`).
     spectral_k : int
         Laplace-Beltrami eigenvectors per mesh for the refinement.
     zoomout_start, zoomout_step : int
@@ -161,6 +166,7 @@ class Params:
     orientation_penalty: float = 2.0
     unmatched_penalty: float = 1.2
     method: str = "refined"
+    shared_triangulation: bool = True
     spectral_k: int = 100
     zoomout_start: int = 10
     zoomout_step: int = 5

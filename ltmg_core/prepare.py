@@ -119,6 +119,11 @@ class PreparedMesh:
         """A point of the working mesh, on the mesh as given."""
         return self.proxy.to_full(point) if self.proxy is not None else point
 
+    @property
+    def full_mesh(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(V, F)`` of the mesh as given (not of its working proxy)."""
+        return (self.proxy.V, self.proxy.F) if self.proxy is not None else (self.V, self.F)
+
     def full_vertices(self, vertices: np.ndarray) -> np.ndarray:
         """Working-mesh vertex indices as indices of the mesh as given."""
         v = np.asarray(vertices, dtype=np.int64)

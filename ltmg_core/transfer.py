@@ -37,6 +37,7 @@ from .matching import Matching, match_graphs
 from .minimal_graph import MinimalGraph, minimal_graph
 from .params import Params
 from .prepare import PreparedMesh, Progress, iter_prepare
+from .shared_mesh import carry_point, same_triangulation
 from .spectral import NearestRows, WeightedLeastSquares, fmap_from_functions, map_points, nearest_rows, zoomout
 from .surface import SurfacePoint
 
@@ -133,6 +134,9 @@ class TargetResult:
     error : str or None
         Set when the whole target failed (every landmark then has the same status).
     timings : dict of str to float
+    shared_triangulation : bool
+        The target has the source's triangulation: every landmark was carried on its face and
+        barycentric coordinates (:func:`shared_triangulation_result`), not transferred.
     """
 
     index: int
@@ -140,6 +144,7 @@ class TargetResult:
     landmarks: list[LandmarkResult]
     error: str | None = None
     timings: dict = field(default_factory=dict)
+    shared_triangulation: bool = False
 
 
 def plan_landmark(source: PreparedMesh, landmark: Landmark, params: Params) -> LandmarkPlan:
@@ -827,29 +832,62 @@ def iter_transfer(
     Progress
         Between stages.
     PreparedMesh
-        Each mesh once prepared (the source first), so callers can keep it.
+        Each mesh once prepared (the source first), so callers can keep it. A target with the
+        source's triangulation is not prepared (``Params.shared_triangulation``), nor is the
+        source when every target has its triangulation.
     TargetResult
         One per target, in order. A target that fails yields a result with ``error`` set and the
         others carry on.
     """
     params = params or Params()
     names = list(names) if names is not None else [f"target {i}" for i in range(len(targets))]
-    if not isinstance(source, PreparedMesh):
-        source = yield from iter_prepare(source[0], source[1], params, "source", None)
-        yield source
-    plans: list[LandmarkPlan | Exception] = []
-    for k, lm in enumerate(landmarks):
-        yield Progress("plan", None, (k + 1) / max(len(landmarks), 1), f"minimal graph of {lm.label}")
-        try:
-            plans.append(plan_landmark(source, lm, params))
-        except TransferError as exc:
-            plans.append(exc)
+    source_mesh = source.full_mesh if isinstance(source, PreparedMesh) else source
+    plans: list[LandmarkPlan | Exception] | None = None
     for i, tgt in enumerate(targets):
         t_start = time.perf_counter()
+        target_mesh = tgt.full_mesh if isinstance(tgt, PreparedMesh) else tgt
+        if params.shared_triangulation and same_triangulation(*source_mesh, *target_mesh):
+            yield shared_triangulation_result(landmarks, *target_mesh, i, names[i], t_start)
+            continue
+        if plans is None:  # the source is prepared for the first target that needs it
+            if not isinstance(source, PreparedMesh):
+                source = yield from iter_prepare(source[0], source[1], params, "source", None)
+                yield source
+            plans = []
+            for k, lm in enumerate(landmarks):
+                yield Progress("plan", None, (k + 1) / max(len(landmarks), 1), f"minimal graph of {lm.label}")
+                try:
+                    plans.append(plan_landmark(source, lm, params))
+                except TransferError as exc:
+                    plans.append(exc)
         if not isinstance(tgt, PreparedMesh):
             tgt = yield from iter_prepare(tgt[0], tgt[1], params, names[i], i)
             yield tgt
         yield from _transfer_one(source, tgt, plans, landmarks, params, i, names[i], t_start)
+
+
+def shared_triangulation_result(landmarks: Sequence[Landmark], V: np.ndarray, F: np.ndarray, index: int = 0,
+                                name: str = "target", t_start: float | None = None) -> TargetResult:
+    """Every landmark on the same face at the same barycentric coordinates of a target that
+    shares the source's triangulation (:mod:`ltmg_core.shared_mesh`): exact, confidence 1.
+
+    Parameters
+    ----------
+    landmarks : sequence of Landmark
+        On the source mesh as given.
+    V : (n, 3) float
+    F : (m, 3) int
+        The target as given, with the source's triangulation.
+    index : int
+    name : str
+    t_start : float, optional
+        ``time.perf_counter()`` when the target was started (for ``timings["total"]``).
+    """
+    t_start = time.perf_counter() if t_start is None else t_start
+    results = [LandmarkResult(lm.label, carry_point(lm.point, V, F), 1.0, diagnostics={"shared_triangulation": True})
+               for lm in landmarks]
+    return TargetResult(index=index, name=name, landmarks=results, shared_triangulation=True,
+                        timings={"total": time.perf_counter() - t_start})
 
 
 def _transfer_one(source, target, plans, landmarks, params, index, name, t_start):

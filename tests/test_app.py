@@ -21,7 +21,7 @@ from shapes import icosphere, write_obj
 
 from app.jobs import TransferJob
 from app.main import build_window
-from ltmg_core import read_landmarks
+from ltmg_core import SurfacePoint, read_landmarks, read_mesh
 
 pytestmark = pytest.mark.gui
 TARGETS = [str(SAMPLE / n) for n in ("cat1.off", "cat10.off", "cat2.off")]
@@ -210,8 +210,6 @@ def test_gui_stays_responsive_and_a_new_landmark_is_painted_fast(qtbot, window):
 
 
 def _point(view, v):
-    from ltmg_core.surface import SurfacePoint
-
     return SurfacePoint.at_vertex(view.V, view.F, v)
 
 
@@ -362,3 +360,39 @@ def test_a_far_target_is_transferred_through_a_milder_one(qtbot, window):
         assert shown.point.face == res.point.face
         np.testing.assert_allclose(shown.point.bary, res.point.bary, atol=1e-9)
         assert shown.confidence == pytest.approx(res.confidence)
+
+
+def test_a_frame_with_the_source_triangulation_is_exact_at_once_and_follows_edits(qtbot, window, tmp_path):
+    from shapes import bent, write_off
+
+    V, F, _ = read_mesh(SAMPLE / "cat0.off")
+    centre, size = V.mean(0), np.ptp(V, axis=0).max()
+    frame = tmp_path / "frame.off"
+    write_off(frame, bent((V - centre) * (4.0 / size), 0.4) * (size / 4.0) + centre, F)
+    win = window(targets=[str(frame), TARGETS[1]], landmarks=str(SAMPLE / "cat0_landmarks.csv"))
+    t = win.model.targets[0]
+    W, Ft = np.asarray(t.mesh.V), np.asarray(t.mesh.F)
+    # carried on the GUI thread as soon as both are open: no job for the frame, nothing to wait for
+    assert len(t.results) == 12 and not any(win._job_target(j) == 0 for j in win._pending_jobs)
+    assert "exact" in win._target_views[0].title.text()
+    for lm in win.model.landmarks:
+        res = t.results[lm.label]
+        assert res.point.face == lm.point.face and res.confidence == 1.0
+        np.testing.assert_allclose(res.point.xyz, lm.point.bary @ W[Ft[lm.point.face]], atol=1e-9)
+    qtbot.waitUntil(lambda: idle(win) and len(win.model.targets[1].results) == 12, timeout=WAIT)
+    assert all(r.confidence < 1.0 for r in win.model.targets[1].results.values())  # transferred
+    assert len(win._target_views[0].marker_points) == 12
+
+    label = win.model.landmarks[0].label
+    moved = SurfacePoint.on(V, F, 100, [0.2, 0.3, 0.5])
+    win.model.move_landmark(label, moved)
+    np.testing.assert_allclose(t.results[label].point.xyz, moved.bary @ W[Ft[100]], atol=1e-9)
+    win.undo_action.trigger()
+    first = win.model.landmarks[0].point
+    np.testing.assert_allclose(t.results[label].point.xyz, first.bary @ W[Ft[first.face]], atol=1e-9)
+
+    # Turned off in the parameters, the frame is transferred like any other target.
+    win.apply_params(win.model.params.replace(shared_triangulation=False))
+    assert "exact" not in win._target_views[0].title.text()
+    qtbot.waitUntil(lambda: idle(win) and len(win.model.targets[0].results) == 12, timeout=WAIT)
+    assert all(r.confidence < 1.0 for r in win.model.targets[0].results.values())
