@@ -415,8 +415,7 @@ class MainWindow(QtWidgets.QMainWindow):
         m, t = self.model, self.model.targets[i]
         current = [lm for lm in m.landmarks if labels is None or lm.label in labels]
         result = shared_triangulation_result([Landmark(lm.label, lm.point) for lm in current], t.mesh.V, t.mesh.F)
-        t.prepared = True
-        t.route = None
+        t.route = None  # (not marked prepared: with another source it is prepared by the worker)
         m.set_target_results(i, [(lm.version, res) for lm, res in zip(current, result.landmarks, strict=True)], None)
 
     def _set_target_title(self, i: int, via_name: str | None = None) -> None:

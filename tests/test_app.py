@@ -396,3 +396,14 @@ def test_a_frame_with_the_source_triangulation_is_exact_at_once_and_follows_edit
     assert "exact" not in win._target_views[0].title.text()
     qtbot.waitUntil(lambda: idle(win) and len(win.model.targets[0].results) == 12, timeout=WAIT)
     assert all(r.confidence < 1.0 for r in win.model.targets[0].results.values())
+
+    # Back on: exact again at once; then another source, whose triangulation the frame does not
+    # have: the frame is prepared and transferred.
+    win.apply_params(win.model.params.replace(shared_triangulation=True))
+    assert all(r.confidence == 1.0 for r in win.model.targets[0].results.values()) and len(t.results) == 12
+    assert win.load_source(TARGETS[1])
+    view = win.source_view
+    win.model.add_landmark(SurfacePoint.at_vertex(view.V, view.F, facing_vertex(view)))
+    assert "exact" not in win._target_views[0].title.text()
+    qtbot.waitUntil(lambda: idle(win) and len(win.model.targets[0].results) == 1, timeout=WAIT)
+    assert all(r.confidence < 1.0 and r.point is not None for r in win.model.targets[0].results.values())
