@@ -7,7 +7,17 @@ import numpy as np
 from conftest import SAMPLE
 from shapes import bent, creature, grid, write_off
 
-from ltmg_core import Landmark, Params, PreparedMesh, SurfacePoint, TargetResult, iter_transfer, read_mesh
+from ltmg_core import (
+    Landmark,
+    Params,
+    PreparedMesh,
+    SurfacePoint,
+    TargetResult,
+    iter_transfer,
+    prepare_mesh,
+    read_mesh,
+    transfer,
+)
 from ltmg_core.cli import main as cli_main
 from ltmg_core.inputs import load_landmarks
 from ltmg_core.shared_mesh import carry_point, same_triangulation
@@ -115,3 +125,18 @@ def test_cli_keeps_landmarks_on_a_frame_and_says_so(tmp_path, capsys):
 
 def _area(V, F):
     return 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1).sum()
+
+
+def test_a_source_prepared_on_a_proxy_is_compared_and_carried_at_full_resolution():
+    V, F = creature(4)  # 2562 vertices, prepared on a ~1500-vertex proxy
+    params = Params(proxy_vertices=1500)
+    source = prepare_mesh(V, F, params, "source")
+    assert source.proxy is not None and len(source.V) < len(V)
+    assert source.full_mesh[0] is source.proxy.V and np.array_equal(source.full_mesh[1], F)
+    W = bent(V, 0.6)
+    lms = [Landmark(f"L{i}", SurfacePoint.on(V, F, f, [0.5, 0.25, 0.25])) for i, f in enumerate((3, 900, 4000))]
+    (result,) = transfer(source, lms, [(W, F)], params)
+    assert result.shared_triangulation
+    for lm, res in zip(lms, result.landmarks, strict=True):
+        assert res.point.face == lm.point.face
+        np.testing.assert_allclose(res.point.xyz, lm.point.bary @ W[F[lm.point.face]], atol=1e-12)
