@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     win.show()
     if args.screenshot:
         def check():
-            if win.worker.busy() or win._pending_jobs:
+            if win.worker.busy() or win._pending_jobs or win._paint_queue:  # (painted one view per turn)
                 QtCore.QTimer.singleShot(200, check)
                 return
             win.save_screenshot(args.screenshot)
