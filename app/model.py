@@ -256,6 +256,20 @@ class SessionModel(QtCore.QObject):
         self.undo_stack.push(_AcceptCommand(self, index, label, lm.version, res, res.with_alternative(k)))
         return True
 
+    def place_on_target(self, index: int, label: str, point: SurfacePoint) -> bool:
+        """The user puts ``label`` at ``point`` on target ``index`` by hand (undoable): it wins
+        over the engine's answer, with confidence 1 and no alternatives, until the landmark moves
+        on the source."""
+        t = self.targets[index] if 0 <= index < len(self.targets) else None
+        res = t.results.get(label) if t else None
+        lm = self.landmark(label)
+        if res is None or lm is None:
+            return False
+        placed = LandmarkResult(label, point, 1.0, diagnostics={"chosen": "by hand"})
+        self.undo_stack.push(_AcceptCommand(self, index, label, lm.version, res, placed,
+                                            f"Place {label} on {t.mesh.name} by hand"))
+        return True
+
     def _apply_choice(self, index: int, label: str, version: int, result: LandmarkResult,
                       accepted: tuple[int, LandmarkResult] | None) -> None:
         t = self.targets[index]
@@ -299,7 +313,42 @@ class SessionModel(QtCore.QObject):
                 for lm in self.landmarks
             ],
             "params": self.params.to_dict(),
+            "choices": self._choices_json(),
         }
+
+    def _choices_json(self) -> list[dict]:
+        """Positions the user chose on targets (alternatives taken, landmarks placed by hand)."""
+        current = {lm.label: lm.version for lm in self.landmarks}
+        out = []
+        for t in self.targets:
+            for label, (version, res) in t.accepted.items():
+                if current.get(label) == version and res.point is not None:
+                    out.append({"target": t.mesh.path, "label": label, "face": res.point.face,
+                                "bary": [float(b) for b in res.point.bary], "confidence": float(res.confidence),
+                                "kind": str(res.diagnostics.get("chosen", "by hand"))})
+        return out
+
+    def restore_choices(self, entries: list) -> int:
+        """Put back the choices of a saved session (:meth:`_choices_json`) on the targets and
+        landmarks now open; entries that no longer fit are skipped. Returns how many were kept."""
+        kept = 0
+        for e in entries if isinstance(entries, list) else []:
+            try:
+                i = next(k for k, t in enumerate(self.targets) if t.mesh.path == os.path.abspath(str(e["target"])))
+                t, lm = self.targets[i], self.landmark(str(e["label"]))
+                face, bary = int(e["face"]), np.asarray(e["bary"], dtype=float)
+                if lm is None or not 0 <= face < len(t.mesh.F) or bary.shape != (3,) or not np.all(np.isfinite(bary)):
+                    continue
+                point = SurfacePoint.on(np.asarray(t.mesh.V), np.asarray(t.mesh.F), face, bary)
+                res = LandmarkResult(lm.label, point, float(np.clip(float(e.get("confidence", 1.0)), 0.0, 1.0)),
+                                     diagnostics={"chosen": str(e.get("kind", "by hand"))})
+            except (StopIteration, KeyError, ValueError, TypeError):
+                continue
+            t.accepted[lm.label] = (lm.version, res)
+            t.results[lm.label] = res
+            kept += 1
+            self.target_changed.emit(i)
+        return kept
 
     def save(self, path: str) -> None:
         atomic_write_text(path, json.dumps(self.to_json(), indent=2) + "\n")
@@ -357,8 +406,8 @@ class _MoveCommand(QtGui.QUndoCommand):
 
 class _AcceptCommand(QtGui.QUndoCommand):
     def __init__(self, model: SessionModel, index: int, label: str, version: int,
-                 old: LandmarkResult, new: LandmarkResult):
-        super().__init__(f"Accept alternative of {label} on {model.targets[index].mesh.name}")
+                 old: LandmarkResult, new: LandmarkResult, text: str | None = None):
+        super().__init__(text or f"Accept alternative of {label} on {model.targets[index].mesh.name}")
         self.model, self.index, self.label, self.version, self.old, self.new = model, index, label, version, old, new
         self.target_key = model.targets[index].mesh.key
         self.was_accepted = model.targets[index].accepted.get(label)

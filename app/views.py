@@ -68,11 +68,15 @@ class MeshView(QtWidgets.QFrame):
     """One mesh in a pyvistaqt viewport, with its name, progress and errors shown in place.
 
     A click (no camera drag) on a ghost marker emits :attr:`ghost_clicked`, on a landmark marker
-    :attr:`marker_clicked`.
+    :attr:`marker_clicked`. A press on a landmark marker emits :attr:`marker_pressed` and drags
+    it along the surface; where it is let go, :attr:`marker_dropped` (a target's view: the user
+    places that landmark there by hand).
     """
 
     ghost_clicked = QtCore.Signal(str, int)  # label, alternative index
     marker_clicked = QtCore.Signal(str)      # label
+    marker_pressed = QtCore.Signal(str)              # label
+    marker_dropped = QtCore.Signal(str, object)      # label, SurfacePoint
 
     def __init__(self, title: str = "", parent=None, min_size=(280, 220)):
         super().__init__(parent)
@@ -192,8 +196,8 @@ class MeshView(QtWidgets.QFrame):
     # -- painting -------------------------------------------------------------------------------
 
     def _make_style(self):
-        """The interactor style (camera and clicks); the source view's also drags landmarks."""
-        return _ClickStyle(self)
+        """The interactor style: camera, clicks, and landmarks dragged along the surface."""
+        return _DragStyle(self)
 
     def set_mesh(self, V: np.ndarray, F: np.ndarray) -> None:
         for name in ("mesh", "markers", "labels", "graph", "features", "ghosts"):
@@ -215,6 +219,7 @@ class MeshView(QtWidgets.QFrame):
     def set_markers(self, points: np.ndarray, colors: np.ndarray, labels: list[str], sizes: np.ndarray | None = None,
                     selected: int = -1, show_labels: bool = True, render: bool = True) -> None:
         """Landmark spheres coloured per label, scaled by ``sizes`` (1 = nominal)."""
+        self._last_colors, self._last_sizes, self._last_show_labels = np.asarray(colors), sizes, show_labels
         self._warm_kinds.discard("markers")
         for name in ("markers", "labels"):
             self.plotter.remove_actor(name, render=False)
@@ -346,6 +351,18 @@ class MeshView(QtWidgets.QFrame):
         i = int(np.argmin(d))
         return i if d[i] <= pixels * ratio else -1
 
+    def drag_preview(self, index: int, point: SurfacePoint) -> None:
+        """Move a marker while it is dragged, without touching the model (one undo step on drop)."""
+        if self._marker_actor is None:
+            return
+        pts = self.marker_points.copy()
+        pts[index] = point.xyz
+        self.set_markers(pts, self._last_colors, self.marker_labels, self._last_sizes, index, self._last_show_labels)
+
+    def released_without_drag(self, index: int, x: float, y: float) -> None:
+        """A marker pressed and let go where it was: a click on it."""
+        self.marker_clicked.emit(self.marker_labels[index])
+
     def clicked_at(self, x: float, y: float) -> None:
         """A click without camera motion at display position (x, y)."""
         g = self.ghost_at(x, y)
@@ -381,19 +398,20 @@ class _ClickStyle(vtkInteractorStyleTrackballCamera):
         self.press = None
 
 
-class _SourceStyle(_ClickStyle):
+class _DragStyle(_ClickStyle):
     """Trackball camera with clicks, and a press on a landmark drags it along the surface."""
 
-    def __init__(self, view: SourceView):
+    def __init__(self, view: MeshView):
         super().__init__(view)
         self.dragging = -1
+        self.moved = False
         self.AddObserver("MouseMoveEvent", self._on_move)
 
     def _on_press(self, obj, event):
         x, y = self.GetInteractor().GetEventPosition()
         i = self.view.marker_at(x, y)
         if i >= 0:
-            self.dragging = i
+            self.dragging, self.moved, self.press = i, False, (x, y)
             self.view.marker_pressed.emit(self.view.marker_labels[i])
             return
         super()._on_press(obj, event)
@@ -401,7 +419,9 @@ class _SourceStyle(_ClickStyle):
     def _on_move(self, obj, event):
         if self.dragging >= 0:
             x, y = self.GetInteractor().GetEventPosition()
-            point = self.view.pick_surface(x, y)
+            if abs(x - self.press[0]) + abs(y - self.press[1]) > self.CLICK_TOLERANCE:
+                self.moved = True
+            point = self.view.pick_surface(x, y) if self.moved else None
             if point is not None:
                 self.view.drag_preview(self.dragging, point)
             return
@@ -410,7 +430,10 @@ class _SourceStyle(_ClickStyle):
     def _on_release(self, obj, event):
         if self.dragging >= 0:
             x, y = self.GetInteractor().GetEventPosition()
-            i, self.dragging = self.dragging, -1
+            i, self.dragging, self.press = self.dragging, -1, None
+            if not self.moved:
+                self.view.released_without_drag(i, x, y)
+                return
             point = self.view.pick_surface(x, y)
             if point is not None:
                 self.view.marker_dropped.emit(self.view.marker_labels[i], point)
@@ -422,30 +445,15 @@ class SourceView(MeshView):
     """The source mesh: click to place a landmark, drag a landmark to slide it on the surface."""
 
     surface_clicked = QtCore.Signal(object)          # SurfacePoint
-    marker_pressed = QtCore.Signal(str)              # label
-    marker_dropped = QtCore.Signal(str, object)      # label, SurfacePoint
 
     def __init__(self, parent=None):
         super().__init__("source", parent, min_size=(420, 360))
 
-    def _make_style(self):
-        return _SourceStyle(self)
+    def released_without_drag(self, index: int, x: float, y: float) -> None:
+        """Let go where it was pressed: the landmark is selected (marker_pressed), nothing moves."""
 
     def clicked_at(self, x: float, y: float) -> None:
         """A click on the surface places a landmark there (a press on a marker drags it instead)."""
         point = self.pick_surface(x, y)
         if point is not None:
             self.surface_clicked.emit(point)
-
-    def drag_preview(self, index: int, point: SurfacePoint) -> None:
-        """Move a marker while it is dragged, without touching the model (one undo step on drop)."""
-        if self._marker_actor is None:
-            return
-        pts = self.marker_points.copy()
-        pts[index] = point.xyz
-        colors = self._last_colors if hasattr(self, "_last_colors") else np.tile(PALETTE[0], (len(pts), 1))
-        self.set_markers(pts, colors, self.marker_labels, self._last_sizes, index, self._last_show_labels)
-
-    def set_markers(self, points, colors, labels, sizes=None, selected=-1, show_labels=True, render=True):
-        self._last_colors, self._last_sizes, self._last_show_labels = np.asarray(colors), sizes, show_labels
-        super().set_markers(points, colors, labels, sizes, selected, show_labels, render)

@@ -263,6 +263,8 @@ class MainWindow(QtWidgets.QMainWindow):
             view.set_mesh(mesh.V, mesh.F)
             view.ghost_clicked.connect(lambda label, k, key=mesh.key: self._accept_alternative(key, label, k))
             view.marker_clicked.connect(self.model.select)
+            view.marker_pressed.connect(self.model.select)
+            view.marker_dropped.connect(lambda label, point, key=mesh.key: self._place_by_hand(key, label, point))
             self._target_views.append(view)
             self._set_target_title(i)
             if self._shares_triangulation(i):
@@ -351,6 +353,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if points:
             self.model.replace_landmarks(points, "Open session")
         self.add_targets(data.get("targets", []))
+        self.model.restore_choices(data.get("choices", []))
         return True
 
     def clear_targets(self) -> None:
@@ -760,6 +763,12 @@ class MainWindow(QtWidgets.QMainWindow):
         if self.model.accept_alternative(i, label, k):
             self.status_text.setText(f"{label} on {self.model.targets[i].mesh.name}: alternative accepted "
                                      "(Ctrl+Z to undo)")
+
+    def _place_by_hand(self, target_key: str, label: str, point: SurfacePoint) -> None:
+        """A landmark dragged on a target: the user's position becomes its answer there (undoable)."""
+        i = self.model.target_index(target_key)
+        if self.model.place_on_target(i, label, point):
+            self.status_text.setText(f"{label} on {self.model.targets[i].mesh.name}: placed by hand (Ctrl+Z to undo)")
 
     def _toggle_link(self, on: bool) -> None:
         self.linked_cameras = on

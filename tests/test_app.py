@@ -407,3 +407,80 @@ def test_a_frame_with_the_source_triangulation_is_exact_at_once_and_follows_edit
     assert "exact" not in win._target_views[0].title.text()
     qtbot.waitUntil(lambda: idle(win) and len(win.model.targets[0].results) == 1, timeout=WAIT)
     assert all(r.confidence < 1.0 and r.point is not None for r in win.model.targets[0].results.values())
+
+
+def test_a_landmark_dragged_on_a_target_is_placed_there_by_hand_undoable_and_saved(qtbot, window, tmp_path):
+    win = window(targets=TARGETS[:1], landmarks=str(SAMPLE / "cat0_landmarks.csv"))
+    qtbot.waitUntil(lambda: idle(win) and len(win.model.targets[0].results) == 12, timeout=WAIT)
+    view = win._target_views[0]
+    win.reset_views()
+    dest = facing_vertex(view)
+    # the landmark drawn farthest (on screen) from the destination, so the drop is a real move
+    end = surface_pixel(view, dest)
+    pix = [view.widget_position(p) for p in view.marker_points]
+    k = int(np.argmax([abs(p.x() - end.x()) + abs(p.y() - end.y()) for p in pix]))
+    label, start = view.marker_labels[k], pix[k]
+    before = win.model.targets[0].results[label]
+    w = view.plotter.interactor
+    qtbot.mousePress(w, QtCore.Qt.LeftButton, pos=start)
+    for s in np.linspace(0.1, 1.0, 8):
+        qtbot.mouseMove(w, start + (end - start) * float(s))
+    ratio = w.devicePixelRatioF()
+    expected = view.pick_surface(end.x() * ratio, (w.height() - end.y()) * ratio)  # drawn under the drop
+    qtbot.mouseRelease(w, QtCore.Qt.LeftButton, pos=end)
+    after = win.model.targets[0].results[label]
+    assert win.model.selected == label and after.diagnostics.get("chosen") == "by hand"
+    assert after.confidence == 1.0 and not after.alternatives
+    assert np.linalg.norm(after.point.xyz - expected.xyz) < 0.01 * np.ptp(view.V)
+    assert np.linalg.norm(after.point.xyz - before.point.xyz) > 0.1 * np.ptp(view.V)
+    np.testing.assert_allclose(after.point.xyz, after.point.bary @ view.V[view.F[after.point.face]], atol=1e-9)
+    qtbot.waitUntil(lambda: np.allclose(view.marker_points[view.marker_labels.index(label)], after.point.xyz),
+                    timeout=5000)
+    # a press and release in place moves nothing
+    n_undo = win.model.undo_stack.count()
+    here = view.widget_position(after.point.xyz)
+    qtbot.mousePress(w, QtCore.Qt.LeftButton, pos=here)
+    qtbot.mouseRelease(w, QtCore.Qt.LeftButton, pos=here)
+    assert win.model.undo_stack.count() == n_undo and win.model.targets[0].results[label] == after
+
+    # saved with the session and put back when it is opened
+    path = tmp_path / "s.json"
+    win.model.save(str(path))
+    other = window(source=None)
+    assert other.open_session(str(path))
+    restored = other.model.targets[0].results[label]
+    assert restored.point.face == after.point.face and restored.confidence == 1.0
+    qtbot.waitUntil(lambda: idle(other) and len(other.model.targets[0].results) == 12, timeout=WAIT)
+    assert other.model.targets[0].results[label].point.face == after.point.face  # wins over the engine's
+
+    win.model.undo_stack.undo()
+    assert win.model.targets[0].results[label] == before
+    win.model.undo_stack.redo()
+    assert win.model.targets[0].results[label] == after
+
+
+def test_a_source_landmark_dragged_slides_on_the_surface_in_one_undo_step(qtbot, window):
+    win = window(landmarks=str(SAMPLE / "cat0_landmarks.csv"))
+    view, w = win.source_view, win.source_view.plotter.interactor
+    win.reset_views()
+    qtbot.wait(100)
+    end = surface_pixel(view, facing_vertex(view))
+    pix = [view.widget_position(p) for p in view.marker_points]
+    k = int(np.argmax([abs(p.x() - end.x()) + abs(p.y() - end.y()) for p in pix]))
+    label, start = view.marker_labels[k], pix[k]
+    before, n_undo = win.model.landmark(label).point, win.model.undo_stack.count()
+    qtbot.mousePress(w, QtCore.Qt.LeftButton, pos=start)  # in place: selects, moves nothing
+    qtbot.mouseRelease(w, QtCore.Qt.LeftButton, pos=start)
+    assert win.model.selected == label and win.model.undo_stack.count() == n_undo
+    qtbot.mousePress(w, QtCore.Qt.LeftButton, pos=start)
+    for s in np.linspace(0.1, 1.0, 8):
+        qtbot.mouseMove(w, start + (end - start) * float(s))
+    ratio = w.devicePixelRatioF()
+    expected = view.pick_surface(end.x() * ratio, (w.height() - end.y()) * ratio)
+    qtbot.mouseRelease(w, QtCore.Qt.LeftButton, pos=end)
+    moved = win.model.landmark(label).point
+    assert win.model.undo_stack.count() == n_undo + 1
+    assert np.linalg.norm(moved.xyz - expected.xyz) < 0.01 * np.ptp(view.V)
+    assert np.linalg.norm(moved.xyz - before.xyz) > 0.1 * np.ptp(view.V)
+    win.undo_action.trigger()
+    assert win.model.landmark(label).point == before
