@@ -18,6 +18,9 @@ class Params:
     proxy_vertices : int
         Meshes with more than 1.25 times this many vertices are prepared on a simplified proxy
         of this size (see :mod:`ltmg_core.proxy`).
+    hole_perimeter : float
+        Holes whose rim is shorter than this, relative to sqrt(area), are closed on the working
+        mesh (see :mod:`ltmg_core.holes`); 0: never.
     n_isocurves : int
         Isocurves of the intrinsic wave descriptor (4.2: 16, as Tevs et al.).
     descriptor_radius : float
@@ -142,6 +145,7 @@ class Params:
     """
 
     proxy_vertices: int = 12_000
+    hole_perimeter: float = 0.5
     n_isocurves: int = 16
     descriptor_radius: float = 0.2
     descriptor_max_samples: int = 1000

@@ -17,7 +17,8 @@ import numpy as np
 
 from .descriptor import grid_samples, vertex_convexity
 from .features import average_geodesic_distance, feature_clusters, representatives
-from .geodesics import GeodesicSolver
+from .geodesics import GeodesicSolver, sqrt_area
+from .holes import fill_holes
 from .idw import quantile_function, quantile_levels
 from .mesh import face_normals, vertex_adjacency, vertex_areas, vertex_normals
 from .orientation import face_gradient_basis, triple_orientation, vertex_gradient_operator
@@ -81,9 +82,10 @@ class PreparedMesh:
     basis : (n, k) float or None
         Laplace-Beltrami eigenvectors, for the spectral refinement (``Params.method == "refined"``).
     proxy : ProxyLink or None
-        Set when ``V, F`` are a simplified working proxy of a larger mesh (see
-        :mod:`ltmg_core.proxy`): points are carried to and from the full mesh by
-        :meth:`working_point` and :meth:`full_point`.
+        Set when ``V, F`` are a working copy of the mesh as given: its small holes closed
+        (:mod:`ltmg_core.holes`) and, for a large mesh, simplified (:mod:`ltmg_core.proxy`).
+        Points are carried to and from the mesh as given by :meth:`working_point` and
+        :meth:`full_point`.
     timings : dict of str to float
         Seconds per stage.
     """
@@ -164,14 +166,19 @@ def iter_prepare(
         As the generator's return value (``yield from`` gives it).
     """
     timings: dict[str, float] = {}
-    link = None
+    given = (V, F)
+    if params.hole_perimeter > 0:
+        t0 = time.perf_counter()
+        V, F, n_filled = fill_holes(V, F, params.hole_perimeter * sqrt_area(V, F))
+        if n_filled:
+            yield Progress("holes", mesh_index, 0.0, f"{name}: {n_filled} hole(s) closed on the working mesh")
+            timings["holes"] = time.perf_counter() - t0
     if len(V) > 1.25 * params.proxy_vertices:
         t0 = time.perf_counter()
         yield Progress("simplify", mesh_index, 0.0, f"{name}: working proxy of {len(V)} vertices")
-        Vp, Fp = simplify(V, F, params.proxy_vertices)
-        link = ProxyLink.build(V, F, Vp, Fp)
-        V, F = Vp, Fp
+        V, F = simplify(V, F, params.proxy_vertices)
         timings["simplify"] = time.perf_counter() - t0
+    link = ProxyLink.build(*given, V, F) if V is not given[0] else None
     t0 = time.perf_counter()
     yield Progress("geodesics", mesh_index, 0.0, f"{name}: factoring the heat method")
     solver = GeodesicSolver(V, F)

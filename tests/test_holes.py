@@ -1,0 +1,71 @@
+"""Holes: their rims found, small ones closed on the working mesh, answers on the mesh as given."""
+
+import numpy as np
+from shapes import creature, grid, icosphere
+
+from ltmg_core import Landmark, Params, SurfacePoint, clean_mesh, prepare_mesh, transfer
+from ltmg_core.geodesics import sqrt_area
+from ltmg_core.holes import boundary_loops, fill_holes
+
+
+def _directed_edges(F):
+    return np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+
+
+def _cut(V, F, centres, radius):
+    """Faces whose centroid lies within ``radius`` of one of the vertices nearest ``centres``."""
+    cen = V[F].mean(axis=1)
+    cut = np.zeros(len(F), dtype=bool)
+    for c in centres:
+        v = np.argmin(np.linalg.norm(V - np.asarray(c, dtype=float), axis=1))
+        cut |= np.linalg.norm(cen - V[v], axis=1) < radius
+    return clean_mesh(V, F[~cut])[:2]
+
+
+def test_the_rim_of_a_square_is_one_loop_in_face_order():
+    V, F = grid(6)
+    (loop,) = boundary_loops(F)
+    assert len(loop) == 4 * 5
+    face_edges = {tuple(e) for e in _directed_edges(F)}
+    assert all((int(a), int(b)) in face_edges for a, b in zip(loop, np.roll(loop, -1), strict=True))
+    assert set(loop.tolist()) == set(np.flatnonzero((V[:, 0] % 1 == 0) | (V[:, 1] % 1 == 0)).tolist())
+    assert boundary_loops(icosphere(2)[1]) == []
+
+
+def test_small_holes_are_closed_consistently_and_large_ones_left_open():
+    V, F = icosphere(3)
+    Vh, Fh = _cut(V, F, [(0, 0, 1), (1, 0, 0), (0, -1, 0)], 0.15)
+    assert len(boundary_loops(Fh)) == 3
+    Vf, Ff, n = fill_holes(Vh, Fh, 0.5 * sqrt_area(Vh, Fh))
+    assert n == 3 and len(Vf) == len(Vh) + 3
+    np.testing.assert_array_equal(Vf[: len(Vh)], Vh)
+    np.testing.assert_array_equal(Ff[: len(Fh)], Fh)
+    directed = _directed_edges(Ff)
+    assert len(np.unique(directed, axis=0)) == len(directed)  # each edge once each way: one orientation
+    assert boundary_loops(Ff) == []
+    edges = len(directed) // 2
+    assert len(Vf) - edges + len(Ff) == 2  # a sphere again
+    # A rim longer than the limit stays open.
+    assert fill_holes(Vh, Fh, 1e-6)[2] == 0
+    Vg, Fg = grid(6)
+    assert fill_holes(Vg, Fg, 0.5 * sqrt_area(Vg, Fg))[2] == 0  # the square's rim is its whole outline
+
+
+def test_a_holed_target_is_worked_on_closed_and_answers_land_on_the_mesh_as_given():
+    V, F = creature(4)
+    holed_V, holed_F = _cut(V, F, [(0, 0, 1.5), (0, 1.5, 0.3), (0, -1.5, 0.3)], 0.04 * sqrt_area(V, F))
+    params = Params()
+    target = prepare_mesh(holed_V, holed_F, params, "holed")
+    assert target.proxy is not None and len(target.V) == len(holed_V) + 3  # three fans
+    assert boundary_loops(target.F) == []
+    assert np.array_equal(target.full_mesh[1], holed_F)
+    source = prepare_mesh(V, F, params, "clean")
+    # Landmarks where the holes are (on the source they exist) and elsewhere.
+    picks = [np.argmin(np.linalg.norm(V - c, axis=1)) for c in [(0, 0, 1.5), (0, 1.5, 0.3), (2.2, 0, 0.6)]]
+    lms = [Landmark(f"L{i}", SurfacePoint.at_vertex(V, F, v)) for i, v in enumerate(picks)]
+    (result,) = transfer(source, lms, [target], params)
+    for lm, res in zip(lms, result.landmarks, strict=True):
+        assert 0 <= res.point.face < len(holed_F)
+        np.testing.assert_allclose(res.point.xyz, res.point.bary @ holed_V[holed_F[res.point.face]], atol=1e-9)
+        # near where the landmark is on the unholed shape (the hole's rim for one inside a hole)
+        assert np.linalg.norm(res.point.xyz - lm.point.xyz) < 0.1 * sqrt_area(V, F)
