@@ -51,6 +51,10 @@ class ProxyLink:
     V, F : full-resolution mesh
     proxy_to_full : (n_proxy,) int
         Nearest full-resolution vertex of each proxy vertex.
+    shared_faces : int
+        The proxy's first faces that are the mesh's own, on the same vertices (a mesh whose
+        holes were closed, :mod:`ltmg_core.holes`): a point on one of them is the same point on
+        both meshes.
     """
 
     V: np.ndarray
@@ -58,16 +62,22 @@ class ProxyLink:
     proxy_V: np.ndarray
     proxy_F: np.ndarray
     proxy_to_full: np.ndarray
+    shared_faces: int = 0
     _full_finder: ClosestPointFinder | None = None
     _proxy_finder: ClosestPointFinder | None = None
 
     @classmethod
     def build(cls, V, F, proxy_V, proxy_F) -> ProxyLink:
         _, nearest = cKDTree(V).query(proxy_V)
-        return cls(V, F, proxy_V, proxy_F, np.asarray(nearest, dtype=np.int64))
+        n, m = len(V), len(F)
+        shared = m if (len(proxy_V) >= n and len(proxy_F) >= m and np.array_equal(proxy_V[:n], V)
+                       and np.array_equal(proxy_F[:m], F)) else 0
+        return cls(V, F, proxy_V, proxy_F, np.asarray(nearest, dtype=np.int64), shared)
 
     def to_proxy(self, point: SurfacePoint) -> SurfacePoint:
         """A full-resolution surface point carried onto the proxy."""
+        if point.face < self.shared_faces:
+            return SurfacePoint.on(self.proxy_V, self.proxy_F, point.face, point.bary)
         if self._proxy_finder is None:
             self._proxy_finder = ClosestPointFinder(self.proxy_V, self.proxy_F)
         f, b, _ = self._proxy_finder.query(point.xyz[None])
@@ -75,6 +85,8 @@ class ProxyLink:
 
     def to_full(self, point: SurfacePoint) -> SurfacePoint:
         """A proxy surface point carried onto the full-resolution mesh."""
+        if point.face < self.shared_faces:
+            return SurfacePoint.on(self.V, self.F, point.face, point.bary)
         if self._full_finder is None:
             self._full_finder = ClosestPointFinder(self.V, self.F)
         f, b, _ = self._full_finder.query(point.xyz[None])

@@ -59,6 +59,11 @@ def test_a_holed_target_is_worked_on_closed_and_answers_land_on_the_mesh_as_give
     assert target.proxy is not None and len(target.V) == len(holed_V) + 3  # three fans
     assert boundary_loops(target.F) == []
     assert np.array_equal(target.full_mesh[1], holed_F)
+    # a point on one of the mesh's own faces is the same point on the working copy, exactly
+    assert target.proxy.shared_faces == len(holed_F)
+    p = SurfacePoint.on(holed_V, holed_F, 5, [0.2, 0.3, 0.5])
+    q = target.working_point(p)
+    assert q.face == 5 and np.array_equal(q.bary, p.bary) and target.full_point(q).face == 5
     source = prepare_mesh(V, F, params, "clean")
     # Landmarks where the holes are (on the source they exist) and elsewhere.
     picks = [np.argmin(np.linalg.norm(V - c, axis=1)) for c in [(0, 0, 1.5), (0, 1.5, 0.3), (2.2, 0, 0.6)]]
