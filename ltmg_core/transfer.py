@@ -789,8 +789,9 @@ def confidence_of(residual: float, bootstrap: float, drift: float, map_distortio
     on its own from the target back to the source sends the answer (round trip, 0.010). Their
     sum s gives exp(-s / 10): about 0.5 for a typical landmark (median 0.53), below 0.3 for the
     doubtful eighth (12.5%). Measured on TOSCA-5k and Sumner (1400 landmarks, exact errors):
-    rank correlation with the true error 0.58, and the 10% least confident hold 58% of the 59
-    landmarks off by more than 0.05 (before the round trip: 0.57, and 45% of 62).
+    rank correlation with the true error 0.56, and the 10% least confident hold 47% of the 55
+    landmarks off by more than 0.05 (0.58 and 58% of 59 before holes were closed on the working
+    mesh, which moved the Sumner horse's; before the round trip: 0.57, and 45% of 62).
     """
     terms = [residual / 0.006, bootstrap / 0.008, drift / 0.005, map_distortion / 0.06, map_gap / 0.009,
              round_trip / 0.010]
