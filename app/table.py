@@ -59,8 +59,14 @@ class LandmarkTable(QtWidgets.QTableWidget):
             text, tip = ("failed" if t.error else "…"), (t.error or "not transferred yet")
         elif res.point is None:
             text, tip = "failed", res.status
+        elif res.diagnostics.get("chosen") == "by hand":
+            text, tip = "by hand", "placed by hand on this target (Ctrl+Z to undo)"
+        elif res.diagnostics.get("shared_triangulation"):
+            text, tip = "exact", "the source's triangulation: on the same face, at the same barycentric coordinates"
         else:
-            text, tip = f"{res.confidence:.2f}", f"confidence {res.confidence:.3f}"
+            chosen = res.diagnostics.get("chosen")
+            text = f"{res.confidence:.2f}"
+            tip = f"confidence {res.confidence:.3f}" + (f" ({chosen} alternative taken)" if chosen else "")
         cell = QtWidgets.QTableWidgetItem(text)
         cell.setToolTip(tip)
         cell.setFlags(cell.flags() & ~QtCore.Qt.ItemIsEditable)

@@ -375,6 +375,7 @@ def test_a_frame_with_the_source_triangulation_is_exact_at_once_and_follows_edit
     # carried on the GUI thread as soon as both are open: no job for the frame, nothing to wait for
     assert len(t.results) == 12 and not any(win._job_target(j) == 0 for j in win._pending_jobs)
     assert "exact" in win._target_views[0].title.text()
+    assert all(win.table.item(r, 4).text() == "exact" for r in range(12))
     for lm in win.model.landmarks:
         res = t.results[lm.label]
         assert res.point.face == lm.point.face and res.confidence == 1.0
@@ -430,6 +431,7 @@ def test_a_landmark_dragged_on_a_target_is_placed_there_by_hand_undoable_and_sav
     qtbot.mouseRelease(w, QtCore.Qt.LeftButton, pos=end)
     after = win.model.targets[0].results[label]
     assert win.model.selected == label and after.diagnostics.get("chosen") == "by hand"
+    assert win.table.item(win.model.index_of(label), 4).text() == "by hand"
     assert after.confidence == 1.0 and not after.alternatives
     assert np.linalg.norm(after.point.xyz - expected.xyz) < 0.01 * np.ptp(view.V)
     assert np.linalg.norm(after.point.xyz - before.point.xyz) > 0.1 * np.ptp(view.V)
