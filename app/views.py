@@ -412,6 +412,7 @@ class _DragStyle(_ClickStyle):
         i = self.view.marker_at(x, y)
         if i >= 0:
             self.dragging, self.moved, self.press = i, False, (x, y)
+            self.origin = self.view.marker_points.copy()
             self.view.marker_pressed.emit(self.view.marker_labels[i])
             return
         super()._on_press(obj, event)
@@ -437,6 +438,9 @@ class _DragStyle(_ClickStyle):
             point = self.view.pick_surface(x, y)
             if point is not None:
                 self.view.marker_dropped.emit(self.view.marker_labels[i], point)
+            elif len(self.origin) == len(self.view.marker_points):  # let go off the surface: put it back
+                self.view.set_markers(self.origin, self.view._last_colors, self.view.marker_labels,
+                                      self.view._last_sizes, i, self.view._last_show_labels)
             return
         super()._on_release(obj, event)
 

@@ -486,3 +486,16 @@ def test_a_source_landmark_dragged_slides_on_the_surface_in_one_undo_step(qtbot,
     assert np.linalg.norm(moved.xyz - before.xyz) > 0.1 * np.ptp(view.V)
     win.undo_action.trigger()
     assert win.model.landmark(label).point == before
+    # let go off the surface: nothing moves, and the marker is drawn where it was
+    qtbot.waitUntil(lambda: np.allclose(view.marker_points[view.marker_labels.index(label)], before.xyz),
+                    timeout=5000)
+    n_undo = win.model.undo_stack.count()
+    qtbot.mousePress(w, QtCore.Qt.LeftButton, pos=start)
+    corner = QtCore.QPoint(3, 3)
+    for s in np.linspace(0.1, 1.0, 8):
+        qtbot.mouseMove(w, start + (end - start) * float(s))  # over the surface (drawn there)...
+    assert not np.allclose(view.marker_points[view.marker_labels.index(label)], before.xyz)
+    qtbot.mouseMove(w, corner)  # ... then off it
+    qtbot.mouseRelease(w, QtCore.Qt.LeftButton, pos=corner)
+    assert win.model.undo_stack.count() == n_undo and win.model.landmark(label).point == before
+    np.testing.assert_allclose(view.marker_points[view.marker_labels.index(label)], before.xyz)
