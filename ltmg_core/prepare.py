@@ -166,19 +166,21 @@ def iter_prepare(
         As the generator's return value (``yield from`` gives it).
     """
     timings: dict[str, float] = {}
-    given = (V, F)
+    given, working_copy = (V, F), False
     if params.hole_perimeter > 0:
         t0 = time.perf_counter()
-        V, F, n_filled = fill_holes(V, F, params.hole_perimeter * sqrt_area(V, F))
+        Vf, Ff, n_filled = fill_holes(V, F, params.hole_perimeter * sqrt_area(V, F))
         if n_filled:
             yield Progress("holes", mesh_index, 0.0, f"{name}: {n_filled} hole(s) closed on the working mesh")
+            V, F, working_copy = Vf, Ff, True
             timings["holes"] = time.perf_counter() - t0
     if len(V) > 1.25 * params.proxy_vertices:
         t0 = time.perf_counter()
         yield Progress("simplify", mesh_index, 0.0, f"{name}: working proxy of {len(V)} vertices")
         V, F = simplify(V, F, params.proxy_vertices)
+        working_copy = True
         timings["simplify"] = time.perf_counter() - t0
-    link = ProxyLink.build(*given, V, F) if V is not given[0] else None
+    link = ProxyLink.build(*given, V, F) if working_copy else None
     t0 = time.perf_counter()
     yield Progress("geodesics", mesh_index, 0.0, f"{name}: factoring the heat method")
     solver = GeodesicSolver(V, F)
