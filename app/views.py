@@ -409,7 +409,8 @@ class _DragStyle(_ClickStyle):
 
     def _on_press(self, obj, event):
         x, y = self.GetInteractor().GetEventPosition()
-        i = self.view.marker_at(x, y)
+        # A ghost under the cursor wins over a landmark marker (a click takes that alternative).
+        i = self.view.marker_at(x, y) if self.view.ghost_at(x, y) < 0 else -1
         if i >= 0:
             self.dragging, self.moved, self.press = i, False, (x, y)
             self.origin = self.view.marker_points.copy()

@@ -499,3 +499,19 @@ def test_a_source_landmark_dragged_slides_on_the_surface_in_one_undo_step(qtbot,
     qtbot.mouseRelease(w, QtCore.Qt.LeftButton, pos=corner)
     assert win.model.undo_stack.count() == n_undo and win.model.landmark(label).point == before
     np.testing.assert_allclose(view.marker_points[view.marker_labels.index(label)], before.xyz)
+
+
+def test_a_ghost_drawn_over_a_landmark_marker_still_takes_the_click(qtbot, window):
+    win = window(targets=TARGETS[:1])
+    view = win._target_views[0]
+    win.reset_views()
+    qtbot.wait(100)
+    p = view.V[facing_vertex(view)]
+    near = p + 0.004 * np.ptp(view.V, axis=0)  # a few pixels away on screen
+    view.set_markers(p[None], np.ones((1, 3)), ["L1"])
+    view.set_ghosts(near[None], np.ones((1, 3)), [("L1", 0)])
+    a, b = view.widget_position(p), view.widget_position(near)
+    assert 0 < abs(a.x() - b.x()) + abs(a.y() - b.y()) < 10  # both under the cursor
+    with qtbot.waitSignal(view.ghost_clicked, timeout=2000) as blocker:
+        click(qtbot, view, b)
+    assert blocker.args == ["L1", 0]
