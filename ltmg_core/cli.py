@@ -300,25 +300,22 @@ def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0) -> int:
     reporter.stage("preparing the source")
     source = _run_prepare(iter_prepare(Vs, Fs, params, os.path.basename(args.source)), reporter)
     reporter.advance()
-    if source.n_features == 0:
-        reporter.close()
-        raise _UsageError(
-            f"{args.source}: no feature points on the source (a shape without tips, such as a sphere, "
-            "cannot be handled by this method)"
-        )
     outcomes: list[_TargetOutcome] = []
+    if source.n_features == 0:
+        outcomes = _featureless_source(args, source, landmarks, params, reporter)  # or a usage error
     try:
-        plans = [plan_landmark(source, lm, params) for lm in landmarks]
-        if pool is not None:
-            outcomes = _run_parallel(pool, args, source, plans, labels, params, reporter)
-        else:
-            for target_path in args.targets:
-                outcomes.append(_transfer_target(source, plans, labels, target_path, params, reporter))
-                for m in outcomes[-1].messages:
-                    reporter.say(m)
-                reporter.advance()
-        if len(args.targets) > 1:
-            _route_through_family(args.targets, outcomes, params, reporter)
+        if not outcomes:
+            plans = [plan_landmark(source, lm, params) for lm in landmarks]
+            if pool is not None:
+                outcomes = _run_parallel(pool, args, source, plans, labels, params, reporter)
+            else:
+                for target_path in args.targets:
+                    outcomes.append(_transfer_target(source, plans, labels, target_path, params, reporter))
+                    for m in outcomes[-1].messages:
+                        reporter.say(m)
+                    reporter.advance()
+            if len(args.targets) > 1:
+                _route_through_family(args.targets, outcomes, params, reporter)
     finally:
         rows = [r for o in outcomes if o is not None for r in o.rows]
         atomic_write_text(args.output, format_rows(TRANSFER_COLUMNS, rows))
@@ -340,6 +337,32 @@ def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0) -> int:
         f"{time.perf_counter() - t0:.1f} s -> {args.output}"
     )
     return EXIT_PARTIAL if failed else EXIT_OK
+
+
+def _featureless_source(args, source: PreparedMesh, landmarks, params: Params, reporter) -> list[_TargetOutcome]:
+    """A source without feature points cannot be transferred from, but its landmarks can still be
+    carried to targets with its triangulation (the instances of an organ's shape model, say):
+    those are, the others fail. A usage error when no target has its triangulation."""
+    reason = (f"{args.source}: no feature points on the source (a shape without tips, such as a sphere, "
+              "cannot be handled by this method)")
+    outcomes = []
+    for path in args.targets:
+        try:
+            Vt, Ft, _ = read_mesh(path)
+        except LtmgError:
+            Vt = Ft = None
+        if Vt is not None and params.shared_triangulation and same_triangulation(*source.full_mesh, Vt, Ft):
+            result = shared_triangulation_result(landmarks, Vt, Ft, name=os.path.basename(path))
+            outcomes.append(_TargetOutcome(transfer_rows(path, result), False, [], result.landmarks, 0.0, shared=True))
+        else:
+            outcomes.append(_TargetOutcome(_failed_rows(path, [lm.label for lm in landmarks],
+                                                        "no feature points on the source"), True, []))
+        reporter.advance()
+    if not any(o.shared for o in outcomes):
+        reporter.close()
+        raise _UsageError(reason)
+    reporter.say(f"ltmg: {reason}; only the targets with its triangulation get landmarks")
+    return outcomes
 
 
 def _write_specimens(args, landmarks, rows: list[dict]) -> None:

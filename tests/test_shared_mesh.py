@@ -140,3 +140,27 @@ def test_a_source_prepared_on_a_proxy_is_compared_and_carried_at_full_resolution
     for lm, res in zip(lms, result.landmarks, strict=True):
         assert res.point.face == lm.point.face
         np.testing.assert_allclose(res.point.xyz, lm.point.bary @ W[F[lm.point.face]], atol=1e-12)
+
+
+def test_cli_carries_landmarks_of_a_source_without_feature_points_to_its_frames(tmp_path, capsys):
+    from shapes import icosphere, write_obj
+
+    V, F = icosphere(3)  # no tips: nothing to transfer from
+    src, frame, other = tmp_path / "ball.obj", tmp_path / "squashed.obj", tmp_path / "other.obj"
+    write_obj(src, V, F)
+    write_obj(frame, V * [1.0, 1.0, 0.6], F)  # the same ball squashed: its triangulation
+    write_obj(other, *icosphere(2))
+    lms = tmp_path / "lms.csv"
+    lms.write_text("label,x,y,z\ntop,0,0,1\nside,1,0,0\n")
+    out = tmp_path / "out.csv"
+    assert cli_main(["transfer", str(src), str(lms), str(frame), str(other), "-o", str(out)]) == 3
+    assert "only the targets with its triangulation" in capsys.readouterr().err
+    with open(out) as fh:
+        rows = list(csv.DictReader(fh))
+    carried = {r["label"]: np.array([float(r[c]) for c in "xyz"]) for r in rows if r["target"] == str(frame)}
+    np.testing.assert_allclose(carried["top"], [0, 0, 0.6], atol=1e-6)
+    np.testing.assert_allclose(carried["side"], [1, 0, 0], atol=1e-6)
+    assert all("no feature points" in r["status"] for r in rows if r["target"] == str(other))
+    # no target with its triangulation: refused as before (exit 2, no file)
+    assert cli_main(["transfer", str(src), str(lms), str(other), "-o", str(tmp_path / "none.csv")]) == 2
+    assert not (tmp_path / "none.csv").exists()
