@@ -347,16 +347,17 @@ def _featureless_source(args, source: PreparedMesh, landmarks, params: Params, r
               "cannot be handled by this method)")
     outcomes = []
     for path in args.targets:
+        why = "no feature points on the source"
         try:
             Vt, Ft, _ = read_mesh(path)
-        except LtmgError:
+        except LtmgError as exc:
             Vt = Ft = None
+            why = _short(str(exc), os.path.basename(path))
         if Vt is not None and params.shared_triangulation and same_triangulation(*source.full_mesh, Vt, Ft):
             result = shared_triangulation_result(landmarks, Vt, Ft, name=os.path.basename(path))
             outcomes.append(_TargetOutcome(transfer_rows(path, result), False, [], result.landmarks, 0.0, shared=True))
         else:
-            outcomes.append(_TargetOutcome(_failed_rows(path, [lm.label for lm in landmarks],
-                                                        "no feature points on the source"), True, []))
+            outcomes.append(_TargetOutcome(_failed_rows(path, [lm.label for lm in landmarks], why), True, []))
         reporter.advance()
     if not any(o.shared for o in outcomes):
         reporter.close()

@@ -153,7 +153,8 @@ def test_cli_carries_landmarks_of_a_source_without_feature_points_to_its_frames(
     lms = tmp_path / "lms.csv"
     lms.write_text("label,x,y,z\ntop,0,0,1\nside,1,0,0\n")
     out = tmp_path / "out.csv"
-    assert cli_main(["transfer", str(src), str(lms), str(frame), str(other), "-o", str(out)]) == 3
+    missing = tmp_path / "missing.obj"
+    assert cli_main(["transfer", str(src), str(lms), str(frame), str(other), str(missing), "-o", str(out)]) == 3
     assert "only the targets with its triangulation" in capsys.readouterr().err
     with open(out) as fh:
         rows = list(csv.DictReader(fh))
@@ -161,6 +162,7 @@ def test_cli_carries_landmarks_of_a_source_without_feature_points_to_its_frames(
     np.testing.assert_allclose(carried["top"], [0, 0, 0.6], atol=1e-6)
     np.testing.assert_allclose(carried["side"], [1, 0, 0], atol=1e-6)
     assert all("no feature points" in r["status"] for r in rows if r["target"] == str(other))
+    assert all("no such file" in r["status"] for r in rows if r["target"] == str(missing))
     # no target with its triangulation: refused as before (exit 2, no file)
     assert cli_main(["transfer", str(src), str(lms), str(other), "-o", str(tmp_path / "none.csv")]) == 2
     assert not (tmp_path / "none.csv").exists()
