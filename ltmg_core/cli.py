@@ -153,9 +153,7 @@ def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, para
         Vt, Ft, trep = read_mesh(target_path)
         messages += [f"ltmg: warning: {name}: {w}" for w in trep.warnings]
         if params.shared_triangulation and same_triangulation(*source.full_mesh, Vt, Ft):
-            result = shared_triangulation_result([p.landmark for p in plans], Vt, Ft, name=name)
-            return _TargetOutcome(transfer_rows(target_path, result), False, messages, result.landmarks, 0.0,
-                                  shared=True)
+            return _carried(target_path, [p.landmark for p in plans], Vt, Ft, messages)
         gen = iter_prepare(Vt, Ft, params, name)
         target = _run_prepare(gen, reporter or _Reporter(True))
         if target.n_features == 0:
@@ -175,6 +173,13 @@ def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, para
         log.exception("unexpected error on %s", target_path)
         return _TargetOutcome(_failed_rows(target_path, labels, f"internal error: {exc.__class__.__name__}"), True,
                               messages)
+
+
+def _carried(target_path: str, landmarks, Vt, Ft, messages: list) -> _TargetOutcome:
+    """A target with the source's triangulation: every landmark kept on its face and barycentric
+    coordinates (a perfect map, for the routes through the family)."""
+    result = shared_triangulation_result(landmarks, Vt, Ft, name=os.path.basename(target_path))
+    return _TargetOutcome(transfer_rows(target_path, result), False, messages, result.landmarks, 0.0, shared=True)
 
 
 # -- parallel preparation (--jobs N): the workers start while the source is prepared; the prepared
@@ -354,8 +359,7 @@ def _featureless_source(args, source: PreparedMesh, landmarks, params: Params, r
             Vt = Ft = None
             why = _short(str(exc), os.path.basename(path))
         if Vt is not None and params.shared_triangulation and same_triangulation(*source.full_mesh, Vt, Ft):
-            result = shared_triangulation_result(landmarks, Vt, Ft, name=os.path.basename(path))
-            outcomes.append(_TargetOutcome(transfer_rows(path, result), False, [], result.landmarks, 0.0, shared=True))
+            outcomes.append(_carried(path, landmarks, Vt, Ft, []))
         else:
             outcomes.append(_TargetOutcome(_failed_rows(path, [lm.label for lm in landmarks], why), True, []))
         reporter.advance()

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .mesh import undirected_keys
+
 
 def boundary_loops(F: np.ndarray) -> list[np.ndarray]:
     """The closed loops of boundary edges (edges of one face), each in its faces' order.
@@ -33,9 +35,9 @@ def boundary_loops(F: np.ndarray) -> list[np.ndarray]:
     """
     F = np.asarray(F, dtype=np.int64)
     half = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    key = np.sort(half, axis=1)
-    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    boundary = half[counts[inverse.ravel()] == 1]
+    key, _ = undirected_keys(half)
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    boundary = half[counts[inverse] == 1]
     if not len(boundary):
         return []
     starts, ends = boundary[:, 0], boundary[:, 1]

@@ -302,12 +302,12 @@ def edges(F: np.ndarray) -> np.ndarray:
         Each row sorted, rows unique.
     """
     E = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    key, n = _undirected_keys(E)
+    key, n = undirected_keys(E)
     key = np.unique(key)  # a 1-D unique is ~10x faster than one with axis=0
     return np.stack([key // n, key % n], axis=1)
 
 
-def _undirected_keys(pairs: np.ndarray) -> tuple[np.ndarray, int]:
+def undirected_keys(pairs: np.ndarray) -> tuple[np.ndarray, int]:
     """One int64 per vertex pair, the same for (a, b) and (b, a), ordered as the sorted pairs
     (lexicographically), and the base n with key = min * n + max."""
     lo = np.minimum(pairs[:, 0], pairs[:, 1]).astype(np.int64)
@@ -344,7 +344,7 @@ def _face_adjacency_pairs(F: np.ndarray):
     m = len(F)
     he = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     face_of = np.tile(np.arange(m), 3)
-    key, _ = _undirected_keys(he)
+    key, _ = undirected_keys(he)
     order = np.argsort(key, kind="stable")  # the order of a lexsort by (lo, hi)
     key_s, he_s, face_s = key[order], he[order], face_of[order]
     starts = np.flatnonzero(np.r_[True, key_s[1:] != key_s[:-1]])

@@ -68,11 +68,14 @@ class ProxyLink:
 
     @classmethod
     def build(cls, V, F, proxy_V, proxy_F) -> ProxyLink:
-        _, nearest = cKDTree(V).query(proxy_V)
         n, m = len(V), len(F)
         shared = m if (len(proxy_V) >= n and len(proxy_F) >= m and np.array_equal(proxy_V[:n], V)
                        and np.array_equal(proxy_F[:m], F)) else 0
-        return cls(V, F, proxy_V, proxy_F, np.asarray(nearest, dtype=np.int64), shared)
+        # The mesh's own vertices are themselves; only the others are looked up.
+        first = n if shared else 0
+        _, nearest = cKDTree(V).query(proxy_V[first:])
+        nearest = np.concatenate([np.arange(first), np.asarray(nearest, dtype=np.int64).reshape(-1)])
+        return cls(V, F, proxy_V, proxy_F, nearest, shared)
 
     def to_proxy(self, point: SurfacePoint) -> SurfacePoint:
         """A full-resolution surface point carried onto the proxy."""
