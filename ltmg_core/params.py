@@ -140,6 +140,16 @@ class Params:
         preservation gives the second initial map.
     bump_map_k : int
         Basis size of that initial functional map.
+    wks_energies : int
+        Energies of the wave kernel signature that, with the same bumps, gives a third initial
+        map to far poses (0: never).
+    wks_distortion : float
+        A target is a far pose when its best map from the first two starts changes probe
+        distances more than this (the evaluation poses: 0.04-0.10; far poses 0.13-0.20).
+    wks_weight : float
+        Norm of each of those descriptor functions (on the surface scaled to unit area) in that
+        map's fit, against 0.2-0.7 for the bumps (measured on far poses: 0.4-0.65 no better than
+        without, 1-5 alike).
     n_probes : int
         Anchors whose mutual geodesic distances judge the candidate maps.
     """
@@ -199,6 +209,9 @@ class Params:
     chain_gain: float = 0.8
     bump_widths: tuple[float, ...] = (0.1, 0.2, 0.4)
     bump_map_k: int = 20
+    wks_energies: int = 32
+    wks_distortion: float = 0.12
+    wks_weight: float = 2.0
     n_probes: int = 24
 
     @classmethod

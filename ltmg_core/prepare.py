@@ -24,7 +24,7 @@ from .mesh import face_normals, vertex_adjacency, vertex_areas, vertex_normals
 from .orientation import face_gradient_basis, triple_orientation, vertex_gradient_operator
 from .params import Params
 from .proxy import ProxyLink, simplify
-from .spectral import laplacian_eigenbasis
+from .spectral import laplacian_eigenbasis, wave_kernel_signature
 from .surface import SurfacePoint
 
 
@@ -81,6 +81,9 @@ class PreparedMesh:
         Hat-function gradients per face (:func:`~ltmg_core.orientation.face_gradient_basis`).
     basis : (n, k) float or None
         Laplace-Beltrami eigenvectors, for the spectral refinement (``Params.method == "refined"``).
+    wave_kernel : (n, E) float or None
+        Wave kernel signature of every vertex (:func:`~ltmg_core.spectral.wave_kernel_signature`,
+        ``Params.wks_energies``), for one of the starts of the refinement.
     proxy : ProxyLink or None
         Set when ``V, F`` are a working copy of the mesh as given: its small holes closed
         (:mod:`ltmg_core.holes`) and, for a large mesh, simplified (:mod:`ltmg_core.proxy`).
@@ -109,6 +112,7 @@ class PreparedMesh:
     gradient_operator: object
     face_gradients: np.ndarray
     basis: np.ndarray | None
+    wave_kernel: np.ndarray | None = None
     proxy: ProxyLink | None = None
     timings: dict = field(default_factory=dict)
     cache: dict = field(default_factory=dict)
@@ -221,11 +225,13 @@ def iter_prepare(
     candidates = grid_samples(V, params.descriptor_max_samples)
     orientation = triple_orientation(fields, grad_op, normals, candidates)
     timings["graph"] = time.perf_counter() - t0
-    basis = None
+    basis = wave_kernel = None
     if params.method == "refined":
         t0 = time.perf_counter()
         yield Progress("spectrum", mesh_index, 0.85, f"{name}: Laplace-Beltrami eigenbasis")
-        _, basis = laplacian_eigenbasis(V, F, params.spectral_k)
+        evals, basis = laplacian_eigenbasis(V, F, params.spectral_k)
+        if params.wks_energies:
+            wave_kernel = wave_kernel_signature(evals, basis, area, params.wks_energies)
         timings["spectrum"] = time.perf_counter() - t0
     yield Progress("ready", mesh_index, 1.0, f"{name}: ready ({len(features)} feature points)")
     return PreparedMesh(
@@ -233,7 +239,7 @@ def iter_prepare(
         descriptor=D, cluster_labels=labels, feature_vertices=features, feature_fields=fields,
         weights=W, quantiles=quantiles, vertex_normals=normals, face_normals=face_normals(V, F),
         orientation=orientation, gradient_operator=grad_op, face_gradients=face_gradient_basis(V, F),
-        basis=basis, proxy=link, timings=timings,
+        basis=basis, wave_kernel=wave_kernel, proxy=link, timings=timings,
     )
 
 

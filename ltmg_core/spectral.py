@@ -67,6 +67,43 @@ def laplacian_eigenbasis(V: np.ndarray, F: np.ndarray, k: int) -> tuple[np.ndarr
     return evals[order], evecs[:, order]
 
 
+def wave_kernel_signature(evals: np.ndarray, evecs: np.ndarray, vertex_area: np.ndarray, n_energies: int,
+                          variance: float = 7.0) -> np.ndarray:
+    """Wave kernel signature (Aubry, Schlickewei and Cremers 2011) at every vertex.
+
+    The probability of a quantum particle of log-energy e to be found at a vertex: a sum of the
+    eigenfunctions squared under a Gaussian window in log-eigenvalue. Intrinsic (blind to left
+    and right) and stable under near-isometries, it describes every vertex without any feature
+    point, which is what it adds to a map started from a partial matching.
+
+    Parameters
+    ----------
+    evals : (k,) float
+    evecs : (n, k) float
+        As :func:`laplacian_eigenbasis` returns them. The constant eigenfunction of each
+        connected component (eigenvalue ~ 0) carries no information and is left out.
+    vertex_area : (n,) float
+    n_energies : int
+        Log-energies, evenly spread between the smallest and largest eigenvalue kept.
+    variance : float
+        Width of the window, in steps between energies (7 as in the paper).
+
+    Returns
+    -------
+    (n, n_energies) float
+        Each column scaled to unit norm in the L2 product of the surface normalized to unit
+        area, so that meshes of any size or units compare.
+    """
+    keep = evals > 1e-6 * max(float(np.max(evals)), 1e-300)
+    log_e = np.log(evals[keep])
+    energies = np.linspace(log_e.min(), log_e.max() / 1.02, n_energies)
+    sigma = variance * (energies[1] - energies[0]) if n_energies > 1 else 1.0
+    window = np.exp(-((energies[None, :] - log_e[:, None]) ** 2) / (2.0 * sigma**2))  # (k, E)
+    wks = (evecs[:, keep] ** 2) @ window / window.sum(axis=0)[None, :]
+    area = vertex_area / vertex_area.sum()
+    return wks / np.sqrt(np.maximum((wks**2 * area[:, None]).sum(axis=0), 1e-300))[None, :]
+
+
 def nearest_rows(queries: np.ndarray, points: np.ndarray, chunk: int = 2048) -> np.ndarray:
     """Index of the nearest row of ``points`` for each row of ``queries`` (brute force, BLAS).
 

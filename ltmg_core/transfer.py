@@ -378,7 +378,14 @@ class TargetSession:
         2. Coarse maps: each of those is started two ways (nearest neighbour in IDW coordinates,
            and a functional map preserving geodesic bumps around the matched feature points) and
            refined to a small basis; the map with the least probe distortion, among those that
-           keep the turning sense of small triangles (a mirror map does not), wins.
+           keep the turning sense of small triangles (a mirror map does not), wins. When even
+           that one distorts more than ``Params.wks_distortion`` (a far pose), each is also
+           started from a functional map preserving the bumps and the wave kernel signature.
+           Measured (100 landmarks, heat-method errors, from pose 01): Sumner cat and lion poses
+           04-07, within 0.05 63.0 -> 69.3%, within 0.10 80.1 -> 89.1% (cat 05 30 -> 67%, cat 06
+           57 -> 75%, lion 04 84 -> 79%); the evaluation cases, the other TOSCA partners and the
+           poses 08-09 stay below the threshold. Tried on every target, it changed nothing on the
+           evaluation cases and lost on the other TOSCA partners.
         3. It is refined to the full basis and places the anchors. Anchors that do not map back
            near themselves, and matched feature points that the map sends away from their match,
            are marked unreliable. A reverse map is refined too (:meth:`_reverse_map`).
@@ -415,16 +422,22 @@ class TargetSession:
         best = None
         P_s = s.V[src.samples]
         nearest = cKDTree(P_s).query(P_s, k=min(max(ORIENTATION_RANKS) + 1, len(P_s)))[1]
-        for m in matchings:
-            s_nodes, t_nodes = m.pairs()
-            corrected = self.corrected_fields(s_nodes, t_nodes)
-            for init, k_start in self._initial_maps(s_nodes, corrected, src.samples, tsamp_c):
-                C, coarse = zoomout(Bs, Bt_c, init, k_start, k_coarse, p.zoomout_step, weights=w_s, source_fit=fits)
-                kept = map_orientation(P_s, t.V[tsamp_c[coarse]], s.vertex_normals[src.samples],
-                                       t.vertex_normals[tsamp_c[coarse]], nearest=nearest)
-                score = self._distortion(src, C) + (1.0 if kept < 0.5 else 0.0)
-                if best is None or score < best[0]:
-                    best = (score, m, coarse)
+        # A far pose (its best map so far distorts the probes more than the evaluation poses'
+        # ever do) gets a third start per matching, aided by the wave kernel signature.
+        for far in (False, True):
+            if far and (best[0] <= p.wks_distortion or s.wave_kernel is None or t.wave_kernel is None):
+                break
+            for m in matchings:
+                s_nodes, t_nodes = m.pairs()
+                corrected = self.corrected_fields(s_nodes, t_nodes)
+                for init, k_start in self._initial_maps(s_nodes, corrected, src.samples, tsamp_c, far):
+                    C, coarse = zoomout(Bs, Bt_c, init, k_start, k_coarse, p.zoomout_step, weights=w_s,
+                                        source_fit=fits)
+                    kept = map_orientation(P_s, t.V[tsamp_c[coarse]], s.vertex_normals[src.samples],
+                                           t.vertex_normals[tsamp_c[coarse]], nearest=nearest)
+                    score = self._distortion(src, C) + (1.0 if kept < 0.5 else 0.0)
+                    if best is None or score < best[0]:
+                        best = (score, m, coarse)
         _, m, coarse = best
         s_nodes, t_nodes = m.pairs()
         self._chosen = m
@@ -492,19 +505,28 @@ class TargetSession:
         back = self._pushed((point.bary @ t.basis[t.F[point.face], :k])[None])[0]
         return float(np.linalg.norm(s.V[back] - origin)) / s.scale
 
-    def _initial_maps(self, s_nodes, corrected, samples, tsamp):
+    def _initial_maps(self, s_nodes, corrected, samples, tsamp, descriptor=False):
         """(image of each source sample among the target samples, first basis size), one per way
-        of starting the refinement."""
+        of starting the refinement: nearest neighbours in IDW coordinates and a functional map
+        preserving geodesic bumps around the matched feature points, or (``descriptor``) one
+        preserving the bumps and the wave kernel signature."""
         s, t, p = self.source, self.target, self.params
-        _, nn = cKDTree(corrected[:, tsamp].T).query(self.kappa * s.feature_fields[s_nodes][:, samples].T)
-        yield nn, p.zoomout_start
+        if not descriptor:
+            _, nn = cKDTree(corrected[:, tsamp].T).query(self.kappa * s.feature_fields[s_nodes][:, samples].T)
+            yield nn, p.zoomout_start
         funcs_s, funcs_t = [], []
         for sigma in p.bump_widths:
             funcs_s.append(np.exp(-((s.feature_fields[s_nodes] / (sigma * s.scale)) ** 2)))
             funcs_t.append(np.exp(-((corrected / (sigma * t.scale)) ** 2)))
+        funcs_s, funcs_t = np.vstack(funcs_s).T, np.vstack(funcs_t).T
+        if descriptor:
+            # The bumps tell left from right but only where feature points were matched, and a
+            # far pose (a curled-up or stretched-out cat) keeps 3 of 5; the wave kernel
+            # describes every vertex.
+            funcs_s = np.hstack([p.wks_weight * s.wave_kernel, funcs_s])
+            funcs_t = np.hstack([p.wks_weight * t.wave_kernel, funcs_t])
         k0 = min(p.bump_map_k, p.spectral_k)
-        C0 = fmap_from_functions(s.basis, s.vertex_area, np.vstack(funcs_s).T, t.basis, t.vertex_area,
-                                 np.vstack(funcs_t).T, k0)
+        C0 = fmap_from_functions(s.basis, s.vertex_area, funcs_s, t.basis, t.vertex_area, funcs_t, k0)
         yield map_points(s.basis[samples], t.basis[tsamp], C0), k0
 
     def _distortion(self, src: SourceAnchors, C: np.ndarray) -> float:

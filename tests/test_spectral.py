@@ -4,7 +4,14 @@ import numpy as np
 from shapes import capsule
 
 from ltmg_core.mesh import vertex_areas
-from ltmg_core.spectral import WeightedLeastSquares, laplacian_eigenbasis, nearest_candidates, nearest_rows, zoomout
+from ltmg_core.spectral import (
+    WeightedLeastSquares,
+    laplacian_eigenbasis,
+    nearest_candidates,
+    nearest_rows,
+    wave_kernel_signature,
+    zoomout,
+)
 
 
 def _capsule_basis(k=20):
@@ -24,6 +31,26 @@ def test_the_basis_is_orthonormal_for_the_unit_area_mass_and_starts_with_a_const
     # Along an 8-long capsule of radius 1 the first non-constant mode is the axial cosine.
     axial = np.corrcoef(evecs[:, 1], np.cos(np.pi * (V[:, 2] - V[:, 2].min()) / np.ptp(V[:, 2])))[0, 1]
     assert abs(axial) > 0.95
+
+
+def test_the_wave_kernel_signature_depends_only_on_the_intrinsic_position():
+    """On a capsule (a surface of revolution, symmetric end to end) the signature of a vertex
+    depends only on its distance from the middle, not on the units; it tells the tips from the
+    middle."""
+    V, F = capsule(n_around=16, n_along=24)
+    W = wave_kernel_signature(*laplacian_eigenbasis(V, F, 30), vertex_areas(V, F), 16)
+    area = vertex_areas(V, F) / vertex_areas(V, F).sum()
+    np.testing.assert_allclose((W**2 * area[:, None]).sum(axis=0), 1.0, rtol=1e-9)
+    np.testing.assert_allclose(wave_kernel_signature(*laplacian_eigenbasis(10.0 * V, F, 30),
+                                                     vertex_areas(10.0 * V, F), 16), W, rtol=1e-6, atol=1e-8)
+    size = np.linalg.norm(W, axis=1).mean()
+    mirror = np.array([np.argmin(np.linalg.norm(V - v * [1, 1, -1], axis=1)) for v in V])
+    assert np.max(np.linalg.norm(W[mirror] - W, axis=1)) < 0.02 * size
+    ring = np.round(V[:, 2], 6)
+    for z in np.unique(ring):
+        assert np.ptp(W[ring == z], axis=0).max() < 0.02 * size
+    tip, middle = np.argmax(V[:, 2]), np.argmin(np.abs(V[:, 2]))
+    assert np.linalg.norm(W[tip] - W[middle]) > 0.1 * size  # 0.14 here, against 0.02 above
 
 
 def test_zoomout_of_the_identity_stays_the_identity():
