@@ -384,8 +384,9 @@ class TargetSession:
            Measured (100 landmarks, heat-method errors, from pose 01): Sumner cat and lion poses
            04-07, within 0.05 63.0 -> 69.3%, within 0.10 80.1 -> 89.1% (cat 05 30 -> 67%, cat 06
            57 -> 75%, lion 04 84 -> 79%); the evaluation cases, the other TOSCA partners and the
-           poses 08-09 stay below the threshold. Tried on every target, it changed nothing on the
-           evaluation cases and lost on the other TOSCA partners.
+           poses 08-09 stay below the threshold. Tried on every target: the same on the
+           evaluation cases (96.7%) and on the 22 other TOSCA partners (93.6 -> 93.5%), for
+           0.3 s more per target (what a far pose pays).
         3. It is refined to the full basis and places the anchors. Anchors that do not map back
            near themselves, and matched feature points that the map sends away from their match,
            are marked unreliable. A reverse map is refined too (:meth:`_reverse_map`).
