@@ -334,6 +334,11 @@ def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0) -> int:
     if n_shared:
         reporter.say(f"ltmg: {n_shared} target(s) have the source's triangulation: their landmarks stay on the "
                      "same faces at the same barycentric coordinates (exact; --geometric to transfer them)")
+    for target_path, o in zip(args.targets, outcomes, strict=False):
+        if o is not None and o.distortion > params.wks_distortion:
+            reporter.say(f"ltmg: note: {os.path.basename(target_path)} is far in pose from the source (its map "
+                         f"changes distances between probe points by {100 * o.distortion:.0f}%, under 10% for "
+                         "ordinary poses): expect more errors there and review its least confident landmarks")
     failed = any(o.failed for o in outcomes)
     n_ok = sum(r["status"] == "ok" and r["rank"] == 0 for r in rows)
     n_all = sum(r["rank"] == 0 for r in rows)
@@ -408,7 +413,7 @@ def _route_through_family(target_paths, outcomes: list[_TargetOutcome], params: 
         name, via = os.path.basename(target_paths[i]), os.path.basename(target_paths[route.via])
         rows = transfer_rows(target_paths[i], TargetResult(index=0, name=name, landmarks=answers))
         outcomes[i] = _TargetOutcome(rows, any(r["status"] != "ok" for r in rows), outcomes[i].messages, answers,
-                                     outcomes[i].distortion, outcomes[i].prepared)
+                                     route.distortion, outcomes[i].prepared)
         reporter.say(f"ltmg: {name}: reached through {via} (its direct map changes distances by "
                      f"{100 * route.direct_distortion:.0f}%, the route's worse leg by {100 * route.distortion:.0f}%)")
 

@@ -99,3 +99,16 @@ def test_cli_reports_the_route_and_writes_its_answers(tmp_path, monkeypatch, cap
     with open(out) as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 2 * 12 and all(r["status"] == "ok" for r in rows)
+
+
+def test_cli_names_the_targets_far_in_pose(tmp_path, monkeypatch, capsys):
+    """A target whose map (through its route, if any) still distorts more than the far-pose
+    threshold is named once; the others are not (cat1's map: 0.087, cat10's: 0.058)."""
+    import ltmg_core.cli as cli
+
+    monkeypatch.setattr(cli, "_params_from", lambda args: Params(wks_distortion=0.07))
+    args = [str(SAMPLE / "cat0.off"), str(SAMPLE / "cat0_landmarks.csv"), str(SAMPLE / "cat1.off"),
+            str(SAMPLE / "cat10.off")]
+    assert cli.main(["transfer", *args, "-o", str(tmp_path / "out.csv")]) == 0
+    far = [line for line in capsys.readouterr().err.splitlines() if "far in pose" in line]
+    assert len(far) == 1 and far[0].startswith("ltmg: note: cat1.off is far in pose") and "by 9%" in far[0]
