@@ -63,6 +63,7 @@ class TransferBatch:
     target_key: str
     results: tuple[tuple[int, LandmarkResult], ...]  # (landmark version, result)
     error: str | None = None
+    map_distortion: float = float("nan")  # of the map behind them (a route's worse leg)
 
 
 @dataclass(frozen=True)
@@ -196,7 +197,9 @@ class TransferJob(Job):
                 first = state.session(self.source_key, via).transfer(plan)
                 second = through(state.prepared[via], target, [first], self.params, state.session(via, self.target_key))
                 out.append((version, second[0]))
-        yield TransferBatch(self.target_key, tuple(out), None)
+        distortion = session.map_distortion if via is None else max(
+            state.session(self.source_key, via).map_distortion, state.session(via, self.target_key).map_distortion)
+        yield TransferBatch(self.target_key, tuple(out), None, distortion)
 
 
 class RouteJob(Job):

@@ -64,6 +64,7 @@ class TargetState:
     # engine computes for the same version of the landmark; moving the landmark drops them.
     accepted: dict[str, tuple[int, LandmarkResult]] = field(default_factory=dict)
     route: str | None = None  # key of the target it is reached through (ltmg_core.family), if any
+    map_distortion: float = float("nan")  # of the map behind the latest results
 
 
 class SessionModel(QtCore.QObject):
@@ -233,10 +234,12 @@ class SessionModel(QtCore.QObject):
     def target_index(self, key: str) -> int:
         return next((i for i, t in enumerate(self.targets) if t.mesh.key == key), -1)
 
-    def set_target_results(self, index: int, batch: list[tuple[int, LandmarkResult]], error: str | None) -> None:
+    def set_target_results(self, index: int, batch: list[tuple[int, LandmarkResult]], error: str | None,
+                           map_distortion: float = float("nan")) -> None:
         """Store results, dropping those computed for a landmark version that is no longer current."""
         t = self.targets[index]
         t.error = error
+        t.map_distortion = map_distortion
         t.ready = True
         current = {lm.label: lm.version for lm in self.landmarks}
         for version, res in batch:
@@ -293,6 +296,7 @@ class SessionModel(QtCore.QObject):
                 t.versions.clear()
                 t.error = None
                 t.route = None
+                t.map_distortion = float("nan")
             self.params_changed.emit()
 
     def stale_labels(self, index: int) -> tuple[str, ...]:

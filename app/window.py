@@ -422,11 +422,15 @@ class MainWindow(QtWidgets.QMainWindow):
         m.set_target_results(i, [(lm.version, res) for lm, res in zip(current, result.landmarks, strict=True)], None)
 
     def _set_target_title(self, i: int, via_name: str | None = None) -> None:
-        name = self.model.targets[i].mesh.name
+        t = self.model.targets[i]
+        name = t.mesh.name
         if self._shares_triangulation(i):
             name += " (source's triangulation: exact)"
         elif via_name is not None:
             name += f" (through {via_name})"
+        if not self._shares_triangulation(i) and t.map_distortion > self.model.params.wks_distortion:
+            # as ltmg transfer's note: the map changes probe distances more than ordinary poses'
+            name += f" - far pose ({100 * t.map_distortion:.0f}%): review"
         self._target_views[i].set_title(name)
 
     def run_transfers(self) -> None:
@@ -577,7 +581,9 @@ class MainWindow(QtWidgets.QMainWindow):
         elif isinstance(payload, TransferBatch):
             i = m.target_index(payload.target_key)
             if i >= 0 and not self._shares_triangulation(i):  # (a transfer asked for before the source changed)
-                m.set_target_results(i, list(payload.results), payload.error)
+                m.set_target_results(i, list(payload.results), payload.error, payload.map_distortion)
+                t = m.targets[i]
+                self._set_target_title(i, None if t.route is None else self._mesh_name(t.route))
                 if m.selected and any(res.label == m.selected for _, res in payload.results):
                     self._request_graph_paths(only_key=payload.target_key)
         elif isinstance(payload, Paths):

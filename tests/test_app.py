@@ -330,6 +330,19 @@ def test_a_click_on_a_ghost_marker_accepts_that_alternative_with_undo(qtbot, win
     assert win.model.targets[0].results[label].point == alt_point
 
 
+def test_a_target_far_in_pose_says_so_in_its_title(qtbot, window):
+    win = window(targets=TARGETS[:2], landmarks=str(SAMPLE / "cat0_landmarks.csv"))
+    qtbot.waitUntil(lambda: idle(win) and all(len(t.results) == 12 for t in win.model.targets), timeout=WAIT)
+    assert [v.title.text() for v in win._target_views] == ["cat1.off", "cat10.off"]
+    # The sample's maps: cat1 0.087, cat10 0.058; with the far-pose threshold between them:
+    win.apply_params(win.model.params.replace(wks_distortion=0.07))
+    qtbot.waitUntil(lambda: idle(win) and all(len(t.results) == 12 for t in win.model.targets), timeout=WAIT)
+    assert [v.title.text() for v in win._target_views] == ["cat1.off - far pose (9%): review", "cat10.off"]
+    win.apply_params(win.model.params.replace(wks_distortion=0.12))  # re-prepared: no stale flag
+    qtbot.waitUntil(lambda: idle(win) and all(len(t.results) == 12 for t in win.model.targets), timeout=WAIT)
+    assert [v.title.text() for v in win._target_views] == ["cat1.off", "cat10.off"]
+
+
 def test_a_far_target_is_transferred_through_a_milder_one(qtbot, window):
     from ltmg_core import prepare_mesh
     from ltmg_core.family import through
