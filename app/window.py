@@ -423,12 +423,12 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _set_target_title(self, i: int, via_name: str | None = None) -> None:
         t = self.model.targets[i]
-        name = t.mesh.name
-        if self._shares_triangulation(i):
+        name, shared = t.mesh.name, self._shares_triangulation(i)
+        if shared:
             name += " (source's triangulation: exact)"
         elif via_name is not None:
             name += f" (through {via_name})"
-        if not self._shares_triangulation(i) and t.map_distortion > self.model.params.wks_distortion:
+        if not shared and t.map_distortion > self.model.params.wks_distortion:
             # as ltmg transfer's note: the map changes probe distances more than ordinary poses'
             name += f" - far pose ({100 * t.map_distortion:.0f}%): review"
         self._target_views[i].set_title(name)
