@@ -30,11 +30,14 @@ matchings.
 
 from __future__ import annotations
 
+import logging
 from collections import namedtuple
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -150,6 +153,8 @@ def match_graphs(
     )
     _descend(state, np.full(s.n, -1, dtype=np.int64), np.zeros(s.n, dtype=np.bool_), s.domain0.copy(), 0.0, 0, 0,
              s.node_cost.copy())
+    log.debug("matching %d into %d nodes: %d expansions (budget %d)%s", s.n, s.m, state.expansions[0], budget,
+              ", stopped by the budget" if state.expansions[0] >= budget else "")
     return [Matching(assignment=state.best_assign[j].copy(), score=float(state.best_score[j]),
                      n_matched=int(state.best_matched[j]))
             for j in range(int(state.n_best[0])) if state.best_matched[j] > 0]

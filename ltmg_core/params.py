@@ -51,7 +51,10 @@ class Params:
     max_matchings_counted : int
         countMatching (Algorithm 1) stops counting here.
     search_budget : int
-        Tree nodes the matching search may expand before it returns the best found so far.
+        Tree nodes the matching search may expand before it returns the best found so far. Of 45
+        TOSCA test pairs, most searches end within 7,000, four needed 21,000-32,000 and a dog
+        with 14 feature points into one with 15 85,000 (about 1.5 us each); at 20,000 that one
+        stopped early with a matching that flipped 29% of its landmarks to the mirror side.
     idw_powers : tuple of float
         Candidate power parameters p of the IDW (6.3); the best per node is refined around them.
     n_quantiles : int
@@ -170,7 +173,7 @@ class Params:
     edge_tolerance_abs: float = 0.02
     max_unmatched_fraction: float = 0.5
     max_matchings_counted: int = 64
-    search_budget: int = 20_000
+    search_budget: int = 200_000
     idw_powers: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0)
     n_quantiles: int = 64
     idw_fit_samples: int = 1500

@@ -182,3 +182,31 @@ def test_branch_and_bound_finds_the_best_matchings_of_a_brute_force_search(seed)
     truth = sorted(_brute_force_scores(Ws, Wt, tol, node_cost, 2, 1.2).items(), key=lambda kv: kv[1])[:5]
     assert [m.score for m in found] == pytest.approx([s for _, s in truth], abs=1e-12)
     assert tuple(found[0].assignment) == truth[0][0]
+
+
+def test_a_dog_with_many_feature_points_is_matched_on_the_right_side(shared_dir):
+    """TOSCA dog7 (14 feature points) into dog8 (15): the search needs 85,000 expansions; stopped
+    at 20,000 (the old budget) its best matching put 29% of the landmarks on the mirror side."""
+    from test_pipeline import _errors
+
+    from ltmg_core import Landmark, Params, SurfacePoint, prepare_mesh, read_mesh
+    from ltmg_core.evaluate import fps_landmarks
+    from ltmg_core.transfer import TargetSession, plan_landmark
+
+    root = shared_dir / "tosca-5k"
+    load = lambda n: np.loadtxt(root / "corres" / n, dtype=np.int64) - 1  # noqa: E731
+    vs, vt = load("dog7.vts"), load("dog8.vts")
+    first = {}
+    for k, v in enumerate(vs):
+        first.setdefault(int(v), k)
+    params = Params()
+    source = prepare_mesh(*read_mesh(root / "dog7.off")[:2], params, "dog7")
+    target = prepare_mesh(*read_mesh(root / "dog8.off")[:2], params, "dog8")
+    assert (source.n_features, target.n_features) == (14, 15)
+    verts = fps_landmarks(source.solver, np.array(sorted(first)), 40)
+    session = TargetSession(source, target, params)
+    results = [session.transfer(plan_landmark(source, Landmark(f"L{j}", SurfacePoint.at_vertex(
+        source.V, source.F, v)), params)) for j, v in enumerate(verts)]
+    errors = _errors(target, results, np.array([vt[first[int(v)]] for v in verts]))
+    # Measured on 100 landmarks: 99% within 0.05 (70% with the old budget), max 0.05.
+    assert np.mean(errors <= 0.05) >= 0.9 and errors.max() < 0.15
