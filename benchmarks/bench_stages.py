@@ -4,7 +4,7 @@ For every case of ``ltmg evaluate`` (100 farthest-point-sampled landmarks): the 
 stage of preparing the target (geodesics, wave descriptor, feature points, graph, spectrum),
 of matching it to the source (graph matching, IDW fields, map refinement) and of localizing
 the landmarks. The work done once per source (its preparation, the landmark plans, the anchors
-of the refined map) is listed apart. Then the interactive case: one more landmark placed on the
+of the refined map, its left-right symmetry) is listed apart. Then the interactive case: one more landmark placed on the
 source of the first data set, transferred to all of its targets already prepared.
 
     python benchmarks/bench_stages.py [DATA ...] [--landmarks 100]
@@ -22,7 +22,7 @@ import numpy as np
 from ltmg_core import Landmark, Params, SurfacePoint, prepare_mesh, read_mesh
 from ltmg_core.evaluate import detect_cases, fps_landmarks
 from ltmg_core.geodesics import GeodesicSolver
-from ltmg_core.transfer import TargetSession, plan_landmark, source_anchors
+from ltmg_core.transfer import TargetSession, plan_landmark, source_anchors, source_symmetry
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_DATA = [os.path.join(HERE, "..", "..", "shared", "data", d) for d in ("tosca-5k", "sumner")]
@@ -54,7 +54,12 @@ def main(argv=None) -> int:
             plans = [plan_landmark(source, _vertex_landmark(Vs, Fs, v, f"L{j}"), params)
                      for j, v in enumerate(lm_vertices)]
             source_anchors(source, params)
-            sources.append((case.set_name, os.path.basename(case.source), len(Vs), t_prepare,
+            t_once = time.perf_counter() - t0
+            # The left-right symmetry is found when a first target needs it (see
+            # transfer.source_symmetry); it is once per source, so it is timed here.
+            t0 = time.perf_counter()
+            source_symmetry(source, params)
+            sources.append((case.set_name, os.path.basename(case.source), len(Vs), t_prepare, t_once,
                             time.perf_counter() - t0))
             for target_path in case.targets:
                 t0 = time.perf_counter()
@@ -75,9 +80,10 @@ def main(argv=None) -> int:
         per_lm = 1000 * t.get("localize", 0.0) / args.landmarks
         print(f"| {name} | {target} | {n} | " + " | ".join(f"{t.get(c, 0.0):.2f}" for c in cols)
               + f" | {t['total']:.2f} | {per_lm:.1f} |")
-    print("\n| set | source | vertices | load + prepare s | plans + anchors s |\n|---|---|---|---|---|")
-    for name, src, n, t_prep, t_once in sources:
-        print(f"| {name} | {src} | {n} | {t_prep:.2f} | {t_once:.2f} |")
+    print("\n| set | source | vertices | load + prepare s | plans + anchors s | symmetry s |")
+    print("|---|---|---|---|---|---|")
+    for name, src, n, t_prep, t_once, t_symmetry in sources:
+        print(f"| {name} | {src} | {n} | {t_prep:.2f} | {t_once:.2f} | {t_symmetry:.2f} |")
     totals = np.array([r[3]["total"] for r in rows])
     print(f"\nall-in per target: median {np.median(totals):.2f} s, max {totals.max():.2f} s ({len(rows)} targets)")
     if interactive is not None:

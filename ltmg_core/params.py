@@ -155,6 +155,25 @@ class Params:
         without, 1-5 alike).
     n_probes : int
         Anchors whose mutual geodesic distances judge the candidate maps.
+    mirror_repair : bool
+        Turn back the patches that the refined map mirrors (a turned head with its ears
+        exchanged), using the source's intrinsic symmetry (see :mod:`ltmg_core.symmetry`).
+    mirror_agreement : float
+        A sample is in a mirrored patch when less than this share of its neighbourhood keeps its
+        turning sense under the map (a right map: 0.7-0.8; a mirrored head 0.1-0.25).
+    mirror_neighbours : int
+        Samples in that neighbourhood (of the ``zoomout_samples``).
+    mirror_min_share : float
+        Smallest share of the samples worth a repair.
+    mirror_margin : float
+        A repair is kept when the patch then keeps its turning sense within this of the rest of
+        the map, and the probe distortion grows by less than this share.
+    symmetry_distortion : float
+        The source has a left-right symmetry when its map to its mirror copy changes probe
+        distances by at most this (TOSCA rest poses 0.007-0.008, posed shapes 0.01-0.1) ...
+    symmetry_mirrored_share : float
+        ... and mirrors a patch of at most this share of the surface (good symmetries: 0-0.09;
+        wrong ones up to 0.28).
     """
 
     proxy_vertices: int = 12_000
@@ -216,6 +235,13 @@ class Params:
     wks_distortion: float = 0.12
     wks_weight: float = 2.0
     n_probes: int = 24
+    mirror_repair: bool = True
+    mirror_agreement: float = 0.35
+    mirror_neighbours: int = 40
+    mirror_min_share: float = 0.03
+    mirror_margin: float = 0.1
+    symmetry_distortion: float = 0.05
+    symmetry_mirrored_share: float = 0.1
 
     @classmethod
     def paper(cls, dense: bool = False, **changes) -> Params:

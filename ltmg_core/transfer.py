@@ -40,6 +40,7 @@ from .prepare import PreparedMesh, Progress, iter_prepare
 from .shared_mesh import carry_point, same_triangulation
 from .spectral import NearestRows, WeightedLeastSquares, fmap_from_functions, map_points, nearest_rows, zoomout
 from .surface import SurfacePoint
+from .symmetry import ORIENTATION_RANKS, map_orientation, mirrored, mirrored_samples, sample_turning
 
 log = logging.getLogger(__name__)
 
@@ -280,6 +281,31 @@ class TargetAnchors:
     drift: np.ndarray
 
 
+@dataclass(frozen=True)
+class RefinedMap:
+    """The refined map of one target (see :meth:`TargetSession.refined_map`).
+
+    Attributes
+    ----------
+    C : (k, k) float
+        Functional map, ``source.basis @ C ~ target.basis`` at corresponding points.
+    images : (p,) int
+        Image of each source refinement sample, as an index into ``target_samples``.
+    target_samples : (q,) int
+        Target vertices the map goes to.
+    matching : Matching
+        The matching of feature points it was started from.
+    distortion : float
+        Its coarse map's probe distortion (plus 1 when that map reversed the turning sense).
+    """
+
+    C: np.ndarray
+    images: np.ndarray
+    target_samples: np.ndarray
+    matching: Matching
+    distortion: float
+
+
 class TargetSession:
     """Transfers landmarks from one prepared source to one prepared target, caching matchings,
     IDW corrections and anchors so that landmarks share the work.
@@ -295,9 +321,11 @@ class TargetSession:
         self._matchings: dict[tuple, list[Matching]] = {}
         self._idw: dict[tuple, np.ndarray] = {}
         self._anchors: TargetAnchors | None = None
+        self._refined: RefinedMap | None = None
         self._chosen: Matching | None = None
         self._field_cache: dict[int, np.ndarray] = {}
         self._map_distortion = float("nan")
+        self.repaired_share = 0.0  # share of the refined map's samples in a mirrored patch turned back
         self._pulled: NearestRows | None = None
         self._pushed: NearestRows | None = None
         self._node_cost = descriptor_cost(source, target) if target.n_features and source.n_features else None
@@ -313,7 +341,7 @@ class TargetSession:
         (plus 1 when it reverses the turning sense): about 0.04-0.1 for the evaluation poses,
         0.13-0.2 for far poses. NaN when the refined method is not used or nothing matched."""
         if self.params.method == "refined" and self.target.n_features and self.source.n_features:
-            self.anchors()
+            self.refined_map()
         return self._map_distortion
 
     def matchings(self, nodes: np.ndarray, keep: int | None = None) -> list[Matching]:
@@ -364,35 +392,12 @@ class TargetSession:
         self.timings["idw"] += time.perf_counter() - t0
         return corrected
 
-    def anchors(self) -> TargetAnchors | None:
-        """Refined map and its anchors on this target (computed on first use).
-
-        The best-scored matching of the full graph is not always the right one (large
-        deformations push some true edges out of tolerance, and a twisted pose blurs the
-        orientation signal), so the choice is made on maps, by the near-isometry the whole method
-        assumes: geodesic distances between a few probe points should be preserved.
-
-        1. Screening: the best-scored matchings go on, and of the others those whose probes,
-           placed by their IDW-corrected coordinates, keep their mutual distances best, and the
-           best-scored ones that send some feature point elsewhere (:func:`candidate_matchings`).
-        2. Coarse maps: each of those is started two ways (nearest neighbour in IDW coordinates,
-           and a functional map preserving geodesic bumps around the matched feature points) and
-           refined to a small basis; the map with the least probe distortion, among those that
-           keep the turning sense of small triangles (a mirror map does not), wins. When even
-           that one distorts more than ``Params.wks_distortion`` (a far pose), each is also
-           started from a functional map preserving the bumps and the wave kernel signature.
-           Measured (100 landmarks, heat-method errors, from pose 01): Sumner cat and lion poses
-           04-07, within 0.05 63.0 -> 69.3%, within 0.10 80.1 -> 89.1% (cat 05 30 -> 67%, cat 06
-           57 -> 75%, lion 04 84 -> 79%); the evaluation cases, the other TOSCA partners and the
-           poses 08-09 stay below the threshold. Tried on every target: the same on the
-           evaluation cases (96.7%) and on the 22 other TOSCA partners (93.6 -> 93.5%), for
-           0.3 s more per target (what a far pose pays).
-        3. It is refined to the full basis and places the anchors. Anchors that do not map back
-           near themselves, and matched feature points that the map sends away from their match,
-           are marked unreliable. A reverse map is refined too (:meth:`_reverse_map`).
-        """
-        if self._anchors is not None:
-            return self._anchors
+    def refined_map(self) -> RefinedMap | None:
+        """The refined map from source samples to target samples (computed on first use; steps 1
+        and 2 of :meth:`anchors`, then the refinement to the full basis and the repair of its
+        mirrored patches). None when no matching of the full graph has three feature points."""
+        if self._refined is not None:
+            return self._refined
         s, t, p = self.source, self.target, self.params
         found = self.matchings(np.arange(s.n_features), p.matchings_kept + p.distinct_pool)
         matchings = [m for m in found[: p.matchings_kept] if m.n_matched >= 3]
@@ -440,10 +445,52 @@ class TargetSession:
                     if best is None or score < best[0]:
                         best = (score, m, coarse)
         _, m, coarse = best
-        s_nodes, t_nodes = m.pairs()
         self._chosen = m
         C, refined = zoomout(Bs, Bt, csub[coarse], k_coarse + p.zoomout_step, p.spectral_k, p.zoomout_step,
                        neighbours=spatial_neighbours(t, tsamp, p.zoomout_neighbours), weights=w_s, source_fit=fits)
+        C, refined = self._repair_mirrored(src, tsamp, C, refined)
+        self._map_distortion = float(best[0])
+        self._refined = RefinedMap(C, refined, tsamp, m, float(best[0]))
+        self.timings["refine"] += time.perf_counter() - t0
+        return self._refined
+
+    def anchors(self) -> TargetAnchors | None:
+        """Refined map and its anchors on this target (computed on first use).
+
+        The best-scored matching of the full graph is not always the right one (large
+        deformations push some true edges out of tolerance, and a twisted pose blurs the
+        orientation signal), so the choice is made on maps, by the near-isometry the whole method
+        assumes: geodesic distances between a few probe points should be preserved.
+
+        1. Screening: the best-scored matchings go on, and of the others those whose probes,
+           placed by their IDW-corrected coordinates, keep their mutual distances best, and the
+           best-scored ones that send some feature point elsewhere (:func:`candidate_matchings`).
+        2. Coarse maps: each of those is started two ways (nearest neighbour in IDW coordinates,
+           and a functional map preserving geodesic bumps around the matched feature points) and
+           refined to a small basis; the map with the least probe distortion, among those that
+           keep the turning sense of small triangles (a mirror map does not), wins. When even
+           that one distorts more than ``Params.wks_distortion`` (a far pose), each is also
+           started from a functional map preserving the bumps and the wave kernel signature.
+           Measured (100 landmarks, heat-method errors, from pose 01): Sumner cat and lion poses
+           04-07, within 0.05 63.0 -> 69.3%, within 0.10 80.1 -> 89.1% (cat 05 30 -> 67%, cat 06
+           57 -> 75%, lion 04 84 -> 79%); the evaluation cases, the other TOSCA partners and the
+           poses 08-09 stay below the threshold. Tried on every target: the same on the
+           evaluation cases (96.7%) and on the 22 other TOSCA partners (93.6 -> 93.5%), for
+           0.3 s more per target (what a far pose pays).
+        3. It is refined to the full basis and places the anchors. Anchors that do not map back
+           near themselves, and matched feature points that the map sends away from their match,
+           are marked unreliable. A reverse map is refined too (:meth:`_reverse_map`).
+        """
+        if self._anchors is not None:
+            return self._anchors
+        refined_map = self.refined_map()
+        if refined_map is None:
+            return None
+        t0 = time.perf_counter()
+        s, t, p = self.source, self.target, self.params
+        src = source_anchors(s, p)
+        C, refined, tsamp, m = refined_map.C, refined_map.images, refined_map.target_samples, refined_map.matching
+        s_nodes, t_nodes = m.pairs()
         k = C.shape[0]
         self._pulled = NearestRows(t.basis[:, :k] @ C.T)  # kept for each landmark's map gap
         target_vertices = self._pulled(s.basis[src.vertices, :k])  # as map_points
@@ -468,9 +515,67 @@ class TargetSession:
             reliable=np.concatenate([feature_ok, reliable]),
             drift=np.concatenate([np.zeros(len(s_nodes)), drift]),
         )
-        self._map_distortion = float(best[0])
         self.timings["refine"] += time.perf_counter() - t0
         return self._anchors
+
+    def _repair_mirrored(self, src: SourceAnchors, tsamp: np.ndarray, C: np.ndarray,
+                         refined: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The refined map with its mirrored patches turned back (see :mod:`ltmg_core.symmetry`).
+
+        Where the samples' neighbourhoods mostly reverse their turning sense (at least
+        ``Params.mirror_min_share`` of the samples), each of those samples is restarted at the
+        image of its mirror point (:func:`source_symmetry`) and the whole map refined again from
+        the coarse size. The repair is kept when the patch then keeps its turning sense about as
+        well as the rest of the map did (within ``Params.mirror_margin``) and the probe
+        distortion grows by less than that share. Measured (100 landmarks, heat-method errors):
+        TOSCA cat0 to cat6 78 -> 84% within 0.05 (its turned head had its ears exchanged, max
+        error 0.23 -> 0.08), to cat9 84 -> 94%; the 22 other TOSCA partners 93.6 -> 94.4%, within
+        0.10 99.2 -> 99.9%; the evaluation cases, Sumner cat and lion poses 04-07 and horse poses
+        04-09 unchanged (no repair kept; the Sumner horse has no clean symmetry).
+
+        Parameters
+        ----------
+        src : SourceAnchors
+        tsamp : (q,) int
+            Target samples the map goes to.
+        C : (k, k) float
+        refined : (p,) int
+            Image of each source sample (index into ``tsamp``).
+
+        Returns
+        -------
+        C, refined
+            The repaired map, or the ones given.
+        """
+        s, t, p = self.source, self.target, self.params
+        if not p.mirror_repair:
+            return C, refined
+        patch, turning = mirrored_patch(s, t, src.samples, tsamp[refined], p)
+        if patch.mean() < p.mirror_min_share or patch.all():
+            return C, refined
+        symmetry = source_symmetry(s, p)
+        if symmetry is None:
+            log.debug("%s: mirrored patch of %.0f%% of the samples, but the source has no symmetry",
+                      t.name, 100 * patch.mean())
+            return C, refined
+        k = C.shape[0]
+        start = refined.copy()
+        start[patch] = NearestRows(t.basis[tsamp, :k] @ C.T)(s.basis[symmetry[src.samples[patch]], :k])
+        k_start = min(p.coarse_k, p.spectral_k) + p.zoomout_step  # as the refinement it repairs
+        C2, refined2 = zoomout(s.basis[src.samples], t.basis[tsamp], start, k_start, p.spectral_k, p.zoomout_step,
+                               neighbours=spatial_neighbours(t, tsamp, p.zoomout_neighbours),
+                               weights=s.vertex_area[src.samples], source_fit=sample_fits(s, src.samples, p.spectral_k))
+        _, turning2 = mirrored_patch(s, t, src.samples, tsamp[refined2], p)
+        turns_back = turning2[patch].mean() >= turning[~patch].mean() - p.mirror_margin
+        before, after = self._distortion(src, C), self._distortion(src, C2)
+        kept = bool(turns_back and after <= (1.0 + p.mirror_margin) * before)
+        log.debug("%s: mirrored patch of %.0f%% of the samples; turned back it keeps %.2f of its turning "
+                  "(the rest %.2f), distortion %.3f -> %.3f: %s", t.name, 100 * patch.mean(),
+                  turning2[patch].mean(), turning[~patch].mean(), before, after, "kept" if kept else "not kept")
+        if kept:
+            self.repaired_share = float(patch.mean())
+            return C2, refined2
+        return C, refined
 
     def _reverse_map(self, src: SourceAnchors, images: np.ndarray, k: int) -> NearestRows:
         """A map refined on its own from target to source: nearest-row queries against the source
@@ -758,45 +863,67 @@ def s_nodes_fields(mesh: PreparedMesh, nodes: np.ndarray, vertices: np.ndarray) 
     return mesh.feature_fields[np.ix_(nodes, vertices)]
 
 
-# Ranks of the two neighbours that make each sample's small triangle in map_orientation.
-ORIENTATION_RANKS = (4, 7)
-
-
-def map_orientation(P_s: np.ndarray, P_t: np.ndarray, N_s: np.ndarray, N_t: np.ndarray,
-                    neighbours: tuple[int, int] = ORIENTATION_RANKS, nearest: np.ndarray | None = None) -> float:
-    """Share of small source triangles whose image keeps its turning sense.
-
-    Each sample forms a triangle with two of its nearest samples (ranks ``neighbours``, far enough
-    that the map's vertex-level noise does not decide the sign); the sign of the triangle around
-    the normal is compared before and after the map. About 0.7 for a right map, 0.3 for a mirror.
+def mirrored_patch(source: PreparedMesh, target: PreparedMesh, samples: np.ndarray, images: np.ndarray,
+                   params: Params) -> tuple[np.ndarray, np.ndarray]:
+    """The source samples in a patch that a map mirrors (:func:`ltmg_core.symmetry.mirrored_samples`).
 
     Parameters
     ----------
-    P_s, P_t : (p, 3) float
-        Sample positions on the source and their images on the target.
-    N_s, N_t : (p, 3) float
-        Normals there.
-    neighbours : (int, int)
-    nearest : (p, > max(neighbours)) int, optional
-        The samples nearest each source sample, nearest first (when several maps of the same
-        samples are judged); found here otherwise.
+    source, target : PreparedMesh
+    samples : (p,) int
+        Source vertices (the refinement samples).
+    images : (p,) int
+        Their target vertices under the map.
+    params : Params
 
     Returns
     -------
-    float in [0, 1]
+    patch : (p,) bool
+    turning : (p,) float
+        :func:`ltmg_core.symmetry.sample_turning` of the map.
     """
-    k = max(neighbours) + 1
-    nb = nearest if nearest is not None else cKDTree(P_s).query(P_s, k=min(k, len(P_s)))[1]
-    if nb.ndim < 2 or nb.shape[1] <= max(neighbours):
-        return 1.0
-    i = np.arange(len(P_s))
-    j, l = nb[:, neighbours[0]], nb[:, neighbours[1]]
-    s_sign = np.einsum("ij,ij->i", np.cross(P_s[j] - P_s[i], P_s[l] - P_s[i]), N_s)
-    t_sign = np.einsum("ij,ij->i", np.cross(P_t[j] - P_t[i], P_t[l] - P_t[i]), N_t)
-    valid = (s_sign != 0) & (t_sign != 0)
-    if not np.any(valid):
-        return 1.0
-    return float(np.mean(np.sign(s_sign[valid]) == np.sign(t_sign[valid])))
+    P_s = source.V[samples]
+    turning = sample_turning(P_s, target.V[images], source.vertex_normals[samples], target.vertex_normals[images])
+    key = ("turning_neighbourhoods", len(samples), params.mirror_neighbours)
+    if key not in source.cache:
+        source.cache[key] = cKDTree(P_s).query(P_s, k=min(params.mirror_neighbours, len(P_s)))[1]
+    return mirrored_samples(turning, source.cache[key], params.mirror_agreement), turning
+
+
+def source_symmetry(source: PreparedMesh, params: Params) -> np.ndarray | None:
+    """The source's intrinsic left-right symmetry, computed on first use and cached on it.
+
+    It is the map, found by the refined method itself, from the source to its mirror copy
+    (:func:`ltmg_core.symmetry.mirrored`), which keeps orientation only by exchanging left
+    and right (the map only: no anchors). Measured on the 34 TOSCA shapes against their mirror truth: of the 24 taken
+    (distortion and mirrored patch below the bounds), 22 have a mean error of 0.003-0.016 (95-100%
+    within 0.05), cat7 0.036 and horse7 0.11; of the 10 refused, 4 were good (0.017-0.022, posed
+    cats and a horse that distort more), the others 0.03-0.11. 0.6-0.9 s per 5k-vertex source.
+
+    Returns
+    -------
+    (n,) int or None
+        Vertex of the mirror image of each vertex; None when the source has no clean symmetry
+        (that map distorts probe distances more than ``Params.symmetry_distortion``, or mirrors
+        a patch of more than ``Params.symmetry_mirrored_share`` of the surface: it is the
+        identity there).
+    """
+    key = ("symmetry", params.symmetry_distortion, params.symmetry_mirrored_share)
+    if key not in source.cache:
+        inner = params.replace(mirror_repair=False)
+        copy = mirrored(source)
+        found = TargetSession(source, copy, inner).refined_map()
+        symmetry = None
+        if found is not None and found.distortion <= params.symmetry_distortion:
+            k = found.C.shape[0]
+            candidate = NearestRows(copy.basis[:, :k] @ found.C.T)(source.basis[:, :k])
+            samples = source_anchors(source, params).samples
+            patch, _ = mirrored_patch(source, copy, samples, candidate[samples], params)
+            if patch.mean() <= params.symmetry_mirrored_share:
+                symmetry = candidate
+        log.debug("%s: %s", source.name, "symmetric" if symmetry is not None else "no clean left-right symmetry")
+        source.cache[key] = symmetry
+    return source.cache[key]
 
 
 def confidence_of(residual: float, bootstrap: float, drift: float, map_distortion: float,

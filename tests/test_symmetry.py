@@ -1,0 +1,164 @@
+"""Mirrored patches of a map: found by the turning sense, turned back with the source's symmetry."""
+
+import numpy as np
+import pytest
+from conftest import SAMPLE, vts
+from scipy.spatial import cKDTree
+from shapes import bent, creature
+
+from ltmg_core import Params, prepare_mesh, read_mesh
+from ltmg_core.descriptor import grid_samples
+from ltmg_core.mesh import face_normals, vertex_normals
+from ltmg_core.orientation import face_gradient_basis, triple_orientation, vertex_gradient_operator
+from ltmg_core.symmetry import map_orientation, mirror_copy, mirrored, mirrored_samples, sample_turning
+from ltmg_core.transfer import TargetSession, refinement_samples, sample_fits, source_anchors, source_symmetry
+
+
+@pytest.fixture(scope="module")
+def creatures():
+    """The mirror-symmetric creature, its bent pose (same triangulation), and its mirror map."""
+    params = Params()
+    V, F = creature(4)
+    W = bent(V)
+    mirror = np.array([np.argmin(np.linalg.norm(V - v * [1, -1, 1], axis=1)) for v in V])
+    return params, prepare_mesh(V, F, params, "creature"), prepare_mesh(W, F, params, "bent"), mirror
+
+
+def test_a_right_map_keeps_the_turning_sense_and_its_mirror_reverses_it(creatures):
+    _, source, target, mirror = creatures
+    samples = np.arange(0, len(source.V), 3)
+    P_s, N_s = source.V[samples], source.vertex_normals[samples]
+    right = map_orientation(P_s, target.V[samples], N_s, target.vertex_normals[samples])
+    wrong = map_orientation(P_s, target.V[mirror[samples]], N_s, target.vertex_normals[mirror[samples]])
+    assert right > 0.9 and wrong < 0.1
+
+
+def test_the_mirrored_patch_of_a_map_is_found(creatures):
+    _, source, target, mirror = creatures
+    samples = np.arange(0, len(source.V), 2)
+    head = source.V[samples, 0] > 0.7  # the head and front legs, 18% of the surface
+    images = np.where(head, mirror[samples], samples)  # right on the body, mirrored on the front
+    P_s = source.V[samples]
+    turning = sample_turning(P_s, target.V[images], source.vertex_normals[samples], target.vertex_normals[images])
+    neighbourhoods = cKDTree(P_s).query(P_s, k=40)[1]
+    patch = mirrored_samples(turning, neighbourhoods, 0.35)
+    inside = head & head[neighbourhoods].all(axis=1)  # away from the border, where both sides are seen
+    assert inside.sum() > 50 and np.mean(patch[inside]) > 0.95
+    assert np.mean(patch[head]) > 0.6
+    assert np.mean(patch[~head]) < 0.02
+
+
+def test_the_mirror_copy_is_the_same_surface_with_outward_normals():
+    V, F = creature(2)
+    Vm, Fm = mirror_copy(V, F)
+    np.testing.assert_allclose(face_normals(Vm, Fm), face_normals(V, F) * [-1, 1, 1], atol=1e-12)
+    edges = lambda X, G: np.linalg.norm(X[G] - X[np.roll(G, 1, axis=1)], axis=2)  # noqa: E731
+    np.testing.assert_allclose(np.sort(edges(Vm, Fm), axis=1), np.sort(edges(V, F), axis=1))
+    assert np.all(np.einsum("ij,ij->i", vertex_normals(Vm, Fm), Vm) > 0)  # a star-shaped body: outwards
+
+
+def test_the_mirrored_prepared_mesh_is_what_preparing_the_mirror_copy_gives(creatures):
+    _, source, _, _ = creatures
+    copy = mirrored(source)
+    V, F = mirror_copy(source.V, source.F)
+    np.testing.assert_array_equal(copy.V, V)
+    np.testing.assert_array_equal(copy.F, F)
+    np.testing.assert_allclose(copy.vertex_normals, vertex_normals(V, F), atol=1e-12)
+    np.testing.assert_allclose(copy.face_normals, face_normals(V, F), atol=1e-12)
+    np.testing.assert_allclose(copy.face_gradients, face_gradient_basis(V, F), atol=1e-12)
+    assert abs(copy.gradient_operator - vertex_gradient_operator(V, F)).max() < 1e-12
+    recomputed = triple_orientation(copy.feature_fields, copy.gradient_operator, copy.vertex_normals,
+                                    grid_samples(V, Params().descriptor_max_samples))
+    sure = np.abs(recomputed) > 0.3
+    assert sure.sum() > 20 and np.all(np.sign(copy.orientation[sure]) == np.sign(recomputed[sure]))
+    assert copy.cache is not source.cache and copy.feature_fields is source.feature_fields
+
+
+def test_the_source_symmetry_sends_each_point_to_its_mirror_image(creatures):
+    params, source, _, mirror = creatures
+    symmetry = source_symmetry(source, params)
+    assert symmetry is not None
+    gap = np.linalg.norm(source.V[symmetry] - source.V[mirror], axis=1) / source.scale
+    # Measured: median 0.005, 99% within 0.03 (units of sqrt(area)).
+    assert np.median(gap) < 0.02 and np.mean(gap < 0.05) > 0.95
+    assert source_symmetry(source, params) is symmetry  # cached on the source
+
+
+def test_on_a_real_cat_the_symmetry_matches_the_mirror_truth():
+    params = Params()
+    V, F, _ = read_mesh(SAMPLE / "cat0.off")
+    source = prepare_mesh(V, F, params, "cat0")
+    symmetry = source_symmetry(source, params)
+    truth, mirrored = vts("cat0")[::25], vts("cat0", sym=True)[::25]
+    gap = np.array([source.solver.from_vertex(int(b))[symmetry[a]] for a, b in zip(truth, mirrored, strict=True)])
+    gap /= source.scale
+    # Measured: mean 0.003, 99.4% within 0.05 (heat-method distances); a vertex itself is 0.2 away.
+    assert np.mean(gap) < 0.01 and np.mean(gap < 0.05) > 0.97
+
+
+def test_a_map_mirrored_on_the_head_is_turned_back_and_a_right_one_is_left_alone(creatures):
+    params, source, target, mirror = creatures
+    session = TargetSession(source, target, params)
+    src = source_anchors(source, params)
+    tsamp = refinement_samples(target, params.zoomout_target_samples)
+    assert np.array_equal(tsamp, np.arange(len(target.V)))  # so sample i of the target is vertex i
+    k = params.spectral_k
+    fits = sample_fits(source, src.samples, k)
+
+    def fitted(images):
+        return fits.fit(k, target.basis[tsamp][images, :k])
+
+    right = src.samples.copy()
+    C = fitted(right)
+    assert session._repair_mirrored(src, tsamp, C, right)[1] is right and session.repaired_share == 0.0
+
+    front = source.V[src.samples, 0] > 0.7
+    wrong = np.where(front, mirror[src.samples], src.samples)
+    _, repaired = session._repair_mirrored(src, tsamp, fitted(wrong), wrong)
+    assert session.repaired_share > 0.5 * front.mean()
+    P_s = source.V[src.samples]
+    inside = front & front[cKDTree(P_s).query(P_s, k=params.mirror_neighbours)[1]].all(axis=1)
+    lateral = np.abs(P_s[:, 1]) > 0.3  # off the symmetry plane, where the sides are far apart
+    W = target.V
+
+    def right_side(which):
+        image, truth, other = W[tsamp[repaired[which]]], W[src.samples[which]], W[mirror[src.samples[which]]]
+        return np.mean(np.linalg.norm(image - truth, axis=1) < np.linalg.norm(image - other, axis=1))
+
+    # Measured: all of the patch's interior back on its side, half of the front (from none): the
+    # cut across the body is a wide border, where neighbourhoods see both sides (a turned head's
+    # border is its neck).
+    assert right_side(inside & lateral) > 0.9
+    assert right_side(front & lateral) > 0.4
+
+
+def test_a_cat_whose_turned_head_was_mirrored_gets_it_back(shared_dir):
+    """TOSCA cat0 -> cat6: the map mirrors the turned head (its ears exchanged)."""
+    from test_pipeline import _errors
+
+    from ltmg_core import Landmark, SurfacePoint
+    from ltmg_core.evaluate import fps_landmarks
+    from ltmg_core.transfer import plan_landmark
+
+    root = shared_dir / "tosca-5k"
+    load = lambda n: np.loadtxt(root / "corres" / n, dtype=np.int64) - 1  # noqa: E731
+    vs, vt = load("cat0.vts"), load("cat6.vts")
+    first = {}
+    for k, v in enumerate(vs):
+        first.setdefault(int(v), k)
+    params = Params()
+    source = prepare_mesh(*read_mesh(root / "cat0.off")[:2], params, "cat0")
+    target = prepare_mesh(*read_mesh(root / "cat6.off")[:2], params, "cat6")
+    verts = fps_landmarks(source.solver, np.array(sorted(first)), 60)
+    plans = [plan_landmark(source, Landmark(f"L{j}", SurfacePoint.at_vertex(source.V, source.F, v)), params)
+             for j, v in enumerate(verts)]
+    truth = np.array([vt[first[int(v)]] for v in verts])
+    errors = {}
+    for repair in (False, True):
+        p = params.replace(mirror_repair=repair)
+        session = TargetSession(source, target, p)
+        errors[repair] = _errors(target, [session.transfer(plan) for plan in plans], truth)
+    assert session.repaired_share > 0.1
+    # Measured on 100 landmarks: within 0.05 78 -> 84%, max error 0.23 -> 0.08.
+    assert errors[True].max() < 0.12 < errors[False].max()
+    assert np.mean(errors[True] <= 0.05) >= np.mean(errors[False] <= 0.05) + 0.03
