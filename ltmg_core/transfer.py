@@ -893,12 +893,13 @@ def mirrored_patch(source: PreparedMesh, target: PreparedMesh, samples: np.ndarr
 def source_symmetry(source: PreparedMesh, params: Params) -> np.ndarray | None:
     """The source's intrinsic left-right symmetry, computed on first use and cached on it.
 
-    It is the map, found by the refined method itself, from the source to its mirror copy
-    (:func:`ltmg_core.symmetry.mirrored`), which keeps orientation only by exchanging left
-    and right (the map only: no anchors). Measured on the 34 TOSCA shapes against their mirror truth: of the 24 taken
-    (distortion and mirrored patch below the bounds), 22 have a mean error of 0.003-0.016 (95-100%
-    within 0.05), cat7 0.036 and horse7 0.11; of the 10 refused, 4 were good (0.017-0.022, posed
-    cats and a horse that distort more), the others 0.03-0.11. 0.6-0.9 s per 5k-vertex source.
+    It is the refined map (:meth:`TargetSession.refined_map`, no anchors) from the source to its
+    mirror copy (:func:`ltmg_core.symmetry.mirrored`), which keeps orientation only by
+    exchanging left and right. Measured on the 34 TOSCA shapes against their mirror truth: of
+    the 24 taken (distortion and mirrored patch within the bounds), 22 have a mean error of
+    0.003-0.016 (95-100% within 0.05), cat7 0.036 and horse7 0.11; of the 10 refused, 4 were
+    good (0.017-0.022: posed cats and a horse that distort more), the others 0.03-0.11.
+    0.4-0.9 s per 5k-8k-vertex source.
 
     Returns
     -------
