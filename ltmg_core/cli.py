@@ -162,6 +162,10 @@ def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, para
             reporter.stage(f"{name}: transferring")
         session = TargetSession(source, target, params)
         results = [session.transfer(p) for p in plans]
+        if session.repaired_share > 0:
+            messages.append(f"ltmg: note: {name}: a part of its map ({100 * session.repaired_share:.0f}% of the "
+                            "surface) came out mirrored and was turned back with the source's left-right "
+                            "symmetry: review the landmarks there")
         rows = transfer_rows(target_path, TargetResult(index=0, name=name, landmarks=results))
         return _TargetOutcome(rows, any(r["status"] != "ok" for r in rows), messages, results,
                               session.map_distortion)

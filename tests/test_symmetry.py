@@ -162,3 +162,14 @@ def test_a_cat_whose_turned_head_was_mirrored_gets_it_back(shared_dir):
     # Measured on 100 landmarks: within 0.05 78 -> 84%, max error 0.23 -> 0.08.
     assert errors[True].max() < 0.12 < errors[False].max()
     assert np.mean(errors[True] <= 0.05) >= np.mean(errors[False] <= 0.05) + 0.03
+
+
+def test_cli_says_which_target_had_a_mirrored_part_turned_back(shared_dir, tmp_path, capsys):
+    from ltmg_core.cli import main as cli_main
+
+    root = shared_dir / "tosca-5k"
+    args = [str(root / "cat0.off"), str(SAMPLE / "cat0_landmarks.csv"), str(root / "cat6.off"), str(root / "cat1.off")]
+    assert cli_main(["transfer", *args, "--jobs", "1", "-o", str(tmp_path / "out.csv")]) == 0
+    notes = [line for line in capsys.readouterr().err.splitlines() if "turned back" in line]
+    # Measured: cat6's turned head, 19% of the samples; cat1's map has no mirrored part kept.
+    assert len(notes) == 1 and notes[0].startswith("ltmg: note: cat6.off: a part of its map (19% of the surface)")
