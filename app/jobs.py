@@ -64,6 +64,7 @@ class TransferBatch:
     results: tuple[tuple[int, LandmarkResult], ...]  # (landmark version, result)
     error: str | None = None
     map_distortion: float = float("nan")  # of the map behind them (a route's worse leg)
+    repaired_share: float = 0.0  # of that map's samples in a mirrored part turned back (a route's larger)
 
 
 @dataclass(frozen=True)
@@ -197,9 +198,9 @@ class TransferJob(Job):
                 first = state.session(self.source_key, via).transfer(plan)
                 second = through(state.prepared[via], target, [first], self.params, state.session(via, self.target_key))
                 out.append((version, second[0]))
-        distortion = session.map_distortion if via is None else max(
-            state.session(self.source_key, via).map_distortion, state.session(via, self.target_key).map_distortion)
-        yield TransferBatch(self.target_key, tuple(out), None, distortion)
+        legs = [session] if via is None else [state.session(self.source_key, via), state.session(via, self.target_key)]
+        yield TransferBatch(self.target_key, tuple(out), None, max(leg.map_distortion for leg in legs),
+                            max(leg.repaired_share for leg in legs))
 
 
 class RouteJob(Job):

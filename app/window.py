@@ -431,6 +431,8 @@ class MainWindow(QtWidgets.QMainWindow):
         if not shared and t.map_distortion > self.model.params.wks_distortion:
             # as ltmg transfer's note: the map changes probe distances more than ordinary poses'
             name += f" - far pose ({100 * t.map_distortion:.0f}%): review"
+        if not shared and t.repaired_share > 0:  # as ltmg transfer's note
+            name += " - mirrored part turned back: review"
         self._target_views[i].set_title(name)
 
     def run_transfers(self) -> None:
@@ -581,7 +583,8 @@ class MainWindow(QtWidgets.QMainWindow):
         elif isinstance(payload, TransferBatch):
             i = m.target_index(payload.target_key)
             if i >= 0 and not self._shares_triangulation(i):  # (a transfer asked for before the source changed)
-                m.set_target_results(i, list(payload.results), payload.error, payload.map_distortion)
+                m.set_target_results(i, list(payload.results), payload.error, payload.map_distortion,
+                                     payload.repaired_share)
                 t = m.targets[i]
                 self._set_target_title(i, None if t.route is None else self._mesh_name(t.route))
                 if m.selected and any(res.label == m.selected for _, res in payload.results):

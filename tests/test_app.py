@@ -343,6 +343,22 @@ def test_a_target_far_in_pose_says_so_in_its_title(qtbot, window):
     assert [v.title.text() for v in win._target_views] == ["cat1.off", "cat10.off"]
 
 
+def test_a_target_whose_map_had_a_mirrored_part_turned_back_says_so_in_its_title(qtbot, window):
+    win = window(targets=TARGETS[:2], landmarks=str(SAMPLE / "cat0_landmarks.csv"))
+    qtbot.waitUntil(lambda: idle(win) and all(len(t.results) == 12 for t in win.model.targets), timeout=WAIT)
+    assert [v.title.text() for v in win._target_views] == ["cat1.off", "cat10.off"]
+    # cat1's map has a patch (10% of the samples) that turns the wrong way; turned back it keeps
+    # its turning 0.65 of the time against 0.79 elsewhere: refused, but kept with a margin of 0.2.
+    win.apply_params(win.model.params.replace(mirror_margin=0.2))
+    qtbot.waitUntil(lambda: idle(win) and all(len(t.results) == 12 for t in win.model.targets), timeout=WAIT)
+    assert [v.title.text() for v in win._target_views] == ["cat1.off - mirrored part turned back: review",
+                                                            "cat10.off"]
+    assert win.model.targets[0].repaired_share > 0.05
+    win.apply_params(win.model.params.replace(mirror_margin=0.1))
+    qtbot.waitUntil(lambda: idle(win) and all(len(t.results) == 12 for t in win.model.targets), timeout=WAIT)
+    assert [v.title.text() for v in win._target_views] == ["cat1.off", "cat10.off"]
+
+
 def test_a_far_target_is_transferred_through_a_milder_one(qtbot, window):
     from ltmg_core import prepare_mesh
     from ltmg_core.family import through
