@@ -322,9 +322,7 @@ class TargetSession:
         self._idw: dict[tuple, np.ndarray] = {}
         self._anchors: TargetAnchors | None = None
         self._refined: RefinedMap | None = None
-        self._chosen: Matching | None = None
         self._field_cache: dict[int, np.ndarray] = {}
-        self._map_distortion = float("nan")
         self.repaired_share = 0.0  # share of the refined map's samples in a mirrored patch turned back
         self._pulled: NearestRows | None = None
         self._pushed: NearestRows | None = None
@@ -342,7 +340,7 @@ class TargetSession:
         0.13-0.2 for far poses. NaN when the refined method is not used or nothing matched."""
         if self.params.method == "refined" and self.target.n_features and self.source.n_features:
             self.refined_map()
-        return self._map_distortion
+        return self._refined.distortion if self._refined is not None else float("nan")
 
     def matchings(self, nodes: np.ndarray, keep: int | None = None) -> list[Matching]:
         """Best matchings of the source subgraph on ``nodes`` into the target's full graph (6.1-6.2),
@@ -445,11 +443,9 @@ class TargetSession:
                     if best is None or score < best[0]:
                         best = (score, m, coarse)
         _, m, coarse = best
-        self._chosen = m
         C, refined = zoomout(Bs, Bt, csub[coarse], k_coarse + p.zoomout_step, p.spectral_k, p.zoomout_step,
                        neighbours=spatial_neighbours(t, tsamp, p.zoomout_neighbours), weights=w_s, source_fit=fits)
         C, refined = self._repair_mirrored(src, tsamp, C, refined)
-        self._map_distortion = float(best[0])
         self._refined = RefinedMap(C, refined, tsamp, m, float(best[0]))
         self.timings["refine"] += time.perf_counter() - t0
         return self._refined
@@ -748,8 +744,8 @@ class TargetSession:
             boots = np.einsum("dj,djk->dk", bary_b, t.V[t.F[faces_b]])
             boot = float(np.sqrt(np.mean(np.sum((boots - here.xyz) ** 2, axis=1)))) / t.scale
         self.timings["localize"] += time.perf_counter() - t0
-        matched = self._chosen
-        s_nodes, t_nodes = matched.pairs()
+        s_nodes, t_nodes = self._refined.matching.pairs()
+        distortion = self._refined.distortion
         residual = loc.residual / t.scale
         mirror_ratio = np.inf
         alternatives = []
@@ -764,13 +760,13 @@ class TargetSession:
             # fits the distances as well as the answer, but turns the wrong way.
             alt = SurfacePoint.on(t.V, t.F, face, bary)
             alt_gap = float(np.linalg.norm(alt.xyz - direct)) / t.scale
-            alt_conf = confidence_of(res / t.scale, boot, drift, self._map_distortion, alt_gap,
+            alt_conf = confidence_of(res / t.scale, boot, drift, distortion, alt_gap,
                                      self.round_trip(alt, lm.xyz)) * (1.0 - disagreement)
             alternatives.append((t.full_point(alt), alt_conf, kind))
         map_gap = float(np.linalg.norm(here.xyz - direct)) / t.scale
         round_trip = self.round_trip(here, lm.xyz)
-        conf = confidence_of(residual, boot, drift, self._map_distortion, map_gap, round_trip)
-        diag = {"residual": residual, "bootstrap": boot, "drift": drift, "map_distortion": self._map_distortion,
+        conf = confidence_of(residual, boot, drift, distortion, map_gap, round_trip)
+        diag = {"residual": residual, "bootstrap": boot, "drift": drift, "map_distortion": distortion,
                 "map_gap": map_gap, "round_trip": round_trip, "mirror_ratio": float(mirror_ratio)}
         return LandmarkResult(label, t.full_point(here), conf, 0, "ok", s_nodes, t_nodes, residual,
                               s.full_vertices(anchors.source_vertices[nearest]),

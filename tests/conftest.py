@@ -42,3 +42,23 @@ def prepared_sample():
 def vts(name: str, sym: bool = False) -> np.ndarray:
     """0-based ground-truth vertex lists of the bundled sample."""
     return np.loadtxt(SAMPLE / "corres" / (name + (".sym.vts" if sym else ".vts")), dtype=np.int64) - 1
+
+
+def shared_tosca_pair(shared_dir: Path, source_name: str, target_name: str, n: int, params):
+    """A TOSCA-5k pair from the shared data: the prepared source and target, the plans of ``n``
+    farthest-point landmarks among the source's ground-truth vertices, and their true target vertices."""
+    from ltmg_core import Landmark, SurfacePoint, prepare_mesh, read_mesh
+    from ltmg_core.evaluate import fps_landmarks
+    from ltmg_core.transfer import plan_landmark
+
+    root = shared_dir / "tosca-5k"
+    vs, vt = (np.loadtxt(root / "corres" / f"{name}.vts", dtype=np.int64) - 1 for name in (source_name, target_name))
+    first = {}
+    for k, v in enumerate(vs):
+        first.setdefault(int(v), k)
+    source = prepare_mesh(*read_mesh(root / f"{source_name}.off")[:2], params, source_name)
+    target = prepare_mesh(*read_mesh(root / f"{target_name}.off")[:2], params, target_name)
+    verts = fps_landmarks(source.solver, np.array(sorted(first)), n)
+    plans = [plan_landmark(source, Landmark(f"L{j}", SurfacePoint.at_vertex(source.V, source.F, v)), params)
+             for j, v in enumerate(verts)]
+    return source, target, plans, np.array([vt[first[int(v)]] for v in verts])

@@ -187,26 +187,16 @@ def test_branch_and_bound_finds_the_best_matchings_of_a_brute_force_search(seed)
 def test_a_dog_with_many_feature_points_is_matched_on_the_right_side(shared_dir):
     """TOSCA dog7 (14 feature points) into dog8 (15): the search needs 85,000 expansions; stopped
     at 20,000 (the old budget) its best matching put 29% of the landmarks on the mirror side."""
+    from conftest import shared_tosca_pair
     from test_pipeline import _errors
 
-    from ltmg_core import Landmark, Params, SurfacePoint, prepare_mesh, read_mesh
-    from ltmg_core.evaluate import fps_landmarks
-    from ltmg_core.transfer import TargetSession, plan_landmark
+    from ltmg_core import Params
+    from ltmg_core.transfer import TargetSession
 
-    root = shared_dir / "tosca-5k"
-    load = lambda n: np.loadtxt(root / "corres" / n, dtype=np.int64) - 1  # noqa: E731
-    vs, vt = load("dog7.vts"), load("dog8.vts")
-    first = {}
-    for k, v in enumerate(vs):
-        first.setdefault(int(v), k)
     params = Params()
-    source = prepare_mesh(*read_mesh(root / "dog7.off")[:2], params, "dog7")
-    target = prepare_mesh(*read_mesh(root / "dog8.off")[:2], params, "dog8")
+    source, target, plans, truth = shared_tosca_pair(shared_dir, "dog7", "dog8", 40, params)
     assert (source.n_features, target.n_features) == (14, 15)
-    verts = fps_landmarks(source.solver, np.array(sorted(first)), 40)
     session = TargetSession(source, target, params)
-    results = [session.transfer(plan_landmark(source, Landmark(f"L{j}", SurfacePoint.at_vertex(
-        source.V, source.F, v)), params)) for j, v in enumerate(verts)]
-    errors = _errors(target, results, np.array([vt[first[int(v)]] for v in verts]))
+    errors = _errors(target, [session.transfer(plan) for plan in plans], truth)
     # Measured on 100 landmarks: 99% within 0.05 (70% with the old budget), max 0.05.
     assert np.mean(errors <= 0.05) >= 0.9 and errors.max() < 0.15

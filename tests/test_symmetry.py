@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import SAMPLE, vts
+from conftest import SAMPLE, shared_tosca_pair, vts
 from scipy.spatial import cKDTree
 from shapes import bent, creature
 
@@ -136,23 +136,8 @@ def test_a_cat_whose_turned_head_was_mirrored_gets_it_back(shared_dir):
     """TOSCA cat0 -> cat6: the map mirrors the turned head (its ears exchanged)."""
     from test_pipeline import _errors
 
-    from ltmg_core import Landmark, SurfacePoint
-    from ltmg_core.evaluate import fps_landmarks
-    from ltmg_core.transfer import plan_landmark
-
-    root = shared_dir / "tosca-5k"
-    load = lambda n: np.loadtxt(root / "corres" / n, dtype=np.int64) - 1  # noqa: E731
-    vs, vt = load("cat0.vts"), load("cat6.vts")
-    first = {}
-    for k, v in enumerate(vs):
-        first.setdefault(int(v), k)
     params = Params()
-    source = prepare_mesh(*read_mesh(root / "cat0.off")[:2], params, "cat0")
-    target = prepare_mesh(*read_mesh(root / "cat6.off")[:2], params, "cat6")
-    verts = fps_landmarks(source.solver, np.array(sorted(first)), 60)
-    plans = [plan_landmark(source, Landmark(f"L{j}", SurfacePoint.at_vertex(source.V, source.F, v)), params)
-             for j, v in enumerate(verts)]
-    truth = np.array([vt[first[int(v)]] for v in verts])
+    source, target, plans, truth = shared_tosca_pair(shared_dir, "cat0", "cat6", 60, params)
     errors = {}
     for repair in (False, True):
         p = params.replace(mirror_repair=repair)
