@@ -166,6 +166,10 @@ def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, para
             messages.append(f"ltmg: note: {name}: a part of its map ({100 * session.repaired_share:.0f}% of the "
                             "surface) came out mirrored and was turned back with the source's left-right "
                             "symmetry: review the landmarks there")
+        if session.descriptor_start:
+            messages.append(f"ltmg: note: {name}: too few feature points to match ({source.n_features} on the source, "
+                            f"{target.n_features} here): its map started from the shape's wave kernel signature "
+                            "alone; review its least confident landmarks")
         rows = transfer_rows(target_path, TargetResult(index=0, name=name, landmarks=results))
         return _TargetOutcome(rows, any(r["status"] != "ok" for r in rows), messages, results,
                               session.map_distortion)

@@ -155,6 +155,15 @@ class Params:
         without, 1-5 alike).
     n_probes : int
         Anchors whose mutual geodesic distances judge the candidate maps.
+    min_matched_features : int
+        A matching of fewer feature points does not start a map: with fewer than that on either
+        mesh (a smooth organ has its two ends), or no such matching, the map starts from the wave
+        kernel signature alone, made to keep the turning sense (:func:`~ltmg_core.spectral.oriented_fmap`).
+    descriptor_start_k, orientation_weights : tuple of int, tuple of float
+        That start is tried with each basis size and each weight of the orientation term
+        (relative to the descriptors'); the map with the least probe distortion is kept.
+    orientation_descriptors : int
+        Wave kernel energies (evenly spread) whose orientation operators it uses.
     mirror_repair : bool
         Turn back the patches that the refined map mirrors (a turned head with its ears
         exchanged), using the source's intrinsic symmetry (see :mod:`ltmg_core.symmetry`).
@@ -235,6 +244,10 @@ class Params:
     wks_distortion: float = 0.12
     wks_weight: float = 2.0
     n_probes: int = 24
+    min_matched_features: int = 3
+    descriptor_start_k: tuple[int, ...] = (20, 30)
+    orientation_weights: tuple[float, ...] = (0.3, 1.0, 3.0)
+    orientation_descriptors: int = 8
     mirror_repair: bool = True
     mirror_agreement: float = 0.35
     mirror_neighbours: int = 40

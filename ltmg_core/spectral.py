@@ -326,6 +326,79 @@ def fmap_from_functions(
     return Ct.T
 
 
+def orientation_operators(basis: np.ndarray, F: np.ndarray, face_gradients: np.ndarray, face_normals: np.ndarray,
+                          face_area: np.ndarray, funcs: np.ndarray, k: int, scale: float) -> np.ndarray:
+    """The operators g -> <n, grad f x grad g> of some functions f, in the basis (Ren et al. 2018).
+
+    A map that keeps the surface's turning sense commutes with them (X O_s = O_t X for a map of
+    coefficients X from source to target), a mirror map anticommutes: what lets a functional map
+    built from intrinsic descriptors, blind to left and right, choose the right side.
+
+    Parameters
+    ----------
+    basis : (n, >= k) float
+    F : (m, 3) int
+    face_gradients, face_normals : (m, 3, 3), (m, 3) float
+        As in :class:`~ltmg_core.prepare.PreparedMesh`.
+    face_area : (m,) float
+    funcs : (n, q) float
+    k : int
+    scale : float
+        sqrt(area) of the mesh: gradients are taken in that unit, so meshes of any size compare.
+
+    Returns
+    -------
+    (q, k, k) float
+    """
+    phi = basis[:, :k]
+    grad_phi = np.einsum("fck,fcx->fxk", phi[F], face_gradients) * scale  # (m, 3, k)
+    phi_face = phi[F].mean(axis=1) * (face_area / face_area.sum())[:, None]  # (m, k), integration weights
+    ops = np.empty((funcs.shape[1], k, k))
+    for d in range(funcs.shape[1]):
+        grad_f = np.einsum("fc,fcx->fx", funcs[F, d], face_gradients) * scale
+        turn = np.einsum("fx,fxk->fk", np.cross(face_normals, grad_f), grad_phi)  # n . (grad f x grad phi_j)
+        ops[d] = phi_face.T @ turn
+    return ops
+
+
+def oriented_fmap(A: np.ndarray, B: np.ndarray, ops_s: np.ndarray, ops_t: np.ndarray, weight: float,
+                  mu: float = 1e-3) -> np.ndarray:
+    """Functional map preserving descriptors and commuting with their orientation operators.
+
+    Minimizes ||X A - B||^2 + mu sum_ij (i - j)^2 X_ij^2 + w sum_d ||X O_s,d - O_t,d X||^2 over the
+    map of coefficients X from source to target (as :func:`fmap_from_functions`, whose energy is
+    the first two terms); ``w`` is ``weight`` times the ratio of the descriptor term's scale to
+    the operators', so that the weight is relative.
+
+    Parameters
+    ----------
+    A, B : (k, q) float
+        Spectral coefficients of the corresponding descriptors on the source and the target.
+    ops_s, ops_t : (r, k, k) float
+        :func:`orientation_operators` of r corresponding descriptors.
+    weight : float
+    mu : float
+
+    Returns
+    -------
+    (k, k) float
+        C in our convention (``basis_s @ C ~ basis_t`` at corresponding points), that is X^T.
+    """
+    k = A.shape[0]
+    eye = np.eye(k)
+    H = np.kron(A @ A.T, eye)  # vec(X A) = (A^T kron I) vec(X), column-major vec
+    idx = np.arange(k, dtype=float)
+    H[np.diag_indices_from(H)] += (mu * (idx[:, None] - idx[None, :]) ** 2).ravel(order="F") + 1e-9
+    rhs = (B @ A.T).ravel(order="F")
+    orient = np.zeros_like(H)
+    for Os, Ot in zip(ops_s, ops_t, strict=True):
+        M = np.kron(Os.T, eye) - np.kron(eye, Ot)
+        orient += M.T @ M
+    w = weight * np.trace(A @ A.T) * k / max(np.trace(orient), 1e-300)
+    X = np.linalg.solve(H + w * orient, rhs).reshape(k, k, order="F")
+    return X.T
+
+
 def map_points(basis_s_at_points: np.ndarray, basis_t: np.ndarray, C: np.ndarray) -> np.ndarray:
     """Target vertex of source points under the functional map (adjoint recovery).
 

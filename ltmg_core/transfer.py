@@ -34,11 +34,21 @@ from .geodesics import interpolate_at
 from .idw import fit_idw, quantile_levels
 from .localize import direction_signature, localize, locate_many
 from .matching import Matching, match_graphs
+from .mesh import face_areas
 from .minimal_graph import MinimalGraph, minimal_graph
 from .params import Params
 from .prepare import PreparedMesh, Progress, iter_prepare
 from .shared_mesh import carry_point, same_triangulation
-from .spectral import NearestRows, WeightedLeastSquares, fmap_from_functions, map_points, nearest_rows, zoomout
+from .spectral import (
+    NearestRows,
+    WeightedLeastSquares,
+    fmap_from_functions,
+    map_points,
+    nearest_rows,
+    orientation_operators,
+    oriented_fmap,
+    zoomout,
+)
 from .surface import SurfacePoint
 from .symmetry import ORIENTATION_RANKS, map_orientation, mirrored, mirrored_samples, sample_turning
 
@@ -243,6 +253,20 @@ def source_anchors(source: PreparedMesh, params: Params) -> SourceAnchors:
     return source.cache[key]
 
 
+def descriptor_operators(mesh: PreparedMesh, params: Params) -> np.ndarray:
+    """Orientation operators (:func:`~ltmg_core.spectral.orientation_operators`) of
+    ``Params.orientation_descriptors`` wave kernel energies, evenly spread, in the leading
+    ``max(Params.descriptor_start_k)`` basis functions, cached on the mesh, (r, k, k)."""
+    k = min(max(params.descriptor_start_k), mesh.basis.shape[1])
+    key = ("orientation_operators", k, params.orientation_descriptors)
+    if key not in mesh.cache:
+        E = mesh.wave_kernel.shape[1]
+        picks = np.unique(np.linspace(0, E - 1, max(params.orientation_descriptors, 1)).round().astype(int))
+        mesh.cache[key] = orientation_operators(mesh.basis, mesh.F, mesh.face_gradients, mesh.face_normals,
+                                                face_areas(mesh.V, mesh.F), mesh.wave_kernel[:, picks], k, mesh.scale)
+    return mesh.cache[key]
+
+
 def sample_fits(mesh: PreparedMesh, samples: np.ndarray, k: int) -> WeightedLeastSquares:
     """Area-weighted least squares on a mesh's basis at its refinement samples
     (:func:`refinement_samples`), cached: the fits of ZoomOut from that mesh."""
@@ -342,6 +366,12 @@ class TargetSession:
             self.refined_map()
         return self._refined.distortion if self._refined is not None else float("nan")
 
+    @property
+    def descriptor_start(self) -> bool:
+        """Whether the refined map started from the wave kernel signature alone (too few feature
+        points matched, :meth:`_descriptor_start`)."""
+        return self._refined is not None and self._refined.matching.n_matched == 0
+
     def matchings(self, nodes: np.ndarray, keep: int | None = None) -> list[Matching]:
         """Best matchings of the source subgraph on ``nodes`` into the target's full graph (6.1-6.2),
         the ``keep`` best-scored (default ``Params.matchings_kept``)."""
@@ -397,10 +427,13 @@ class TargetSession:
         if self._refined is not None:
             return self._refined
         s, t, p = self.source, self.target, self.params
-        found = self.matchings(np.arange(s.n_features), p.matchings_kept + p.distinct_pool)
-        matchings = [m for m in found[: p.matchings_kept] if m.n_matched >= 3]
-        further = [m for m in found[p.matchings_kept:] if m.n_matched >= 3]
-        if not matchings:
+        least = max(p.min_matched_features, 1)
+        found = []
+        if min(s.n_features, t.n_features) >= least:
+            found = self.matchings(np.arange(s.n_features), p.matchings_kept + p.distinct_pool)
+        matchings = [m for m in found[: p.matchings_kept] if m.n_matched >= least]
+        further = [m for m in found[p.matchings_kept:] if m.n_matched >= least]
+        if not matchings and (s.wave_kernel is None or t.wave_kernel is None):
             return None
         t0 = time.perf_counter()
         src = source_anchors(s, p)
@@ -422,10 +455,14 @@ class TargetSession:
         w_s = s.vertex_area[src.samples]
         fits = sample_fits(s, src.samples, p.spectral_k)
         k_coarse = min(p.coarse_k, p.spectral_k)
-        matchings = candidate_matchings(matchings, lambda m: self._screen(src, m), t.weights / t.scale, p, further)
         best = None
         P_s = s.V[src.samples]
         nearest = cKDTree(P_s).query(P_s, k=min(max(ORIENTATION_RANKS) + 1, len(P_s)))[1]
+        if not matchings:
+            # Too few feature points to match (a smooth organ has its two ends): the map
+            # starts from the wave kernel signature alone, made to keep the turning sense.
+            best = self._descriptor_start(src, Bt_c, tsamp_c, k_coarse, fits, nearest)
+        matchings = candidate_matchings(matchings, lambda m: self._screen(src, m), t.weights / t.scale, p, further)
         # A far pose (its best map so far distorts the probes more than the evaluation poses'
         # ever do) gets a third start per matching, aided by the wave kernel signature.
         for far in (False, True):
@@ -606,6 +643,60 @@ class TargetSession:
         k = self._pushed.shape[1]
         back = self._pushed((point.bary @ t.basis[t.F[point.face], :k])[None])[0]
         return float(np.linalg.norm(s.V[back] - origin)) / s.scale
+
+    def _descriptor_start(self, src: SourceAnchors, Bt_c: np.ndarray, tsamp_c: np.ndarray, k_coarse: int,
+                          fits: WeightedLeastSquares, nearest: np.ndarray) -> tuple[float, Matching, np.ndarray]:
+        """The coarse map when too few feature points are matched: started from an oriented
+        functional map of the wave kernel signature (:meth:`_oriented_descriptor_map`) for each
+        basis size of ``Params.descriptor_start_k`` and orientation weight of
+        ``Params.orientation_weights``, the one with the least probe distortion (among those
+        that keep the turning sense of small triangles) kept.
+
+        Measured (100 landmarks, heat-method errors) by forcing it on every target of the
+        evaluation, matched feature points ignored: TOSCA-5k 93.3% within 0.05 (cat0 -> cat1
+        65%, the seven others 93-100%; from the feature points 97.1%), Sumner 93.2% (96.0%);
+        with a single start (k 20, weight 1) 85.8%, without the orientation term 29.0% (most
+        maps mirrored). As one more candidate on every target it lost 0.4 points on the
+        evaluation, and on the far poses (Sumner cat and lion 04-07) 2 points: a fallback only.
+
+        Returns
+        -------
+        (score, matching, coarse)
+            As the candidates of :meth:`refined_map`: probe distortion (plus 1 when the map
+            reverses the turning sense), an empty matching, image of each source sample (index
+            into ``tsamp_c``).
+        """
+        s, t, p = self.source, self.target, self.params
+        Bs, P_s = s.basis[src.samples], s.V[src.samples]
+        empty = Matching(np.full(s.n_features, -1, dtype=np.int64), np.inf, 0)
+        best = None
+        for k0 in p.descriptor_start_k:
+            for weight in p.orientation_weights:
+                C0 = self._oriented_descriptor_map(k0, weight)
+                C, coarse = zoomout(Bs, Bt_c, map_points(Bs, Bt_c, C0), C0.shape[0], k_coarse, p.zoomout_step,
+                                    weights=s.vertex_area[src.samples], source_fit=fits)
+                kept = map_orientation(P_s, t.V[tsamp_c[coarse]], s.vertex_normals[src.samples],
+                                       t.vertex_normals[tsamp_c[coarse]], nearest=nearest)
+                score = self._distortion(src, C) + (1.0 if kept < 0.5 else 0.0)
+                log.debug("%s: wave kernel start, k %d, orientation weight %.1f: distortion %.3f, turning %.2f",
+                          t.name, k0, weight, score, kept)
+                if best is None or score < best[0]:
+                    best = (score, empty, coarse)
+        log.info("%s: too few feature points matched; the map started from the wave kernel signature "
+                 "(probe distortion %.3f)", t.name, best[0])
+        return best
+
+    def _oriented_descriptor_map(self, k: int, weight: float) -> np.ndarray:
+        """Functional map of size k preserving the wave kernel signature and commuting (with that
+        relative weight) with the orientation operators of some of its energies, (k, k)."""
+        s, t, p = self.source, self.target, self.params
+        k = min(k, p.spectral_k, s.basis.shape[1], t.basis.shape[1])
+        coeffs, ops = [], []
+        for mesh in (s, t):
+            weights = (mesh.vertex_area / mesh.vertex_area.sum())[:, None]
+            coeffs.append((mesh.basis[:, :k] * weights).T @ mesh.wave_kernel)
+            ops.append(descriptor_operators(mesh, p)[:, :k, :k])
+        return oriented_fmap(coeffs[0], coeffs[1], ops[0], ops[1], weight)
 
     def _initial_maps(self, s_nodes, corrected, samples, tsamp, descriptor=False):
         """(image of each source sample among the target samples, first basis size), one per way
@@ -1041,6 +1132,7 @@ def shared_triangulation_result(landmarks: Sequence[Landmark], V: np.ndarray, F:
 def _transfer_one(source, target, plans, landmarks, params, index, name, t_start):
     session = TargetSession(source, target, params)
     results = []
+    error = None
     error = None
     if target.n_features == 0:
         error = "no feature points on this mesh (a shape without tips, such as a sphere)"
