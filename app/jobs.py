@@ -65,6 +65,7 @@ class TransferBatch:
     error: str | None = None
     map_distortion: float = float("nan")  # of the map behind them (a route's worse leg)
     repaired_share: float = 0.0  # of that map's samples in a mirrored part turned back (a route's larger)
+    descriptor_start: bool = False  # a leg's map started from the wave kernel signature (too few feature points)
 
 
 @dataclass(frozen=True)
@@ -200,7 +201,7 @@ class TransferJob(Job):
                 out.append((version, second[0]))
         legs = [session] if via is None else [state.session(self.source_key, via), state.session(via, self.target_key)]
         yield TransferBatch(self.target_key, tuple(out), None, max(leg.map_distortion for leg in legs),
-                            max(leg.repaired_share for leg in legs))
+                            max(leg.repaired_share for leg in legs), any(leg.descriptor_start for leg in legs))
 
 
 class RouteJob(Job):

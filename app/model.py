@@ -66,6 +66,7 @@ class TargetState:
     route: str | None = None  # key of the target it is reached through (ltmg_core.family), if any
     map_distortion: float = float("nan")  # of the map behind the latest results
     repaired_share: float = 0.0  # of that map's samples in a mirrored part turned back
+    descriptor_start: bool = False  # that map started from the wave kernel signature (too few feature points)
 
 
 class SessionModel(QtCore.QObject):
@@ -236,11 +237,12 @@ class SessionModel(QtCore.QObject):
         return next((i for i, t in enumerate(self.targets) if t.mesh.key == key), -1)
 
     def set_target_results(self, index: int, batch: list[tuple[int, LandmarkResult]], error: str | None,
-                           map_distortion: float = float("nan"), repaired_share: float = 0.0) -> None:
+                           map_distortion: float = float("nan"), repaired_share: float = 0.0,
+                           descriptor_start: bool = False) -> None:
         """Store results, dropping those computed for a landmark version that is no longer current."""
         t = self.targets[index]
         t.error = error
-        t.map_distortion, t.repaired_share = map_distortion, repaired_share
+        t.map_distortion, t.repaired_share, t.descriptor_start = map_distortion, repaired_share, descriptor_start
         t.ready = True
         current = {lm.label: lm.version for lm in self.landmarks}
         for version, res in batch:
@@ -297,7 +299,7 @@ class SessionModel(QtCore.QObject):
                 t.versions.clear()
                 t.error = None
                 t.route = None
-                t.map_distortion, t.repaired_share = float("nan"), 0.0
+                t.map_distortion, t.repaired_share, t.descriptor_start = float("nan"), 0.0, False
             self.params_changed.emit()
 
     def stale_labels(self, index: int) -> tuple[str, ...]:

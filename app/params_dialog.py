@@ -89,8 +89,10 @@ class ParamsDialog(QtWidgets.QDialog):
             elif isinstance(w, QtWidgets.QComboBox):
                 values[name] = w.currentText()
             elif isinstance(w, QtWidgets.QLineEdit):
+                default = getattr(Params(), name)
+                kind = int if default and all(isinstance(v, int) for v in default) else float
                 try:
-                    values[name] = tuple(float(t) for t in w.text().replace(";", ",").split(",") if t.strip())
+                    values[name] = tuple(kind(float(t)) for t in w.text().replace(";", ",").split(",") if t.strip())
                 except ValueError:
                     values[name] = getattr(Params(), name)
             else:
@@ -105,8 +107,10 @@ def _field_docs() -> dict[str, str]:
     for line in doc.splitlines():
         s = line.strip()
         if " : " in s and not line.startswith(" " * 8):
-            current = s.split(" : ")[0]
-            out[current] = ""
+            current = [n.strip() for n in s.split(" : ")[0].split(",")]  # "a, b : int" documents both
+            for n in current:
+                out[n] = ""
         elif current and s:
-            out[current] = (out[current] + " " + s).strip()
+            for n in current:
+                out[n] = (out[n] + " " + s).strip()
     return out

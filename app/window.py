@@ -433,6 +433,8 @@ class MainWindow(QtWidgets.QMainWindow):
             name += f" - far pose ({100 * t.map_distortion:.0f}%): review"
         if not shared and t.repaired_share > 0:  # as ltmg transfer's note
             name += " - mirrored part turned back: review"
+        if not shared and t.descriptor_start:  # as ltmg transfer's note
+            name += " - too few feature points matched: review"
         self._target_views[i].set_title(name)
 
     def run_transfers(self) -> None:
@@ -584,7 +586,7 @@ class MainWindow(QtWidgets.QMainWindow):
             i = m.target_index(payload.target_key)
             if i >= 0 and not self._shares_triangulation(i):  # (a transfer asked for before the source changed)
                 m.set_target_results(i, list(payload.results), payload.error, payload.map_distortion,
-                                     payload.repaired_share)
+                                     payload.repaired_share, payload.descriptor_start)
                 t = m.targets[i]
                 self._set_target_title(i, None if t.route is None else self._mesh_name(t.route))
                 if m.selected and any(res.label == m.selected for _, res in payload.results):

@@ -21,7 +21,7 @@ from shapes import icosphere, write_obj
 
 from app.jobs import TransferJob
 from app.main import build_window
-from ltmg_core import SurfacePoint, read_landmarks, read_mesh
+from ltmg_core import Params, SurfacePoint, read_landmarks, read_mesh
 
 pytestmark = pytest.mark.gui
 TARGETS = [str(SAMPLE / n) for n in ("cat1.off", "cat10.off", "cat2.off")]
@@ -359,6 +359,22 @@ def test_a_target_whose_map_had_a_mirrored_part_turned_back_says_so_in_its_title
     assert [v.title.text() for v in win._target_views] == ["cat1.off", "cat10.off"]
 
 
+
+def test_a_target_whose_map_started_without_feature_points_says_so_in_its_title(qtbot, window):
+    win = window(targets=TARGETS[1:3], landmarks=str(SAMPLE / "cat0_landmarks.csv"))
+    qtbot.waitUntil(lambda: idle(win) and all(len(t.results) == 12 for t in win.model.targets), timeout=WAIT)
+    assert [v.title.text() for v in win._target_views] == ["cat10.off", "cat2.off"]
+    # Matched feature points ignored: both maps start from the wave kernel signature.
+    win.apply_params(win.model.params.replace(min_matched_features=1000))
+    qtbot.waitUntil(lambda: idle(win) and all(len(t.results) == 12 for t in win.model.targets), timeout=WAIT)
+    titles = [v.title.text() for v in win._target_views]
+    assert titles[0] == "cat10.off - too few feature points matched: review"
+    assert titles[1].startswith("cat2.off") and titles[1].endswith(" - too few feature points matched: review")
+    assert all(t.results[lab].point is not None for t in win.model.targets for lab in t.results)
+    win.apply_params(win.model.params.replace(min_matched_features=3))
+    qtbot.waitUntil(lambda: idle(win) and all(len(t.results) == 12 for t in win.model.targets), timeout=WAIT)
+    assert [v.title.text() for v in win._target_views] == ["cat10.off", "cat2.off"]
+
 def test_a_far_target_is_transferred_through_a_milder_one(qtbot, window):
     from ltmg_core import prepare_mesh
     from ltmg_core.family import through
@@ -544,3 +560,18 @@ def test_a_ghost_drawn_over_a_landmark_marker_still_takes_the_click(qtbot, windo
     with qtbot.waitSignal(view.ghost_clicked, timeout=2000) as blocker:
         click(qtbot, view, b)
     assert blocker.args == ["L1", 0]
+
+
+def test_the_parameters_dialog_gives_back_every_parameter_with_its_type(qtbot):
+    from app.params_dialog import ParamsDialog
+
+    params = Params().replace(descriptor_start_k=(10, 40), orientation_weights=(0.5,), bump_widths=(0.1, 0.3))
+    dialog = ParamsDialog(params)
+    qtbot.addWidget(dialog)
+    back = dialog.params()
+    assert back == params
+    assert all(isinstance(k, int) for k in back.descriptor_start_k)  # sizes stay integers
+    assert "basis size" in dialog._editors["descriptor_start_k"].toolTip()  # "a, b : ..." documents both
+    assert "basis size" in dialog._editors["orientation_weights"].toolTip()
+    dialog._editors["descriptor_start_k"].setText("20; 30")
+    assert dialog.params().descriptor_start_k == (20, 30)
