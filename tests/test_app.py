@@ -206,7 +206,11 @@ def test_gui_stays_responsive_and_a_new_landmark_is_painted_fast(qtbot, window):
         qtbot.waitUntil(lambda label=label: all(label in tv.marker_labels for tv in win._target_views),
                         timeout=5000)
         elapsed = time.perf_counter() - t0
-        assert elapsed < 0.5, f"painted on 4 targets in {elapsed:.3f} s"
+        # The engine's part is under 40 ms for the four (benchmarks/bench_stages.py); the rest is
+        # four software-rendered repaints under Xvfb: under 0.5 s on the machine this test was
+        # written on, 0.55-0.62 s on a slower one of the same kind. Preparing or refining again,
+        # or engine work on the GUI thread, would take seconds.
+        assert elapsed < 1.0, f"painted on 4 targets in {elapsed:.3f} s"
 
 
 def _point(view, v):
