@@ -422,8 +422,9 @@ class TargetSession:
 
     def refined_map(self) -> RefinedMap | None:
         """The refined map from source samples to target samples (computed on first use; steps 1
-        and 2 of :meth:`anchors`, then the refinement to the full basis and the repair of its
-        mirrored patches). None when no matching of the full graph has three feature points."""
+        and 2 of :meth:`anchors`, or :meth:`_descriptor_start` when too few feature points are
+        matched, then the refinement to the full basis and the repair of its mirrored patches).
+        None when nothing is matched and a mesh has no wave kernel signature."""
         if self._refined is not None:
             return self._refined
         s, t, p = self.source, self.target, self.params
@@ -472,11 +473,7 @@ class TargetSession:
                 s_nodes, t_nodes = m.pairs()
                 corrected = self.corrected_fields(s_nodes, t_nodes)
                 for init, k_start in self._initial_maps(s_nodes, corrected, src.samples, tsamp_c, far):
-                    C, coarse = zoomout(Bs, Bt_c, init, k_start, k_coarse, p.zoomout_step, weights=w_s,
-                                        source_fit=fits)
-                    kept = map_orientation(P_s, t.V[tsamp_c[coarse]], s.vertex_normals[src.samples],
-                                           t.vertex_normals[tsamp_c[coarse]], nearest=nearest)
-                    score = self._distortion(src, C) + (1.0 if kept < 0.5 else 0.0)
+                    score, coarse = self._coarse_map(src, Bt_c, tsamp_c, init, k_start, k_coarse, fits, nearest)
                     if best is None or score < best[0]:
                         best = (score, m, coarse)
         _, m, coarse = best
@@ -644,6 +641,19 @@ class TargetSession:
         back = self._pushed((point.bary @ t.basis[t.F[point.face], :k])[None])[0]
         return float(np.linalg.norm(s.V[back] - origin)) / s.scale
 
+    def _coarse_map(self, src: SourceAnchors, Bt_c: np.ndarray, tsamp_c: np.ndarray, init: np.ndarray,
+                    k_start: int, k_coarse: int, fits: WeightedLeastSquares,
+                    nearest: np.ndarray) -> tuple[float, np.ndarray]:
+        """One candidate of :meth:`refined_map`: the start ``init`` (image of each source sample,
+        index into ``tsamp_c``) refined by ZoomOut from ``k_start`` to ``k_coarse``, and its score,
+        the probe distortion plus 1 when it reverses the turning sense of small triangles."""
+        s, t, p = self.source, self.target, self.params
+        C, coarse = zoomout(s.basis[src.samples], Bt_c, init, k_start, k_coarse, p.zoomout_step,
+                            weights=s.vertex_area[src.samples], source_fit=fits)
+        kept = map_orientation(s.V[src.samples], t.V[tsamp_c[coarse]], s.vertex_normals[src.samples],
+                               t.vertex_normals[tsamp_c[coarse]], nearest=nearest)
+        return self._distortion(src, C) + (1.0 if kept < 0.5 else 0.0), coarse
+
     def _descriptor_start(self, src: SourceAnchors, Bt_c: np.ndarray, tsamp_c: np.ndarray, k_coarse: int,
                           fits: WeightedLeastSquares, nearest: np.ndarray) -> tuple[float, Matching, np.ndarray]:
         """The coarse map when too few feature points are matched: started from an oriented
@@ -667,19 +677,16 @@ class TargetSession:
             into ``tsamp_c``).
         """
         s, t, p = self.source, self.target, self.params
-        Bs, P_s = s.basis[src.samples], s.V[src.samples]
+        Bs = s.basis[src.samples]
         empty = Matching(np.full(s.n_features, -1, dtype=np.int64), np.inf, 0)
         best = None
         for k0 in p.descriptor_start_k:
             for weight in p.orientation_weights:
                 C0 = self._oriented_descriptor_map(k0, weight)
-                C, coarse = zoomout(Bs, Bt_c, map_points(Bs, Bt_c, C0), C0.shape[0], k_coarse, p.zoomout_step,
-                                    weights=s.vertex_area[src.samples], source_fit=fits)
-                kept = map_orientation(P_s, t.V[tsamp_c[coarse]], s.vertex_normals[src.samples],
-                                       t.vertex_normals[tsamp_c[coarse]], nearest=nearest)
-                score = self._distortion(src, C) + (1.0 if kept < 0.5 else 0.0)
-                log.debug("%s: wave kernel start, k %d, orientation weight %.1f: distortion %.3f, turning %.2f",
-                          t.name, k0, weight, score, kept)
+                score, coarse = self._coarse_map(src, Bt_c, tsamp_c, map_points(Bs, Bt_c, C0), C0.shape[0],
+                                                 k_coarse, fits, nearest)
+                log.debug("%s: wave kernel start, k %d, orientation weight %.1f: score %.3f", t.name, k0, weight,
+                          score)
                 if best is None or score < best[0]:
                     best = (score, empty, coarse)
         log.info("%s: too few feature points matched; the map started from the wave kernel signature "
@@ -1132,7 +1139,6 @@ def shared_triangulation_result(landmarks: Sequence[Landmark], V: np.ndarray, F:
 def _transfer_one(source, target, plans, landmarks, params, index, name, t_start):
     session = TargetSession(source, target, params)
     results = []
-    error = None
     error = None
     if target.n_features == 0:
         error = "no feature points on this mesh (a shape without tips, such as a sphere)"
