@@ -1,11 +1,13 @@
 """Accuracy when the targets are not clean: noise, holes, parts that touch, coarser meshes, other
-units and poses in space.
+units and poses in space, other proportions.
 
 The cases of ``ltmg evaluate`` on TOSCA-5k (each class's first shape to its first two partners,
 100 farthest-point-sampled landmarks with ground truth). Each target is perturbed, the landmarks
 are transferred to the perturbed mesh, and each answer is carried back to the clean target (its
 closest point, after undoing the rigid motion and scale) where the exact geodesic error to the
-truth is measured, divided by sqrt(area), strict (a left-right flip is an error).
+truth is measured, divided by sqrt(area), strict (a left-right flip is an error). A stretched
+target (other proportions, not a near-isometry of the source) is measured on itself: it keeps the
+clean target's triangulation, so the truth is the same vertices.
 
     python benchmarks/bench_robustness.py [DATA] [--landmarks 100] [--only NAME ...]
 
@@ -77,8 +79,17 @@ def moved(V, F, rng, factor=1000.0):
     return (V @ Q.T) * factor + factor * np.array([3.0, -1.0, 2.0]), F
 
 
+def stretched(V, F, rng, factors=(1.2, 1.0, 0.85)):
+    """Other proportions, as of another individual: 20% longer along the mesh's principal axis,
+    15% thinner along its third (distances change by up to 20%: not an isometry)."""
+    centre = V.mean(axis=0)
+    axes = np.linalg.svd(V - centre, full_matrices=False)[2]
+    return centre + ((V - centre) @ axes.T * np.asarray(factors)) @ axes, F
+
+
 PERTURBATIONS = {"clean": None, "noise 0.5%": noise, "5 holes": holes, "touching parts": contact,
-                 "2000 vertices": coarser, "rotated, x1000": moved}
+                 "2000 vertices": coarser, "rotated, x1000": moved,
+                 "stretched": stretched}
 
 
 def back_to_clean(xyz, perturbed_V, clean_V):
@@ -120,6 +131,14 @@ def main() -> None:
                 session = TargetSession(source, prepare_mesh(Vp, Fp, params), params)
                 answers = [session.transfer(p).point for p in plans]
                 seconds[name] += time.perf_counter() - t0
+                if perturb is stretched:
+                    assert len(Vp) == len(Vt), "cleaning changed the stretched mesh's vertices"
+                    points = [None if a is None else (a.face, a.bary) for a in answers]
+                    strict, _ = landmark_errors(Vp, Fp, points, truth, None)
+                    errors[name].append(strict)
+                    print(f"{os.path.basename(target_path):14s} {name:16s} within 0.05 "
+                          f"{summarize(strict)['within_0.05']:.0%}", flush=True)
+                    continue
                 xyz = np.array([a.xyz if a is not None else [np.nan] * 3 for a in answers])
                 if perturb is moved:
                     xyz = back_to_clean(xyz, Vp, Vt)
