@@ -236,11 +236,12 @@ class MeshView(QtWidgets.QFrame):
             glyphs = cloud.glyph(geom=pv.Sphere(radius=1.0, theta_resolution=12, phi_resolution=12),
                                  scale="size", orient=False)
             self._marker_actor = self.plotter.add_mesh(glyphs, scalars="rgb", rgb=True, name="markers",
-                                                       pickable=False, render=False)
+                                                       pickable=False, render=False, reset_camera=False)
             if show_labels:
                 self._label_actor = self.plotter.add_point_labels(
                     self.marker_points, self.marker_labels, font_size=11, point_size=1, shape_opacity=0.5,
-                    always_visible=True, name="labels", render=False, show_points=False, pickable=False)
+                    always_visible=True, name="labels", render=False, show_points=False, pickable=False,
+                    reset_camera=False)
         if render:
             self.plotter.render()
 
@@ -259,7 +260,8 @@ class MeshView(QtWidgets.QFrame):
             cloud["rgb"] = (np.asarray(colors) * 255).astype(np.uint8)
             glyphs = cloud.glyph(geom=pv.Sphere(radius=self.marker_radius * 0.9), orient=False, scale=False)
             self._ghost_actor = self.plotter.add_mesh(glyphs, scalars="rgb", rgb=True, opacity=0.5,
-                                                      name="ghosts", pickable=False, render=False)
+                                                      name="ghosts", pickable=False, render=False,
+                                                      reset_camera=False)
         if render:
             self.plotter.render()
 
@@ -278,7 +280,7 @@ class MeshView(QtWidgets.QFrame):
                 start += len(p)
             lines = pv.PolyData(pts, lines=np.concatenate(cells))
             self._line_actor = self.plotter.add_mesh(lines, color=color, line_width=3, name="graph",
-                                                     pickable=False, render=False)
+                                                     pickable=False, render=False, reset_camera=False)
         if render:
             self.plotter.render()
 
@@ -291,7 +293,8 @@ class MeshView(QtWidgets.QFrame):
         if points is not None and len(points):
             self._feature_actor = self.plotter.add_points(
                 np.asarray(points, dtype=float).reshape(-1, 3), color=FEATURE_COLOR, point_size=9,
-                render_points_as_spheres=True, name="features", pickable=False, render=False)
+                render_points_as_spheres=True, name="features", pickable=False, render=False,
+                reset_camera=False)
         if render:
             self.plotter.render()
 

@@ -579,3 +579,30 @@ def test_the_parameters_dialog_gives_back_every_parameter_with_its_type(qtbot):
     assert "basis size" in dialog._editors["orientation_weights"].toolTip()
     dialog._editors["descriptor_start_k"].setText("20; 30")
     assert dialog.params().descriptor_start_k == (20, 30)
+
+
+def test_the_users_zoom_stays_while_landmarks_are_selected_added_and_painted(qtbot, window):
+    # pyvista refits the camera when an actor is added to a renderer whose camera it did not set
+    # itself (every user rotation and zoom): selecting a landmark used to lose the user's zoom
+    win = window(targets=TARGETS[:1], landmarks=str(SAMPLE / "cat0_landmarks.csv"))
+    qtbot.waitUntil(lambda: idle(win) and len(win.model.targets[0].results) == 12, timeout=WAIT)
+    views = win._all_views()
+    for v in views:
+        cam = v.plotter.renderer.GetActiveCamera()
+        cam.Dolly(3.0)  # as the mouse wheel does
+        cam.Azimuth(30.0)
+        v.plotter.render()
+
+    def cameras():
+        return [np.r_[v.plotter.renderer.GetActiveCamera().GetPosition(),
+                      v.plotter.renderer.GetActiveCamera().GetFocalPoint()] for v in views]
+
+    before = cameras()
+    win.model.select("chin")  # its graph drawn as paths on both meshes
+    qtbot.waitUntil(lambda: idle(win) and all(v._line_actor is not None for v in views), timeout=WAIT)
+    win._toggle_features(True)
+    qtbot.waitUntil(lambda: all(v._feature_actor is not None for v in views), timeout=WAIT)
+    win.model.add_landmark(SurfacePoint.at_vertex(views[0].V, views[0].F, 100))  # markers drawn again
+    qtbot.waitUntil(lambda: idle(win) and len(win.model.targets[0].results) == 13, timeout=WAIT)
+    for b, a in zip(before, cameras(), strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-9 * np.abs(b).max())
