@@ -9,6 +9,7 @@ result computed for an older version is recognized as stale and dropped.
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass, field, replace
 
@@ -21,6 +22,9 @@ from ltmg_core.surface import SurfacePoint
 from ltmg_core.transfer import LandmarkResult
 
 SESSION_VERSION = 1
+# The share of answers offered for review: on the evaluation cases the least confident 10% hold
+# about half of the landmarks off by more than 0.05 sqrt(area) (README, "Confidence").
+REVIEW_SHARE = 0.1
 
 
 @dataclass(frozen=True)
@@ -103,6 +107,32 @@ class SessionModel(QtCore.QObject):
 
     def index_of(self, label: str) -> int:
         return next((i for i, lm in enumerate(self.landmarks) if lm.label == label), -1)
+
+    def review_queue(self, share: float = REVIEW_SHARE) -> list[tuple[int, str, float]]:
+        """The answers to look at first: the least confident ``share`` of the engine's current
+        answers on all targets (at least one when there is any), least confident first.
+
+        Answers the user placed by hand or took among the alternatives, exact ones (a target
+        with the source's triangulation) and those computed for an older position of their
+        landmark are not counted.
+
+        Returns
+        -------
+        list of (target index, label, confidence)
+        """
+        current = {lm.label: lm.version for lm in self.landmarks}
+        order = {lm.label: k for k, lm in enumerate(self.landmarks)}
+        answers = []
+        for i, t in enumerate(self.targets):
+            for label, res in t.results.items():
+                if res.point is None or label not in current or t.versions.get(label) != current[label]:
+                    continue
+                if res.diagnostics.get("chosen") or res.diagnostics.get("shared_triangulation"):
+                    continue
+                answers.append((res.confidence, i, order[label], label))
+        answers.sort()
+        count = math.ceil(share * len(answers))
+        return [(i, label, conf) for conf, i, _, label in answers[:count]]
 
     def next_free_label(self) -> str:
         used = set(self.labels())

@@ -109,6 +109,7 @@ class MeshView(QtWidgets.QFrame):
         self.message.setStyleSheet("background: rgba(255,235,235,230); color: #a00000; padding: 6px;")
         self.message.hide()
         self.V = self.F = None
+        self._triangle_frames = None
         self.mesh_actor = None
         self._marker_actor = None
         self._label_actor = None
@@ -206,6 +207,7 @@ class MeshView(QtWidgets.QFrame):
         self._ghost_actor = None
         self.ghost_points, self.ghost_keys = np.zeros((0, 3)), []
         self.V, self.F = V, F
+        self._triangle_frames = None  # for look_at's line-of-sight tests, made on first use
         mesh = pv.PolyData(np.asarray(V, dtype=float), _faces_array(F))
         self.mesh_actor = self.plotter.add_mesh(mesh, color=MESH_COLOR, smooth_shading=True,
                                                 split_sharp_edges=False, pickable=True, name="mesh")
@@ -301,6 +303,66 @@ class MeshView(QtWidgets.QFrame):
     def reset_camera(self) -> None:
         self.plotter.reset_camera()
         self.plotter.render()
+
+    def look_at(self, point: SurfacePoint, closer: float = 2.0) -> None:
+        """Turn the camera to a surface point, from outside the surface with nothing of the mesh in
+        between: along its normal, else tilted from it, ``closer`` times nearer than the whole
+        mesh is framed; where every such line of sight is blocked (a chin under a raised paw),
+        from the direction with the longest clear one, nearer than what blocks it."""
+        V, F = np.asarray(self.V, dtype=float), np.asarray(self.F)
+        corners = V[F[point.face]]
+        normal = np.cross(corners[1] - corners[0], corners[2] - corners[0])
+        if not np.linalg.norm(normal) > 0:
+            return
+        normal /= np.linalg.norm(normal)
+        cam = self.plotter.renderer.GetActiveCamera()
+        up = np.array(cam.GetViewUp()) - normal * (np.array(cam.GetViewUp()) @ normal)
+        if np.linalg.norm(up) < 1e-6:  # looking along the old up: any perpendicular will do
+            up = np.cross(normal, np.eye(3)[int(np.argmin(np.abs(normal)))])
+        up /= np.linalg.norm(up)
+        radius = 0.5 * float(np.linalg.norm(np.ptp(V, axis=0)))
+        distance = radius / np.sin(np.radians(cam.GetViewAngle()) / 2) / closer
+        side = np.cross(up, normal)
+        best = (-1.0, normal)
+        for tilt in (0.0, 30.0, 55.0, 75.0):
+            for azimuth in range(0, 360, 45) if tilt else (0,):
+                t, a = np.radians(tilt), np.radians(azimuth)
+                direction = np.cos(t) * normal + np.sin(t) * (np.cos(a) * up + np.sin(a) * side)
+                clear = self._clear_length(point, direction, distance)
+                if clear > best[0]:
+                    best = (clear, direction)
+                if clear >= distance:
+                    break
+            if best[0] >= distance:
+                break
+        clear, direction = best
+        distance = distance if clear >= distance else max(0.8 * clear, 1e-3 * radius)
+        cam.SetFocalPoint(*point.xyz)
+        cam.SetPosition(*(point.xyz + direction * distance))
+        cam.SetViewUp(*(up - direction * (up @ direction)))
+        self.plotter.renderer.ResetCameraClippingRange()
+        self.plotter.render()
+
+    def _clear_length(self, point: SurfacePoint, direction: np.ndarray, length: float) -> float:
+        """How far from the point the line along ``direction`` (unit) runs before it meets a face
+        other than the point's own (``length`` when it does not within that; Moller-Trumbore on
+        every face at once)."""
+        if self._triangle_frames is None:
+            V, F = np.asarray(self.V, dtype=float), np.asarray(self.F)
+            self._triangle_frames = (V[F[:, 0]], V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+        v0, e1, e2 = self._triangle_frames
+        p = np.cross(direction, e2)
+        det = np.einsum("ij,ij->i", e1, p)
+        ok = np.abs(det) > 1e-12 * np.einsum("ij,ij->i", e1, e1)
+        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+        s = np.asarray(point.xyz, dtype=float) - v0
+        u = np.einsum("ij,ij->i", s, p) * inv
+        q = np.cross(s, e1)
+        v = (q @ direction) * inv
+        t = np.einsum("ij,ij->i", e2, q) * inv
+        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-4 * length) & (t < length)
+        hit[point.face] = False
+        return float(t[hit].min()) if hit.any() else float(length)
 
     # -- screen geometry (used by picking and by tests) --------------------------------------
 

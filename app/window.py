@@ -102,6 +102,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.show_full_graph = False
         self.show_all_alternatives = False  # otherwise only the selected landmark's are drawn
         self.linked_cameras = True
+        self._review_at: tuple[int, str] | None = None  # (target index, label) last brought into view for review
         self._target_views: list[MeshView] = []
         self._target_columns = 0
         self._pending_jobs: set = set()
@@ -210,6 +211,10 @@ class MainWindow(QtWidgets.QMainWindow):
         self._action(v, "Alternatives of every landmark", self._toggle_all_alternatives, checkable=True)
         self._action(v, "Link cameras", self._toggle_link, checkable=True, checked=True)
         self._action(v, "Reset view", self.reset_views, "R")
+        r = mb.addMenu("&Review")
+        self.review_next_action = self._action(r, "Next least confident", lambda: self.review_step(1), "N")
+        self.review_previous_action = self._action(r, "Previous least confident", lambda: self.review_step(-1),
+                                                   "Shift+N")
         t = mb.addMenu("&Transfer")
         self._action(t, "Run now", self.run_transfers, "F5")
         self._action(t, "Cancel", self.cancel, "Esc")
@@ -515,7 +520,9 @@ class MainWindow(QtWidgets.QMainWindow):
             if 0 <= i < len(self._target_views) and not self._pending_for(i):
                 self._target_views[i].set_progress(None)
         self._update_busy()
-        if not self._pending_jobs and not job.cancelled.is_set():
+        # Drawing a selected landmark's graph (a PathsJob) is no news: the status line keeps what
+        # it said (a review's position, an accepted alternative).
+        if not self._pending_jobs and not job.cancelled.is_set() and not isinstance(job, PathsJob | ForgetJob):
             self.status_text.setText("ready")
 
     def _job_target(self, job) -> int:
@@ -824,6 +831,45 @@ class MainWindow(QtWidgets.QMainWindow):
             other.SetViewAngle(cam.GetViewAngle())
             v.plotter.renderer.ResetCameraClippingRange()
             v.plotter.render()
+
+    def review_step(self, step: int = 1) -> tuple[int, str, float] | None:
+        """Go to the next (``step`` 1) or previous (-1) answer of the review queue (the least
+        confident tenth, :meth:`SessionModel.review_queue`), wrapping around: select its
+        landmark and turn every view to where that landmark is on its mesh.
+
+        Returns
+        -------
+        (target index, label, confidence) or None
+            The answer now under review; None when no answer is waiting for review.
+        """
+        queue = self.model.review_queue()
+        if not queue:
+            self.status_text.setText("Nothing to review: no answer of the engine is waiting to be checked")
+            return None
+        keys = [(i, label) for i, label, _ in queue]
+        if self._review_at in keys:
+            pos = (keys.index(self._review_at) + step) % len(queue)
+        else:
+            pos = 0 if step > 0 else len(queue) - 1
+        i, label, conf = queue[pos]
+        self._review_at = (i, label)
+        self.model.select(label)
+        self.focus_on(label)
+        self.status_text.setText(
+            f"Review {pos + 1} of {len(queue)} (the least confident tenth of the answers): {label} on "
+            f"{self.model.targets[i].mesh.name}, confidence {conf:.2f}. N: next, Shift+N: previous")
+        return queue[pos]
+
+    def focus_on(self, label: str, closer: float = 2.0) -> None:
+        """Turn every view to where ``label`` is on its mesh (:meth:`MeshView.look_at`)."""
+        lm = self.model.landmark(label)
+        spots = [(self.source_view, lm.point if lm else None)]
+        for t, view in zip(self.model.targets, self._target_views, strict=False):
+            res = t.results.get(label)
+            spots.append((view, res.point if res is not None else None))
+        for view, point in spots:
+            if point is not None and view.V is not None:
+                view.look_at(point, closer)
 
     def reset_views(self) -> None:
         for v in self._all_views():

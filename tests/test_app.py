@@ -17,7 +17,7 @@ if os.environ.get("QT_QPA_PLATFORM", "xcb") == "offscreen":
 
 from conftest import SAMPLE
 from qtpy import QtCore, QtGui
-from shapes import icosphere, write_obj
+from shapes import grid, icosphere, write_obj
 
 from app.jobs import TransferJob
 from app.main import build_window
@@ -581,6 +581,47 @@ def test_the_parameters_dialog_gives_back_every_parameter_with_its_type(qtbot):
     assert dialog.params().descriptor_start_k == (20, 30)
 
 
+def test_review_walks_the_least_confident_answers_and_turns_the_views_to_them(qtbot, window):
+    win = window(targets=TARGETS[:2], landmarks=str(SAMPLE / "cat0_landmarks.csv"))
+    qtbot.waitUntil(lambda: idle(win) and all(len(t.results) == 12 for t in win.model.targets), timeout=WAIT)
+    answers = sorted((r.confidence, i, lab) for i, t in enumerate(win.model.targets) for lab, r in t.results.items())
+    queue = win.model.review_queue()
+    assert len(queue) == 3  # a tenth of 24 answers, rounded up
+    assert [c for _, _, c in queue] == [c for c, _, _ in answers[:3]]
+    assert all(win.model.targets[i].results[lab].confidence == c for i, lab, c in queue)
+
+    assert win.review_next_action.shortcut().toString() == "N"
+    assert win.review_previous_action.shortcut().toString() == "Shift+N"
+    win.review_next_action.trigger()  # Review > Next least confident
+    i, label, _ = queue[0]
+    assert win.model.selected == label
+    assert "Review 1 of 3" in win.status_text.text() and label in win.status_text.text()
+    # each view looks at its own position of the landmark, from outside, with nothing in between:
+    # the surface drawn at the middle of the view is that point
+    spots = [(win.source_view, win.model.landmark(label).point)]
+    spots += [(v, t.results[label].point) for v, t in zip(win._target_views, win.model.targets, strict=True)]
+    for view, point in spots:
+        cam = view.plotter.renderer.GetActiveCamera()
+        np.testing.assert_allclose(cam.GetFocalPoint(), point.xyz, atol=1e-6 * np.ptp(view.V))
+        c = view.V[view.F[point.face]]
+        normal = np.cross(c[1] - c[0], c[2] - c[0])
+        assert np.dot(cam.GetDirectionOfProjection(), normal) < 0
+        radius = 0.5 * np.linalg.norm(np.ptp(view.V, axis=0))  # closer than the whole mesh's framing (3.9 radii)
+        assert radius < np.linalg.norm(np.array(cam.GetPosition()) - point.xyz) < 2.5 * radius
+        drawn = view.pick_surface(*view.display_position(point.xyz))
+        assert drawn is not None and np.linalg.norm(drawn.xyz - point.xyz) < 0.01 * radius
+
+    assert win.review_step(1) == queue[1]
+    win.review_previous_action.trigger()
+    assert win.model.selected == queue[0][1]
+    assert win.review_step(-1) == queue[2]  # wraps around
+    # an answer placed by hand needs no review: the queue takes the next least confident instead
+    win.model.place_on_target(i, label, win.model.targets[i].results[label].point)
+    after = win.model.review_queue()
+    assert (i, label) not in [(j, lab) for j, lab, _ in after]
+    assert [c for _, _, c in after] == [c for c, j, lab in answers if (j, lab) != (i, label)][:3]
+
+
 def test_the_users_zoom_stays_while_landmarks_are_selected_added_and_painted(qtbot, window):
     # pyvista refits the camera when an actor is added to a renderer whose camera it did not set
     # itself (every user rotation and zoom): selecting a landmark used to lose the user's zoom
@@ -606,3 +647,40 @@ def test_the_users_zoom_stays_while_landmarks_are_selected_added_and_painted(qtb
     qtbot.waitUntil(lambda: idle(win) and len(win.model.targets[0].results) == 13, timeout=WAIT)
     for b, a in zip(before, cameras(), strict=True):
         np.testing.assert_allclose(a, b, atol=1e-9 * np.abs(b).max())
+
+
+def test_a_view_turned_to_a_point_sees_it_past_what_stands_in_front(qtbot):
+    from app.views import MeshView
+
+    floor_V, floor_F = grid(21, 2.0)
+    roof_V, roof_F = grid(5, 0.4)
+    roof_V = roof_V + np.array([0.8, 0.8, 0.3])  # a square hovering over the floor's centre
+    V, F = np.vstack([floor_V, roof_V]), np.vstack([floor_F, roof_F + len(floor_V)])
+    view = MeshView("t")
+    qtbot.addWidget(view)
+    view.resize(400, 400)
+    view.show()
+    qtbot.waitExposed(view)
+    view.set_mesh(V, F)
+    radius = 0.5 * np.linalg.norm(np.ptp(floor_V, axis=0))
+
+    def looks_at(point) -> np.ndarray:
+        view.look_at(point)
+        cam = view.plotter.renderer.GetActiveCamera()
+        np.testing.assert_allclose(cam.GetFocalPoint(), point.xyz, atol=1e-9)
+        drawn = view.pick_surface(*view.display_position(point.xyz))
+        assert drawn is not None and np.linalg.norm(drawn.xyz - point.xyz) < 0.01 * radius
+        return np.array(cam.GetDirectionOfProjection())
+
+    # in the open: straight down the normal (+z)
+    np.testing.assert_allclose(looks_at(SurfacePoint.at_vertex(V, F, 2 * 21 + 2)), [0, 0, -1], atol=1e-9)
+    # under the roof: from above still, tilted past its edge (30 degrees would hit it, 55 do not)
+    tilted = looks_at(SurfacePoint.at_vertex(V, F, 10 * 21 + 10))
+    assert np.degrees(np.arccos(-tilted[2])) == pytest.approx(55.0, abs=1e-6)
+    # boxed in (a lid all over): nearer than the lid, looking up at the point's side of it
+    lid_V, lid_F = grid(3, 6.0)
+    V2 = np.vstack([floor_V, lid_V + np.array([-2.0, -2.0, 0.3])])  # wider than any tilt gets past
+    F2 = np.vstack([floor_F, lid_F[:, ::-1] + len(floor_V)])  # facing down, at the floor
+    view.set_mesh(V2, F2)
+    looks_at(SurfacePoint.at_vertex(V2, F2, 10 * 21 + 10))
+    assert 0 < view.plotter.renderer.GetActiveCamera().GetPosition()[2] < 0.3  # between the floor and the lid
