@@ -23,7 +23,7 @@ from ltmg_core.transfer import LandmarkResult
 
 SESSION_VERSION = 1
 # The share of answers offered for review: on the evaluation cases the least confident 10% hold
-# about half of the landmarks off by more than 0.05 sqrt(area) (README, "Confidence").
+# 47% of the landmarks off by more than 0.05 sqrt(area) (README, on `confidence`).
 REVIEW_SHARE = 0.1
 
 
