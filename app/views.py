@@ -345,23 +345,37 @@ class MeshView(QtWidgets.QFrame):
 
     def _clear_length(self, point: SurfacePoint, direction: np.ndarray, length: float) -> float:
         """How far from the point the line along ``direction`` (unit) runs before it meets a face
-        other than the point's own (``length`` when it does not within that; Moller-Trumbore on
-        every face at once)."""
+        other than the point's own (``length`` when it does not within that). Only the faces
+        whose bounding sphere the segment passes are tested exactly (Moller-Trumbore): a
+        160k-face mesh takes a few milliseconds a line."""
         if self._triangle_frames is None:
             V, F = np.asarray(self.V, dtype=float), np.asarray(self.F)
-            self._triangle_frames = (V[F[:, 0]], V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-        v0, e1, e2 = self._triangle_frames
+            v0, e1, e2 = V[F[:, 0]], V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]
+            centre = v0 + (e1 + e2) / 3.0
+            reach = np.sqrt(np.max(np.stack([np.sum((c - centre) ** 2, axis=1) for c in (v0, v0 + e1, v0 + e2)]),
+                                   axis=0))
+            self._triangle_frames = (v0, e1, e2, centre, reach)
+        v0, e1, e2, centre, reach = self._triangle_frames
+        origin = np.asarray(point.xyz, dtype=float)
+        w = centre - origin
+        along = w @ direction
+        near = (along > -reach) & (along < length + reach)
+        near &= np.einsum("ij,ij->i", w, w) - along**2 <= reach**2
+        near[point.face] = False
+        idx = np.flatnonzero(near)
+        if not len(idx):
+            return float(length)
+        v0, e1, e2 = v0[idx], e1[idx], e2[idx]
         p = np.cross(direction, e2)
         det = np.einsum("ij,ij->i", e1, p)
         ok = np.abs(det) > 1e-12 * np.einsum("ij,ij->i", e1, e1)
         inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-        s = np.asarray(point.xyz, dtype=float) - v0
+        s = origin - v0
         u = np.einsum("ij,ij->i", s, p) * inv
         q = np.cross(s, e1)
         v = (q @ direction) * inv
         t = np.einsum("ij,ij->i", e2, q) * inv
         hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-4 * length) & (t < length)
-        hit[point.face] = False
         return float(t[hit].min()) if hit.any() else float(length)
 
     # -- screen geometry (used by picking and by tests) --------------------------------------
