@@ -109,12 +109,14 @@ class SessionModel(QtCore.QObject):
         return next((i for i, lm in enumerate(self.landmarks) if lm.label == label), -1)
 
     def review_queue(self, share: float = REVIEW_SHARE) -> list[tuple[int, str, float]]:
-        """The answers to look at first: the least confident ``share`` of the engine's current
-        answers on all targets (at least one when there is any), least confident first.
+        """The answers to look at first: of the current answers on all targets, the least
+        confident ``share`` (at least one when there is any), least confident first, without
+        those the user has reviewed since (placed by hand, taken among the alternatives or kept
+        as checked: they count with the engine's confidence, so the set does not grow as it is
+        worked through).
 
-        Answers the user placed by hand or took among the alternatives, exact ones (a target
-        with the source's triangulation) and those computed for an older position of their
-        landmark are not counted.
+        Exact answers (a target with the source's triangulation) and those computed for an older
+        position of their landmark are not counted.
 
         Returns
         -------
@@ -127,12 +129,15 @@ class SessionModel(QtCore.QObject):
             for label, res in t.results.items():
                 if res.point is None or label not in current or t.versions.get(label) != current[label]:
                     continue
-                if res.diagnostics.get("chosen") or res.diagnostics.get("shared_triangulation"):
+                if res.diagnostics.get("shared_triangulation"):
                     continue
-                answers.append((res.confidence, i, order[label], label))
+                if not res.diagnostics.get("chosen"):
+                    answers.append((res.confidence, i, order[label], label, False))
+                elif res.diagnostics.get("engine_confidence") is not None:
+                    answers.append((float(res.diagnostics["engine_confidence"]), i, order[label], label, True))
         answers.sort()
         count = math.ceil(share * len(answers))
-        return [(i, label, conf) for conf, i, _, label in answers[:count]]
+        return [(i, label, conf) for conf, i, _, label, reviewed in answers[:count] if not reviewed]
 
     def next_free_label(self) -> str:
         used = set(self.labels())
@@ -306,6 +311,19 @@ class SessionModel(QtCore.QObject):
                                             f"Place {label} on {t.mesh.name} by hand"))
         return True
 
+    def confirm_on_target(self, index: int, label: str) -> bool:
+        """The user checked the engine's answer for ``label`` on target ``index`` and keeps it
+        (undoable): confidence 1, marked "checked", kept until the landmark moves on the source."""
+        t = self.targets[index] if 0 <= index < len(self.targets) else None
+        res = t.results.get(label) if t else None
+        lm = self.landmark(label)
+        if res is None or res.point is None or lm is None:
+            return False
+        checked = LandmarkResult(label, res.point, 1.0, diagnostics={"chosen": "checked"})
+        self.undo_stack.push(_AcceptCommand(self, index, label, lm.version, res, checked,
+                                            f"Confirm {label} on {t.mesh.name}"))
+        return True
+
     def _apply_choice(self, index: int, label: str, version: int, result: LandmarkResult,
                       accepted: tuple[int, LandmarkResult] | None) -> None:
         t = self.targets[index]
@@ -362,7 +380,8 @@ class SessionModel(QtCore.QObject):
                 if current.get(label) == version and res.point is not None:
                     out.append({"target": t.mesh.path, "label": label, "face": res.point.face,
                                 "bary": [float(b) for b in res.point.bary], "confidence": float(res.confidence),
-                                "kind": str(res.diagnostics.get("chosen", "by hand"))})
+                                "kind": str(res.diagnostics.get("chosen", "by hand")),
+                                "engine_confidence": res.diagnostics.get("engine_confidence")})
         return out
 
     def restore_choices(self, entries: list) -> int:
@@ -377,8 +396,11 @@ class SessionModel(QtCore.QObject):
                 if lm is None or not 0 <= face < len(t.mesh.F) or bary.shape != (3,) or not np.all(np.isfinite(bary)):
                     continue
                 point = SurfacePoint.on(np.asarray(t.mesh.V), np.asarray(t.mesh.F), face, bary)
+                diagnostics = {"chosen": str(e.get("kind", "by hand"))}
+                if e.get("engine_confidence") is not None:
+                    diagnostics["engine_confidence"] = float(e["engine_confidence"])
                 res = LandmarkResult(lm.label, point, float(np.clip(float(e.get("confidence", 1.0)), 0.0, 1.0)),
-                                     diagnostics={"chosen": str(e.get("kind", "by hand"))})
+                                     diagnostics=diagnostics)
             except (StopIteration, KeyError, ValueError, TypeError):
                 continue
             t.accepted[lm.label] = (lm.version, res)
@@ -445,6 +467,9 @@ class _AcceptCommand(QtGui.QUndoCommand):
     def __init__(self, model: SessionModel, index: int, label: str, version: int,
                  old: LandmarkResult, new: LandmarkResult, text: str | None = None):
         super().__init__(text or f"Accept alternative of {label} on {model.targets[index].mesh.name}")
+        # The engine's confidence goes with the user's choice: what the review queue ranks it by.
+        engine = float(old.diagnostics.get("engine_confidence", old.confidence))
+        new = replace(new, diagnostics={**new.diagnostics, "engine_confidence": engine})
         self.model, self.index, self.label, self.version, self.old, self.new = model, index, label, version, old, new
         self.target_key = model.targets[index].mesh.key
         self.was_accepted = model.targets[index].accepted.get(label)

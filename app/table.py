@@ -61,6 +61,8 @@ class LandmarkTable(QtWidgets.QTableWidget):
             text, tip = "failed", res.status
         elif res.diagnostics.get("chosen") == "by hand":
             text, tip = "by hand", "placed by hand on this target (Ctrl+Z to undo)"
+        elif res.diagnostics.get("chosen") == "checked":
+            text, tip = "checked", "checked and kept in review (Ctrl+Z to undo)"
         elif res.diagnostics.get("shared_triangulation"):
             text, tip = "exact", "the source's triangulation: on the same face, at the same barycentric coordinates"
         else:

@@ -215,6 +215,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.review_next_action = self._action(r, "Next least confident", lambda: self.review_step(1), "N")
         self.review_previous_action = self._action(r, "Previous least confident", lambda: self.review_step(-1),
                                                    "Shift+N")
+        self.review_confirm_action = self._action(r, "Keep this one (checked)", self.confirm_reviewed, "Y")
         t = mb.addMenu("&Transfer")
         self._action(t, "Run now", self.run_transfers, "F5")
         self._action(t, "Cancel", self.cancel, "Esc")
@@ -856,9 +857,33 @@ class MainWindow(QtWidgets.QMainWindow):
         self.model.select(label)
         self.focus_on(label)
         self.status_text.setText(
-            f"Review {pos + 1} of {len(queue)} (the least confident tenth of the answers): {label} on "
-            f"{self.model.targets[i].mesh.name}, confidence {conf:.2f}. N: next, Shift+N: previous")
+            f"Review {pos + 1} of {len(queue)} left in the least confident tenth of the answers: {label} on "
+            f"{self.model.targets[i].mesh.name}, confidence {conf:.2f}. N: next, Shift+N: previous, "
+            f"Y: keep it")
         return queue[pos]
+
+    def confirm_reviewed(self) -> tuple[int, str, float] | None:
+        """Keep the answer under review as it is (:meth:`SessionModel.confirm_on_target`, undoable)
+        and go on to the next one.
+
+        Returns
+        -------
+        (target index, label, confidence) or None
+            The next answer under review.
+        """
+        if self._review_at is None:
+            return self.review_step(1)
+        keys = [(i, label) for i, label, _ in self.model.review_queue()]
+        pos = keys.index(self._review_at) if self._review_at in keys else 0
+        if not self.model.confirm_on_target(*self._review_at):
+            return self.review_step(1)
+        queue = self.model.review_queue()
+        if not queue:
+            self._review_at = None
+            self.status_text.setText("Reviewed: no answer of the least confident tenth is left unchecked")
+            return None
+        self._review_at = (queue[min(pos, len(queue) - 1)][0], queue[min(pos, len(queue) - 1)][1])
+        return self.review_step(0)
 
     def focus_on(self, label: str, closer: float = 2.0) -> None:
         """Turn every view to where ``label`` is on its mesh (:meth:`MeshView.look_at`)."""

@@ -615,11 +615,23 @@ def test_review_walks_the_least_confident_answers_and_turns_the_views_to_them(qt
     win.review_previous_action.trigger()
     assert win.model.selected == queue[0][1]
     assert win.review_step(-1) == queue[2]  # wraps around
-    # an answer placed by hand needs no review: the queue takes the next least confident instead
+    # an answer placed by hand is reviewed: it leaves the queue, which takes no other in its place
     win.model.place_on_target(i, label, win.model.targets[i].results[label].point)
-    after = win.model.review_queue()
-    assert (i, label) not in [(j, lab) for j, lab, _ in after]
-    assert [c for _, _, c in after] == [c for c, j, lab in answers if (j, lab) != (i, label)][:3]
+    assert win.model.review_queue() == queue[1:]
+    # Y keeps the answer under review (queue[2]) as it is, undoably, and goes on to the next
+    j, other, _ = queue[2]
+    kept = win.model.targets[j].results[other]
+    assert win.review_confirm_action.shortcut().toString() == "Y"
+    win.review_confirm_action.trigger()
+    checked = win.model.targets[j].results[other]
+    assert checked.point == kept.point and checked.confidence == 1.0
+    assert win.table.item(win.model.index_of(other), 4 + j).text() == "checked"
+    assert win.model.review_queue() == queue[1:2] and win.model.selected == queue[1][1]
+    assert "Review 1 of 1 left" in win.status_text.text()
+    saved = [c for c in win.model.to_json()["choices"] if c["label"] == other]  # kept with the session
+    assert saved[0]["kind"] == "checked" and saved[0]["engine_confidence"] == kept.confidence
+    win.model.undo_stack.undo()
+    assert win.model.targets[j].results[other] == kept and win.model.review_queue() == queue[1:]
 
 
 def test_the_users_zoom_stays_while_landmarks_are_selected_added_and_painted(qtbot, window):
