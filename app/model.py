@@ -19,12 +19,9 @@ from qtpy import QtCore, QtGui
 from ltmg_core import Params
 from ltmg_core.landmarks_io import atomic_write_text
 from ltmg_core.surface import SurfacePoint
-from ltmg_core.transfer import LandmarkResult
+from ltmg_core.transfer import REVIEW_SHARE, LandmarkResult
 
 SESSION_VERSION = 1
-# The share of answers offered for review: on the evaluation cases the least confident 10% hold
-# 47% of the landmarks off by more than 0.05 sqrt(area) (README, on `confidence`).
-REVIEW_SHARE = 0.1
 
 
 @dataclass(frozen=True)

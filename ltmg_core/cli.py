@@ -37,6 +37,7 @@ from .transfer import (
     TargetResult,
     TargetSession,
     plan_landmark,
+    review_threshold,
     sample_fits,
     shared_triangulation_result,
     source_anchors,
@@ -354,6 +355,13 @@ def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0) -> int:
         f"ltmg: {n_ok}/{n_all} landmarks transferred to {len(args.targets)} target(s) in "
         f"{time.perf_counter() - t0:.1f} s -> {args.output}"
     )
+    shared = {t for t, o in zip(args.targets, outcomes, strict=False) if o is not None and o.shared}
+    count, highest = review_threshold([r["confidence"] for r in rows if r["rank"] == 0 and r["status"] == "ok"
+                                       and r["target"] not in shared])
+    if count:
+        reporter.say(f"ltmg: review first the least confident tenth: {count} answer(s) with confidence <= "
+                     f"{highest:.2f} (on the evaluation cases that tenth holds nearly half of the landmarks off "
+                     "by more than 0.05 sqrt(area))")
     return EXIT_PARTIAL if failed else EXIT_OK
 
 

@@ -37,7 +37,7 @@ from .mesh import read_mesh
 from .params import Params
 from .prepare import prepare_mesh
 from .surface import SurfacePoint
-from .transfer import Landmark, TargetSession, plan_landmark
+from .transfer import REVIEW_SHARE, Landmark, TargetSession, plan_landmark
 
 THRESHOLDS = (0.025, 0.05, 0.10)
 
@@ -342,7 +342,7 @@ def evaluate_case(case: Case, params: Params, n_landmarks: int = 100, report=Non
 
 
 def confidence_quality(errors: np.ndarray, confidence: np.ndarray, bad: float = 0.05,
-                       review_share: float = 0.1) -> dict:
+                       review_share: float = REVIEW_SHARE) -> dict:
     """How well the confidence predicts the real error (issue 4's measures).
 
     Parameters

@@ -1021,6 +1021,19 @@ def source_symmetry(source: PreparedMesh, params: Params) -> np.ndarray | None:
     return source.cache[key]
 
 
+# The share of the least confident answers a user is asked to review (the app's Review menu, the
+# CLI's closing hint, the evaluation's measure of the confidence).
+REVIEW_SHARE = 0.1
+
+
+def review_threshold(confidences: Sequence[float], share: float = REVIEW_SHARE) -> tuple[int, float]:
+    """How many answers make the least confident ``share`` (rounded up) and the highest
+    confidence among them (nan when there is none)."""
+    values = np.sort(np.asarray(confidences, dtype=float))
+    count = int(np.ceil(share * len(values)))
+    return count, float(values[count - 1]) if count else float("nan")
+
+
 def confidence_of(residual: float, bootstrap: float, drift: float, map_distortion: float,
                   map_gap: float = 0.0, round_trip: float = 0.0) -> float:
     """Confidence of a refined-method answer, in [0, 1].

@@ -207,3 +207,13 @@ def test_confidence_quality_counts_the_wrong_landmarks_among_the_least_confident
     assert q["caught"] == pytest.approx(0.5)
     perfect = confidence_quality(np.arange(10.0), -np.arange(10.0))
     assert perfect["spearman"] == pytest.approx(1.0)
+
+
+def test_the_review_share_is_the_least_confident_tenth_rounded_up():
+    from ltmg_core.transfer import review_threshold
+
+    assert review_threshold([0.5, 0.1, 0.9]) == (1, 0.1)
+    count, highest = review_threshold(np.linspace(1.0, 0.0, 11))  # 11 answers: 2 to review
+    assert count == 2 and highest == pytest.approx(0.1)
+    count, highest = review_threshold([])
+    assert count == 0 and np.isnan(highest)

@@ -92,6 +92,10 @@ def test_progress_goes_to_stderr_unless_quiet(tmp_path):
     proc = run_cli("transfer", SRC, LMS, str(SAMPLE / "cat2.off"), "-o", str(tmp_path / "o.csv"))
     assert proc.returncode == 0 and proc.stdout == ""
     assert "12/12 landmarks transferred" in proc.stderr
+    # and which answers to look at first: the least confident tenth of the 12, rounded up
+    with open(tmp_path / "o.csv", newline="") as fh:
+        conf = sorted(float(r["confidence"]) for r in csv.DictReader(fh) if r["rank"] == "0")
+    assert f"review first the least confident tenth: 2 answer(s) with confidence <= {conf[1]:.2f}" in proc.stderr
 
 
 def test_transfer_runs_in_parallel_by_default_only_where_it_pays():
