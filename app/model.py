@@ -9,7 +9,6 @@ result computed for an older version is recognized as stale and dropped.
 from __future__ import annotations
 
 import json
-import math
 import os
 from dataclasses import dataclass, field, replace
 
@@ -19,7 +18,7 @@ from qtpy import QtCore, QtGui
 from ltmg_core import Params
 from ltmg_core.landmarks_io import atomic_write_text
 from ltmg_core.surface import SurfacePoint
-from ltmg_core.transfer import REVIEW_SHARE, LandmarkResult
+from ltmg_core.transfer import REVIEW_SHARE, LandmarkResult, review_count
 
 SESSION_VERSION = 1
 
@@ -133,7 +132,7 @@ class SessionModel(QtCore.QObject):
                 elif res.diagnostics.get("engine_confidence") is not None:
                     answers.append((float(res.diagnostics["engine_confidence"]), i, order[label], label, True))
         answers.sort()
-        count = math.ceil(share * len(answers))
+        count = review_count(len(answers), share)
         return [(i, label, conf) for conf, i, _, label, reviewed in answers[:count] if not reviewed]
 
     def next_free_label(self) -> str:

@@ -28,6 +28,12 @@ def label_color(index: int) -> np.ndarray:
     return PALETTE[index % len(PALETTE)]
 
 
+def bounding_sphere(V) -> tuple[np.ndarray, float]:
+    """Centre and radius of the sphere around a mesh's bounding box."""
+    lo, hi = np.min(V, axis=0), np.max(V, axis=0)
+    return 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
+
+
 def _faces_array(F: np.ndarray) -> np.ndarray:
     return np.hstack([np.full((len(F), 1), 3, dtype=np.int64), F.astype(np.int64)]).ravel()
 
@@ -320,7 +326,7 @@ class MeshView(QtWidgets.QFrame):
         if np.linalg.norm(up) < 1e-6:  # looking along the old up: any perpendicular will do
             up = np.cross(normal, np.eye(3)[int(np.argmin(np.abs(normal)))])
         up /= np.linalg.norm(up)
-        radius = 0.5 * float(np.linalg.norm(np.ptp(V, axis=0)))
+        _, radius = bounding_sphere(V)
         distance = radius / np.sin(np.radians(cam.GetViewAngle()) / 2) / closer
         side = np.cross(up, normal)
         best = (-1.0, normal)

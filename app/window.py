@@ -43,7 +43,7 @@ from .jobs import (
 from .model import MeshEntry, SessionModel, read_session
 from .params_dialog import ParamsDialog
 from .table import LandmarkTable
-from .views import MeshView, ProgressBar, SourceView, label_color
+from .views import MeshView, ProgressBar, SourceView, bounding_sphere, label_color
 from .worker import EngineWorker
 
 log = logging.getLogger(__name__)
@@ -815,7 +815,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if not self.linked_cameras or leader.V is None:
             return
         cam = leader.plotter.renderer.GetActiveCamera()
-        c0, r0 = _bounding_sphere(leader.V)
+        c0, r0 = bounding_sphere(leader.V)
         direction = np.array(cam.GetDirectionOfProjection())
         up = cam.GetViewUp()
         zoom = cam.GetDistance() / max(r0, 1e-12)
@@ -823,7 +823,7 @@ class MainWindow(QtWidgets.QMainWindow):
         for v in self._all_views():
             if v is leader or v.V is None:
                 continue
-            c, r = _bounding_sphere(v.V)
+            c, r = bounding_sphere(v.V)
             other = v.plotter.renderer.GetActiveCamera()
             focal = c + offset * r
             other.SetFocalPoint(*focal)
@@ -882,7 +882,8 @@ class MainWindow(QtWidgets.QMainWindow):
             self._review_at = None
             self.status_text.setText("Reviewed: no answer of the least confident tenth is left unchecked")
             return None
-        self._review_at = (queue[min(pos, len(queue) - 1)][0], queue[min(pos, len(queue) - 1)][1])
+        i, label, _ = queue[min(pos, len(queue) - 1)]  # the one after it has taken its place
+        self._review_at = (i, label)
         return self.review_step(0)
 
     def focus_on(self, label: str, closer: float = 2.0) -> None:
@@ -1081,11 +1082,6 @@ class MainWindow(QtWidgets.QMainWindow):
         for v in self._all_views():
             v.plotter.close()
         super().closeEvent(event)
-
-
-def _bounding_sphere(V) -> tuple[np.ndarray, float]:
-    lo, hi = np.min(V, axis=0), np.max(V, axis=0)
-    return 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
 
 
 def _complete_pairs(vertices) -> tuple[tuple[int, int], ...]:

@@ -37,7 +37,7 @@ from .mesh import read_mesh
 from .params import Params
 from .prepare import prepare_mesh
 from .surface import SurfacePoint
-from .transfer import REVIEW_SHARE, Landmark, TargetSession, plan_landmark
+from .transfer import REVIEW_SHARE, Landmark, TargetSession, plan_landmark, review_count
 
 THRESHOLDS = (0.025, 0.05, 0.10)
 
@@ -365,7 +365,7 @@ def confidence_quality(errors: np.ndarray, confidence: np.ndarray, bad: float = 
 
     errors = np.where(np.isfinite(errors), errors, 1e9)
     wrong = errors > bad
-    n_review = int(np.ceil(review_share * len(errors)))
+    n_review = review_count(len(errors), review_share)
     least = np.argsort(confidence, kind="stable")[:n_review]
     caught = float(wrong[least].sum() / wrong.sum()) if wrong.any() else float("nan")
     rho = float(spearmanr(1.0 - confidence, errors).statistic) if len(errors) > 2 else float("nan")

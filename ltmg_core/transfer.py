@@ -1026,11 +1026,17 @@ def source_symmetry(source: PreparedMesh, params: Params) -> np.ndarray | None:
 REVIEW_SHARE = 0.1
 
 
+def review_count(n_answers: int, share: float = REVIEW_SHARE) -> int:
+    """How many of ``n_answers`` make the least confident ``share``: rounded up, so at least one
+    of any."""
+    return int(np.ceil(share * n_answers))
+
+
 def review_threshold(confidences: Sequence[float], share: float = REVIEW_SHARE) -> tuple[int, float]:
-    """How many answers make the least confident ``share`` (rounded up) and the highest
-    confidence among them (nan when there is none)."""
+    """How many answers make the least confident ``share`` (:func:`review_count`) and the
+    highest confidence among them (nan when there is none)."""
     values = np.sort(np.asarray(confidences, dtype=float))
-    count = int(np.ceil(share * len(values)))
+    count = review_count(len(values), share)
     return count, float(values[count - 1]) if count else float("nan")
 
 
