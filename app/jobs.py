@@ -6,6 +6,7 @@ See :mod:`app.worker` for how the GUI talks to it.
 from __future__ import annotations
 
 import logging
+import multiprocessing
 import os
 import queue
 import threading
@@ -303,7 +304,10 @@ def _worker_main(jobs, results, cancel_below) -> None:
         # at a lower priority it still gets every idle cycle, and the event loop never waits for it.
         os.nice(5)
     state = WorkerState()
-    window = os.getppid()
+    # The window's pid as recorded when it spawned us: os.getppid() read here, after a second or
+    # more of imports, would already be init's if the window died meanwhile, and never change.
+    parent = multiprocessing.parent_process()
+    window = parent.pid if parent is not None else os.getppid()
     pending: deque[Job] = deque()
     grace = 0.0
     while True:

@@ -7,6 +7,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 from conftest import ROOT, SAMPLE
 
 from app.jobs import MeshData, PreparedInfo, PrepareJob, TransferBatch, TransferJob, WorkerState
@@ -62,15 +63,17 @@ if __name__ == "__main__":
 """
 
 
-def test_the_worker_process_ends_when_the_window_dies_without_stopping_it(tmp_path):
+@pytest.mark.parametrize("seconds_before", [1.0, 0.0], ids=["idle", "still-starting"])
+def test_the_worker_process_ends_when_the_window_dies_without_stopping_it(tmp_path, seconds_before):
     # A window killed (or crashing in native code) never sends the worker its stop: the worker
-    # must notice on its own rather than wait for jobs forever.
+    # must notice on its own rather than wait for jobs forever. Killed at once, the window dies
+    # while the worker is still importing the engine (over a second): it must still notice.
     script = tmp_path / "window.py"
     script.write_text(_WINDOW.format(root=str(ROOT)))
     window = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
     try:
         worker_pid = int(window.stdout.readline())
-        time.sleep(1.0)
+        time.sleep(seconds_before)
         os.kill(worker_pid, 0)  # alive while the window is
         window.send_signal(signal.SIGKILL)
         window.wait(10)
