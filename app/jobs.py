@@ -22,7 +22,7 @@ from ltmg_core.errors import LtmgError
 from ltmg_core.family import choose_routes, through
 from ltmg_core.prepare import PreparedMesh, iter_prepare
 from ltmg_core.surface import SurfacePoint
-from ltmg_core.transfer import Landmark, LandmarkResult, TargetSession, plan_landmark
+from ltmg_core.transfer import Landmark, LandmarkResult, TargetSession, plan_landmark, source_symmetry, warm_source
 
 log = logging.getLogger(__name__)
 
@@ -117,8 +117,33 @@ class WorkerState:
         self.routes: dict[tuple[str, str], str] = {}  # (source, target) -> intermediate
         self.path_solvers: dict[str, object] = {}
         self.params = Params()
+        # Work on the source for an idle moment (the user is placing landmarks): (mesh key, step)
+        self.idle_work: deque[tuple[str, object]] = deque()
+
+    def warm_up(self, source_key: str) -> None:
+        """Queue, for when no job is waiting, what the first transfers from this source would
+        otherwise compute before their first answer: its anchors, fits and neighbours, then its
+        symmetry (0.4-0.9 s on a 5k source, needed by a target with a mirrored patch)."""
+        if self.params.method != "refined":
+            return
+        source, params = self.prepared[source_key], self.params
+        self.idle_work.append((source_key, lambda: warm_source(source, params)))
+        if params.mirror_repair:
+            self.idle_work.append((source_key, lambda: source_symmetry(source, params)))
+
+    def run_idle_step(self) -> bool:
+        """Run one step of the idle work; False when there is none."""
+        if not self.idle_work:
+            return False
+        _, step = self.idle_work.popleft()
+        try:
+            step()
+        except Exception:  # the same work is redone (and reported) by the transfer that needs it
+            log.warning("warming up the source failed:\n%s", traceback.format_exc())
+        return True
 
     def forget(self, key: str) -> None:
+        self.idle_work = deque(w for w in self.idle_work if w[0] != key)
         self.prepared.pop(key, None)
         self.path_solvers.pop(key, None)
         for k in [k for k in self.sessions if key in k]:
@@ -132,6 +157,7 @@ class WorkerState:
             self.prepared.clear()
             self.sessions.clear()
             self.routes.clear()
+            self.idle_work.clear()
 
     def session(self, source_key: str, target_key: str) -> TargetSession:
         """The (cached) session between two prepared meshes, matched and refined."""
@@ -158,6 +184,8 @@ class PrepareJob(Job):
         prepared = yield from iter_prepare(np.asarray(self.mesh.V), np.asarray(self.mesh.F), self.params,
                                            self.mesh.name, self.index)
         state.prepared[self.mesh.key] = prepared
+        if self.index is None and prepared.n_features:
+            state.warm_up(self.mesh.key)
         # Vertices of the mesh as given (the engine may work on a simplified proxy of it).
         yield PreparedInfo(self.mesh.key, prepared.full_vertices(prepared.feature_vertices), prepared.n_features,
                            dict(prepared.timings))
@@ -313,7 +341,9 @@ def _worker_main(jobs, results, cancel_below) -> None:
     while True:
         incoming = []
         try:
-            if not pending or grace:
+            if state.idle_work and not pending and not grace:
+                incoming.append(jobs.get_nowait())
+            elif not pending or grace:
                 incoming.append(jobs.get(timeout=PARENT_CHECK_SECONDS if not pending else grace))
             while True:
                 incoming.append(jobs.get_nowait())
@@ -325,6 +355,7 @@ def _worker_main(jobs, results, cancel_below) -> None:
         if not pending:
             if os.getppid() != window:  # the window died without stopping us (killed, a crash)
                 return
+            state.run_idle_step()
             continue
         job = next_job(pending)
         grace = 0.0

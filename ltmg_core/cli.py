@@ -38,10 +38,8 @@ from .transfer import (
     TargetSession,
     plan_landmark,
     review_threshold,
-    sample_fits,
     shared_triangulation_result,
-    source_anchors,
-    vertex_neighbours,
+    warm_source,
 )
 
 EXIT_OK, EXIT_USAGE, EXIT_PARTIAL = 0, 2, 3
@@ -256,10 +254,7 @@ def _run_parallel(pool, args, source: PreparedMesh, plans, labels, params, repor
     import concurrent.futures as cf
     import uuid
 
-    # The source's anchors, fits and neighbours (for the reverse maps) are made here once, not
-    # in every worker.
-    sample_fits(source, source_anchors(source, params).samples, params.spectral_k)
-    vertex_neighbours(source, params)
+    warm_source(source, params)  # once here, not in every worker
     blob = pickle.dumps((source, plans, labels, params), protocol=pickle.HIGHEST_PROTOCOL)
     token = uuid.uuid4().hex
     outcomes: list[_TargetOutcome | None] = [None] * len(args.targets)

@@ -276,6 +276,18 @@ def sample_fits(mesh: PreparedMesh, samples: np.ndarray, k: int) -> WeightedLeas
     return mesh.cache[key]
 
 
+def warm_source(source: PreparedMesh, params: Params) -> None:
+    """Compute now what every refined-method session from this source needs of it, cached on it:
+    its anchors and refinement samples, their ZoomOut fits and the spatial neighbours the reverse
+    maps search (its symmetry, needed only by a target with a mirrored patch, is
+    :func:`source_symmetry`). A batch hands the warmed source to its worker processes; the app's
+    worker does it while the user is still placing landmarks."""
+    if params.method != "refined":
+        return
+    sample_fits(source, source_anchors(source, params).samples, params.spectral_k)
+    vertex_neighbours(source, params)
+
+
 @dataclass(frozen=True)
 class TargetAnchors:
     """The refined map's anchors on one target.

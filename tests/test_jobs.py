@@ -48,6 +48,29 @@ def test_jobs_on_meshes_worked_on_through_a_proxy_speak_of_the_full_meshes():
         np.testing.assert_allclose(res.point.xyz, expected.point.xyz, atol=1e-9)
 
 
+def test_an_idle_worker_warms_the_source_up_so_its_first_session_needs_nothing_more_of_it():
+    params = Params(proxy_vertices=1500)  # small proxies: a fast test
+    meshes = {name: MeshData(name, name, *read_mesh(SAMPLE / f"{name}.off")[:2]) for name in ("cat0", "cat1")}
+    state = WorkerState()
+    list(PrepareJob(meshes["cat0"], params, None).run(state))  # the source
+    assert [key for key, _ in state.idle_work] == ["cat0", "cat0"]  # anchors and fits, then symmetry
+    source = state.prepared["cat0"]
+    before = set(source.cache)
+    while state.run_idle_step():
+        pass
+    warmed = set(source.cache) - before
+    assert any(k[0] == "anchors" for k in warmed) and any(k[0] == "symmetry" for k in warmed)
+    solves, cached = source.solver.n_solves, set(source.cache)
+    list(PrepareJob(meshes["cat1"], params, 0).run(state))  # a target queues no idle work
+    assert not state.idle_work
+    state.session("cat0", "cat1")  # matched, refined and anchored
+    assert source.solver.n_solves == solves and set(source.cache) == cached
+    # a source that is dropped takes its queued work with it
+    state.warm_up("cat0")
+    state.forget("cat0")
+    assert not state.idle_work and not state.run_idle_step()
+
+
 _WINDOW = """
 import multiprocessing as mp, sys, time
 sys.path.insert(0, {root!r})
