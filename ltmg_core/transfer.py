@@ -747,6 +747,19 @@ class TargetSession:
         tv = map_points(self.source.basis[src.vertices[probes]], self.target.basis, C)
         return self._probe_distortion(src, probes, tv)
 
+    def _local_distortion(self, anchors: TargetAnchors, nodes: np.ndarray) -> float:
+        """Mean relative change, under the refined map, of the geodesic distances between some
+        nodes (a landmark's nearest): :meth:`_distortion` around one landmark. Node pairs closer
+        than 0.01 sqrt(area) on the source (a matched tip that is also an anchor) are left out."""
+        d_s = self.kappa * anchors.source_fields[np.ix_(nodes, anchors.source_vertices[nodes])]
+        d_t = anchors.target_fields[np.ix_(nodes, anchors.target_vertices[nodes])]
+        iu = np.triu_indices(len(nodes), 1)
+        d_s, d_t = 0.5 * (d_s + d_s.T)[iu], 0.5 * (d_t + d_t.T)[iu]
+        keep = d_s > 0.01 * self.target.scale
+        if not np.any(keep):
+            return 0.0
+        return float(np.mean(np.abs(d_t[keep] - d_s[keep]) / d_s[keep]))
+
     def _faces_around(self, xyz: np.ndarray, radius: float) -> np.ndarray:
         """Faces of the working target whose centroid lies within ``radius`` of a point."""
         t = self.target
@@ -860,6 +873,7 @@ class TargetSession:
         mirror_ratio = np.inf
         alternatives = []
         drift = float(np.mean(anchors.drift[nearest]))
+        local = self._local_distortion(anchors, nearest)
         for k, (face, bary, res, disagreement) in enumerate(loc.others):
             kind = "mirror" if (k == 0 and loc.has_mirror) else "other"
             if kind == "mirror":
@@ -871,13 +885,14 @@ class TargetSession:
             alt = SurfacePoint.on(t.V, t.F, face, bary)
             alt_gap = float(np.linalg.norm(alt.xyz - direct)) / t.scale
             alt_conf = confidence_of(res / t.scale, boot, drift, distortion, alt_gap,
-                                     self.round_trip(alt, lm.xyz)) * (1.0 - disagreement)
+                                     self.round_trip(alt, lm.xyz), local) * (1.0 - disagreement)
             alternatives.append((t.full_point(alt), alt_conf, kind))
         map_gap = float(np.linalg.norm(here.xyz - direct)) / t.scale
         round_trip = self.round_trip(here, lm.xyz)
-        conf = confidence_of(residual, boot, drift, distortion, map_gap, round_trip)
+        conf = confidence_of(residual, boot, drift, distortion, map_gap, round_trip, local)
         diag = {"residual": residual, "bootstrap": boot, "drift": drift, "map_distortion": distortion,
-                "map_gap": map_gap, "round_trip": round_trip, "mirror_ratio": float(mirror_ratio)}
+                "map_gap": map_gap, "round_trip": round_trip, "local_distortion": local,
+                "mirror_ratio": float(mirror_ratio)}
         return LandmarkResult(label, t.full_point(here), conf, 0, "ok", s_nodes, t_nodes, residual,
                               s.full_vertices(anchors.source_vertices[nearest]),
                               t.full_vertices(anchors.target_vertices[nearest]),
@@ -1053,26 +1068,33 @@ def review_threshold(confidences: Sequence[float], share: float = REVIEW_SHARE) 
 
 
 def confidence_of(residual: float, bootstrap: float, drift: float, map_distortion: float,
-                  map_gap: float = 0.0, round_trip: float = 0.0) -> float:
+                  map_gap: float = 0.0, round_trip: float = 0.0, local_distortion: float = 0.0) -> float:
     """Confidence of a refined-method answer, in [0, 1].
 
-    Six measures of doubt, each divided by its typical value on the evaluation sets (their
+    Seven measures of doubt, each divided by its typical value on the evaluation sets (their
     medians, rounded; lengths in units of sqrt(area)): the localization residual (0.006), the
     bootstrap spread of the answer over subsets of its nodes (0.008), how far its nodes map back
     from themselves (cycle drift, 0.005), how much the chosen map distorts probe distances (0.06,
     shared by every landmark of the target), how far the answer lies from where the refined
-    map sends the landmark directly (map gap, 0.009) and how far from the landmark a map refined
-    on its own from the target back to the source sends the answer (round trip, 0.010). Their
-    sum s gives exp(-s / 10): about 0.5 for a typical landmark (median 0.53), below 0.3 for the
-    doubtful eighth (12.5%). Measured on TOSCA-5k and Sumner (1400 landmarks, exact errors):
-    rank correlation with the true error 0.56, and the 10% least confident hold 47% of the 55
-    landmarks off by more than 0.05 (0.58 and 58% of 59 before holes were closed on the working
-    mesh, which moved the Sumner horse's; before the round trip: 0.57, and 45% of 62).
+    map sends the landmark directly (map gap, 0.009), how far from the landmark a map refined
+    on its own from the target back to the source sends the answer (round trip, 0.010) and how
+    much the map changes the distances among the landmark's nodes (local distortion, 0.04: half
+    its median, so it weighs twice; alone it puts 21 of 51 wrong answers of the evaluation among
+    the least confident tenth, the six others together 25, heat-measured; weights 0.5-4 alike).
+    Their sum s gives exp(-s / 13) (10 before the seventh term, which adds about 2 to a typical
+    s): about 0.5 for a typical landmark (median 0.51), below 0.3 for the doubtful ninth.
+    Measured on TOSCA-5k and Sumner (1400 landmarks, exact errors): rank correlation with the
+    true error 0.57, and the 10% least confident hold 49% of the 55 landmarks off by
+    more than 0.05 (without the local distortion 0.56 and 47%; 0.58 and 58% of 59 before holes
+    were closed on the working mesh, which moved the Sumner horse's). Heat-measured on the 22
+    other partners of the TOSCA sources and 22 TOSCA pairs from other sources, the local
+    distortion moved the rank correlation 0.54 -> 0.56 and 0.49 -> 0.51, the catch 53 -> 56 of
+    124 and 114 -> 115 of 324.
     """
     terms = [residual / 0.006, bootstrap / 0.008, drift / 0.005, map_distortion / 0.06, map_gap / 0.009,
-             round_trip / 0.010]
+             round_trip / 0.010, local_distortion / 0.04]
     s = float(sum(x for x in terms if np.isfinite(x)))
-    return float(np.clip(np.exp(-s / 10.0), 0.0, 1.0))
+    return float(np.clip(np.exp(-s / 13.0), 0.0, 1.0))
 
 
 def confidence(residual: float, n_matched: int, n_nodes: int) -> float:

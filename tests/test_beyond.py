@@ -78,8 +78,8 @@ def test_confidence_orders_landmarks_by_their_real_error(prepared_sample):
     conf = np.array([r.confidence for r in results])
     order = np.argsort(conf)
     least, most = err[order[:20]], err[order[-20:]]
-    # Measured on this pair: mean error 0.046 for the 20 least confident, 0.018 for the 20 most;
-    # rank correlation 0.58, of the map gap alone 0.37.
+    # Measured on this pair: mean error 0.045 for the 20 least confident, 0.014 for the 20 most;
+    # rank correlation 0.59, of the map gap alone 0.37.
     assert least.mean() > 1.5 * most.mean()
     rank = lambda x: np.argsort(np.argsort(x))  # noqa: E731
     assert np.corrcoef(rank(1 - conf), rank(err))[0, 1] > 0.3
@@ -88,6 +88,9 @@ def test_confidence_orders_landmarks_by_their_real_error(prepared_sample):
     # The reverse map's round trip alone: measured 0.53.
     trip = np.array([r.diagnostics["round_trip"] for r in results])
     assert np.corrcoef(rank(trip), rank(err))[0, 1] > 0.35
+    # How the map changes distances among the landmark's nearest anchors, alone: measured 0.26.
+    local = np.array([r.diagnostics["local_distortion"] for r in results])
+    assert np.corrcoef(rank(local), rank(err))[0, 1] > 0.15
 
 
 def test_a_copy_of_the_source_gets_every_landmark_exactly_back(prepared_sample):
@@ -101,6 +104,7 @@ def test_a_copy_of_the_source_gets_every_landmark_exactly_back(prepared_sample):
     # the matching stayed swapped and three landmarks near them moved 0.03-0.11.
     assert max(moved) < 1e-6
     assert max(r.diagnostics["round_trip"] for r in results) < 1e-6
+    assert max(r.diagnostics["local_distortion"] for r in results) < 1e-6  # distances kept exactly
 
 
 class _CountedStarts(TargetSession):
