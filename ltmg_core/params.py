@@ -155,6 +155,19 @@ class Params:
         without, 1-5 alike).
     n_probes : int
         Anchors whose mutual geodesic distances judge the candidate maps.
+    far_samples : int
+        A far pose's map is refined on this many source samples (the ``zoomout_samples`` and
+        more) ...
+    final_candidates : int
+        ... from each of this many of its coarse maps, the one that then changes the distances
+        between ``n_final_probes`` probe anchors least kept: the coarse scores of different maps
+        are often within a percent of each other ...
+    final_margin : float
+        ... and only maps scored within this share of the best one are refined ...
+    final_separation : float
+        ... whose images of the source samples lie this far (relative to sqrt(area), on average)
+        from those of every map already taken.
+    n_final_probes : int
     min_matched_features : int
         A matching of fewer feature points does not start a map: with fewer than that on either
         mesh (a smooth organ has its two ends), or no such matching, the map starts from the wave
@@ -244,6 +257,11 @@ class Params:
     wks_distortion: float = 0.12
     wks_weight: float = 2.0
     n_probes: int = 24
+    far_samples: int = 3000
+    final_candidates: int = 3
+    final_margin: float = 0.06
+    final_separation: float = 0.01
+    n_final_probes: int = 64
     min_matched_features: int = 3
     descriptor_start_k: tuple[int, ...] = (20, 30)
     orientation_weights: tuple[float, ...] = (0.3, 1.0, 3.0)

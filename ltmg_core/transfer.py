@@ -253,6 +253,18 @@ def source_anchors(source: PreparedMesh, params: Params) -> SourceAnchors:
     return source.cache[key]
 
 
+def far_samples(source: PreparedMesh, params: Params) -> SourceAnchors:
+    """The source's anchors with the finer refinement samples of a far pose: its
+    ``Params.zoomout_samples`` and as many more as make up ``Params.far_samples``, cached."""
+    src = source_anchors(source, params)
+    key = ("far_samples", params.zoomout_samples, params.far_samples)
+    if key not in source.cache:
+        rest = np.setdiff1d(np.arange(len(source.V)), src.samples)
+        extra = rest[random_subset(len(rest), max(params.far_samples - len(src.samples), 0), seed=3)]
+        source.cache[key] = replace(src, samples=np.union1d(src.samples, extra))
+    return source.cache[key]
+
+
 def descriptor_operators(mesh: PreparedMesh, params: Params) -> np.ndarray:
     """Orientation operators (:func:`~ltmg_core.spectral.orientation_operators`) of
     ``Params.orientation_descriptors`` wave kernel energies, evenly spread, in the leading
@@ -270,7 +282,7 @@ def descriptor_operators(mesh: PreparedMesh, params: Params) -> np.ndarray:
 def sample_fits(mesh: PreparedMesh, samples: np.ndarray, k: int) -> WeightedLeastSquares:
     """Area-weighted least squares on a mesh's basis at its refinement samples
     (:func:`refinement_samples`), cached: the fits of ZoomOut from that mesh."""
-    key = ("zoomout_fits", len(samples), k)
+    key = ("zoomout_fits", hash(np.asarray(samples).tobytes()), k)
     if key not in mesh.cache:
         mesh.cache[key] = WeightedLeastSquares(mesh.basis[samples, :k], mesh.vertex_area[samples])
     return mesh.cache[key]
@@ -333,6 +345,8 @@ class RefinedMap:
         The matching of feature points it was started from.
     distortion : float
         Its coarse map's probe distortion (plus 1 when that map reversed the turning sense).
+    source_samples : (p,) int
+        The source refinement samples (:func:`far_samples` for a far pose).
     """
 
     C: np.ndarray
@@ -340,6 +354,7 @@ class RefinedMap:
     target_samples: np.ndarray
     matching: Matching
     distortion: float
+    source_samples: np.ndarray
 
 
 class TargetSession:
@@ -451,7 +466,7 @@ class TargetSession:
         t0 = time.perf_counter()
         src = source_anchors(s, p)
         tsamp = refinement_samples(t, p.zoomout_target_samples)
-        Bs, Bt = s.basis[src.samples], t.basis[tsamp]
+        Bt = t.basis[tsamp]
         # The coarse maps only choose between candidates and start the final refinement, so they
         # look for images among a subset of the target samples (2.5 per source sample): the
         # nearest-neighbour searches cost 2x less on a 5k target, 5x less on a 12k proxy; same
@@ -465,34 +480,43 @@ class TargetSession:
         # target through its simplified proxy 79 -> 90%; TOSCA-5k 97.0 -> 96.4% on the first two
         # partners, 95.0 -> 93.5% on the 22 others (its cats lose, their tips are meshed densely).
         # Fitting both ways and keeping the map with less probe distortion did not do better.
-        w_s = s.vertex_area[src.samples]
         fits = sample_fits(s, src.samples, p.spectral_k)
         k_coarse = min(p.coarse_k, p.spectral_k)
-        best = None
+        candidates = []  # (score, matching, coarse map)
         P_s = s.V[src.samples]
         nearest = cKDTree(P_s).query(P_s, k=min(max(ORIENTATION_RANKS) + 1, len(P_s)))[1]
         if not matchings:
             # Too few feature points to match (a smooth organ has its two ends): the map
             # starts from the wave kernel signature alone, made to keep the turning sense.
-            best = self._descriptor_start(src, Bt_c, tsamp_c, k_coarse, fits, nearest)
+            candidates.append(self._descriptor_start(src, Bt_c, tsamp_c, k_coarse, fits, nearest))
         matchings = candidate_matchings(matchings, lambda m: self._screen(src, m), t.weights / t.scale, p, further)
         # A far pose (its best map so far distorts the probes more than the evaluation poses'
         # ever do) gets a third start per matching, aided by the wave kernel signature.
+        far_pose = False
         for far in (False, True):
-            if far and (best[0] <= p.wks_distortion or s.wave_kernel is None or t.wave_kernel is None):
+            if far and (min(c[0] for c in candidates) <= p.wks_distortion or s.wave_kernel is None
+                        or t.wave_kernel is None):
                 break
+            far_pose = far
             for m in matchings:
                 s_nodes, t_nodes = m.pairs()
                 corrected = self.corrected_fields(s_nodes, t_nodes)
                 for init, k_start in self._initial_maps(s_nodes, corrected, src.samples, tsamp_c, far):
                     score, coarse = self._coarse_map(src, Bt_c, tsamp_c, init, k_start, k_coarse, fits, nearest)
-                    if best is None or score < best[0]:
-                        best = (score, m, coarse)
-        _, m, coarse = best
-        C, refined = zoomout(Bs, Bt, csub[coarse], k_coarse + p.zoomout_step, p.spectral_k, p.zoomout_step,
-                       neighbours=spatial_neighbours(t, tsamp, p.zoomout_neighbours), weights=w_s, source_fit=fits)
+                    candidates.append((score, m, coarse))
+        if far_pose:
+            finalists, src = self._finalists(candidates, tsamp_c), far_samples(s, p)
+        else:
+            finalists = [min(candidates, key=lambda c: c[0])]
+        best = best_final = None
+        for score, m, coarse in finalists:
+            C, refined = self._final_map(src, Bt_c, tsamp, csub, coarse, k_coarse)
+            final = self._distortion(src, C, p.n_final_probes) if len(finalists) > 1 else 0.0
+            if best is None or final < best_final:
+                best, best_final = (score, m, C, refined), final
+        score, m, C, refined = best
         C, refined = self._repair_mirrored(src, tsamp, C, refined)
-        self._refined = RefinedMap(C, refined, tsamp, m, float(best[0]))
+        self._refined = RefinedMap(C, refined, tsamp, m, float(score), src.samples)
         self.timings["refine"] += time.perf_counter() - t0
         return self._refined
 
@@ -518,7 +542,17 @@ class TargetSession:
            57 -> 75%, lion 04 84 -> 79%); the evaluation cases, the other TOSCA partners and the
            poses 08-09 stay below the threshold. Tried on every target: the same on the
            evaluation cases (96.7%) and on the 22 other TOSCA partners (93.6 -> 93.5%), for
-           0.3 s more per target (what a far pose pays).
+           0.3 s more per target (what a far pose pays). A far pose's candidates are often
+           near-ties (a few percent apart) that differ where it matters, so the best-scored one
+           and up to two others within 6% of it (different maps) are each refined to the full
+           basis on 3000 source samples instead of 1000, and the one that changes the distances
+           between 64 probes least wins (:meth:`_finalists`). Measured on those far poses (heat-
+           method errors): within 0.05 68.4 -> 68.5%, within 0.10 88.8 -> 90.8%, mean error
+           0.053 -> 0.049, for 9% more time there; the 4 far targets among the 22 TOSCA pairs
+           from other sources lose 4 landmarks within 0.10 (96.05 -> 95.86% over the 22). Done
+           on every target it did not reliably help ordinary ones (evaluation cases 96.4 ->
+           96.6% or 95.9%, the 22 pairs 85.3 -> 85.8% or 84.2%, with the coarse maps' samples
+           changed or not: per-pair swings of up to 15 points either way), for 11% more time.
         3. It is refined to the full basis and places the anchors. Anchors that do not map back
            near themselves, and matched feature points that the map sends away from their match,
            are marked unreliable. A reverse map is refined too (:meth:`_reverse_map`).
@@ -536,7 +570,7 @@ class TargetSession:
         k = C.shape[0]
         self._pulled = NearestRows(t.basis[:, :k] @ C.T)  # kept for each landmark's map gap
         target_vertices = self._pulled(s.basis[src.vertices, :k])  # as map_points
-        self._pushed = self._reverse_map(src, tsamp[refined], k)
+        self._pushed = self._reverse_map(replace(src, samples=refined_map.source_samples), tsamp[refined], k)
         # Cycle check: an anchor whose image maps back far from it sits where the map is unsure.
         back = nearest_rows(t.basis[target_vertices, :k], s.basis[:, :k] @ C)
         drift = src.fields[np.arange(len(src.vertices)), back] / s.scale
@@ -638,7 +672,7 @@ class TargetSession:
             Basis size of the forward map.
         """
         s, t, p = self.source, self.target, self.params
-        tsamp = refinement_samples(t, p.zoomout_samples)
+        tsamp = refinement_samples(t, len(src.samples))
         _, start = cKDTree(t.V[images]).query(t.V[tsamp])
         Cr, _ = zoomout(t.basis[tsamp], s.basis, src.samples[start], p.coarse_k + p.zoomout_step, k,
                         p.zoomout_step, neighbours=vertex_neighbours(s, p),
@@ -741,9 +775,43 @@ class TargetSession:
         C0 = fmap_from_functions(s.basis, s.vertex_area, funcs_s, t.basis, t.vertex_area, funcs_t, k0)
         yield map_points(s.basis[samples], t.basis[tsamp], C0), k0
 
-    def _distortion(self, src: SourceAnchors, C: np.ndarray) -> float:
-        """Mean relative change of geodesic distances between probe anchors under the map C."""
-        probes = np.arange(min(self.params.n_probes, len(src.vertices)))
+    def _final_map(self, src: SourceAnchors, Bt_c: np.ndarray, tsamp: np.ndarray, csub: np.ndarray,
+                   coarse: np.ndarray, k_coarse: int) -> tuple[np.ndarray, np.ndarray]:
+        """A coarse map (images of the refinement samples among the coarse target samples
+        ``tsamp[csub]``) refined to the full basis on ``src.samples``; when those are not the
+        coarse maps' samples, each starts at its image under the coarse functional map."""
+        s, t, p = self.source, self.target, self.params
+        coarse_samples = refinement_samples(s, p.zoomout_samples)
+        Bs = s.basis[src.samples]
+        if len(src.samples) != len(coarse_samples):
+            C = sample_fits(s, coarse_samples, p.spectral_k).fit(k_coarse, Bt_c[coarse, :k_coarse])
+            coarse = NearestRows(Bt_c[:, :k_coarse] @ C.T)(Bs[:, :k_coarse])
+        return zoomout(Bs, t.basis[tsamp], csub[coarse], k_coarse + p.zoomout_step, p.spectral_k, p.zoomout_step,
+                       neighbours=spatial_neighbours(t, tsamp, p.zoomout_neighbours),
+                       weights=s.vertex_area[src.samples], source_fit=sample_fits(s, src.samples, p.spectral_k))
+
+    def _finalists(self, candidates: list, tsamp_c: np.ndarray) -> list:
+        """The coarse maps of a far pose refined to the full basis before the choice: the
+        best-scored one and up to ``Params.final_candidates - 1`` others scored within
+        ``Params.final_margin`` of it whose maps differ from those already taken (their images of
+        the source samples lie farther than ``Params.final_separation`` apart on average)."""
+        t, p = self.target, self.params
+        ranked = sorted(candidates, key=lambda c: c[0])
+        kept = ranked[:1]
+        for cand in ranked[1:]:
+            if len(kept) >= p.final_candidates or cand[0] > ranked[0][0] * (1.0 + p.final_margin):
+                break
+            images = t.V[tsamp_c[cand[2]]]
+            if all(np.mean(np.linalg.norm(images - t.V[tsamp_c[k[2]]], axis=1)) > p.final_separation * t.scale
+                   for k in kept):
+                kept.append(cand)
+        return kept
+
+    def _distortion(self, src: SourceAnchors, C: np.ndarray, n_probes: int | None = None) -> float:
+        """Mean relative change of geodesic distances between probe anchors under the map C
+        (the first ``n_probes`` anchors, ``Params.n_probes`` by default)."""
+        n_probes = self.params.n_probes if n_probes is None else n_probes
+        probes = np.arange(min(n_probes, len(src.vertices)))
         tv = map_points(self.source.basis[src.vertices[probes]], self.target.basis, C)
         return self._probe_distortion(src, probes, tv)
 

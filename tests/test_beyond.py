@@ -133,6 +133,10 @@ def test_only_a_far_pose_gets_the_wave_kernel_start_and_it_never_makes_the_map_w
     forced.anchors()
     assert sum(forced.starts) == len(near.starts) // 2
     assert forced.map_distortion <= near.map_distortion
+    # ... and its map is refined on finer samples (those of an ordinary pose and more).
+    assert len(near.refined_map().source_samples) == params.zoomout_samples
+    fine = forced.refined_map().source_samples
+    assert len(fine) == params.far_samples and np.isin(near.refined_map().source_samples, fine).all()
     lms, truth, _ = _landmarks_and_truth(source, 40)
     for session in (near, forced):
         errors = _errors(target, [session.transfer(plan_landmark(source, lm, params)) for lm in lms], truth)
@@ -221,3 +225,26 @@ def test_the_review_share_is_the_least_confident_tenth_rounded_up():
     assert count == 2 and highest == pytest.approx(0.1)
     count, highest = review_threshold([])
     assert count == 0 and np.isnan(highest)
+
+
+def test_the_finalists_are_the_best_scored_distinct_maps_within_the_margin():
+    from types import SimpleNamespace
+
+    # Target samples on a line, 1 apart; four samples per coarse map.
+    V = np.c_[np.arange(20.0), np.zeros(20), np.zeros(20)]
+    tsamp_c = np.arange(20)
+    params = Params().replace(final_candidates=3, final_margin=0.06, final_separation=0.5)
+    session = SimpleNamespace(target=SimpleNamespace(V=V, scale=1.0), params=params)
+    best = (0.100, "a", np.array([0, 1, 2, 3]))
+    same = (0.101, "b", np.array([0, 1, 2, 4]))  # mean image gap 0.25: the same map
+    other = (0.102, "c", np.array([5, 6, 7, 8]))
+    third = (0.105, "d", np.array([10, 11, 12, 13]))
+    fourth = (0.1055, "e", np.array([15, 16, 17, 18]))
+    beyond = (0.107, "f", np.array([19, 19, 19, 19]))  # more than 6% above the best
+    finalists = TargetSession._finalists(session, [beyond, fourth, third, other, same, best], tsamp_c)
+    assert [f[1] for f in finalists] == ["a", "c", "d"]
+    wide = SimpleNamespace(target=session.target, params=params.replace(final_candidates=10))
+    assert [f[1] for f in TargetSession._finalists(wide, [beyond, fourth, third, other, same, best], tsamp_c)] \
+        == ["a", "c", "d", "e"]
+    single = SimpleNamespace(target=session.target, params=params.replace(final_candidates=1))
+    assert [f[1] for f in TargetSession._finalists(single, [other, best], tsamp_c)] == ["a"]
