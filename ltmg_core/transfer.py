@@ -637,10 +637,7 @@ class TargetSession:
         k = C.shape[0]
         start = refined.copy()
         start[patch] = NearestRows(t.basis[tsamp, :k] @ C.T)(s.basis[symmetry[src.samples[patch]], :k])
-        k_start = min(p.coarse_k, p.spectral_k) + p.zoomout_step  # as the refinement it repairs
-        C2, refined2 = zoomout(s.basis[src.samples], t.basis[tsamp], start, k_start, p.spectral_k, p.zoomout_step,
-                               neighbours=spatial_neighbours(t, tsamp, p.zoomout_neighbours),
-                               weights=s.vertex_area[src.samples], source_fit=sample_fits(s, src.samples, p.spectral_k))
+        C2, refined2 = self._refine_full(src, tsamp, start)  # as the refinement it repairs
         _, turning2 = mirrored_patch(s, t, src.samples, tsamp[refined2], p)
         turns_back = turning2[patch].mean() >= turning[~patch].mean() - p.mirror_margin
         before, after = self._distortion(src, C), self._distortion(src, C2)
@@ -780,14 +777,19 @@ class TargetSession:
         """A coarse map (images of the refinement samples among the coarse target samples
         ``tsamp[csub]``) refined to the full basis on ``src.samples``; when those are not the
         coarse maps' samples, each starts at its image under the coarse functional map."""
-        s, t, p = self.source, self.target, self.params
+        s, p = self.source, self.params
         coarse_samples = refinement_samples(s, p.zoomout_samples)
-        Bs = s.basis[src.samples]
-        if len(src.samples) != len(coarse_samples):
+        if len(src.samples) != len(coarse_samples):  # a superset of them (far_samples)
             C = sample_fits(s, coarse_samples, p.spectral_k).fit(k_coarse, Bt_c[coarse, :k_coarse])
-            coarse = NearestRows(Bt_c[:, :k_coarse] @ C.T)(Bs[:, :k_coarse])
-        return zoomout(Bs, t.basis[tsamp], csub[coarse], k_coarse + p.zoomout_step, p.spectral_k, p.zoomout_step,
-                       neighbours=spatial_neighbours(t, tsamp, p.zoomout_neighbours),
+            coarse = NearestRows(Bt_c[:, :k_coarse] @ C.T)(s.basis[src.samples, :k_coarse])
+        return self._refine_full(src, tsamp, csub[coarse])
+
+    def _refine_full(self, src: SourceAnchors, tsamp: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """ZoomOut from just above the coarse basis to the full one on ``src.samples``, each
+        sample starting at ``start`` (index into ``tsamp``) and searching around its image."""
+        s, t, p = self.source, self.target, self.params
+        return zoomout(s.basis[src.samples], t.basis[tsamp], start, min(p.coarse_k, p.spectral_k) + p.zoomout_step,
+                       p.spectral_k, p.zoomout_step, neighbours=spatial_neighbours(t, tsamp, p.zoomout_neighbours),
                        weights=s.vertex_area[src.samples], source_fit=sample_fits(s, src.samples, p.spectral_k))
 
     def _finalists(self, candidates: list, tsamp_c: np.ndarray) -> list:
