@@ -290,6 +290,9 @@ class TargetEvaluation:
     forgiven: np.ndarray
     confidence: np.ndarray
     timings: dict = field(default_factory=dict)
+    labels: list[str] = field(default_factory=list)
+    source_vertices: np.ndarray | None = None
+    diagnostics: list[dict] = field(default_factory=list)
 
 
 def evaluate_case(case: Case, params: Params, n_landmarks: int = 100, report=None) -> list[TargetEvaluation]:
@@ -334,7 +337,8 @@ def evaluate_case(case: Case, params: Params, n_landmarks: int = 100, report=Non
         points = [None if r.point is None else (r.point.face, r.point.bary) for r in results]
         strict, forgiven = landmark_errors(Vt, Ft, points, truth, mirror)
         conf = np.array([r.confidence if r.point is not None else 0.0 for r in results])
-        ev = TargetEvaluation(case.set_name, case.source, target_path, strict, forgiven, conf, timings)
+        ev = TargetEvaluation(case.set_name, case.source, target_path, strict, forgiven, conf, timings,
+                              [r.label for r in results], lm_vertices, [dict(r.diagnostics) for r in results])
         out.append(ev)
         if report is not None:
             report(ev)
@@ -405,6 +409,29 @@ def summary_json(evals: list[TargetEvaluation], params: Params, extra: dict | No
     return out
 
 
+LANDMARK_COLUMNS = ("set", "source", "target", "label", "source_vertex", "strict", "flip_forgiven", "confidence")
+
+
+def write_landmark_rows(evals: list[TargetEvaluation], path: str) -> None:
+    """One CSV row per landmark and target: its errors, confidence and the confidence's terms
+    (the measures of doubt of :func:`ltmg_core.transfer.confidence_of`, raw), for studying
+    which answers the confidence flags. A failed landmark's errors are ``inf``."""
+    import csv
+
+    terms = sorted({k for ev in evals for d in ev.diagnostics for k, v in d.items() if isinstance(v, float)})
+    with open(path, "w", newline="") as fh:
+        out = csv.writer(fh)
+        out.writerow([*LANDMARK_COLUMNS, *terms])
+        for ev in evals:
+            for j in range(len(ev.strict)):
+                diag = ev.diagnostics[j] if j < len(ev.diagnostics) else {}
+                label = ev.labels[j] if j < len(ev.labels) else f"L{j + 1}"
+                vertex = int(ev.source_vertices[j]) if ev.source_vertices is not None else ""
+                out.writerow([ev.set_name, os.path.basename(ev.source), os.path.basename(ev.target), label, vertex,
+                              f"{ev.strict[j]:.6g}", f"{ev.forgiven[j]:.6g}", f"{ev.confidence[j]:.6g}",
+                              *(f"{diag[k]:.6g}" if k in diag else "" for k in terms)])
+
+
 def plot_curves(evals: list[TargetEvaluation], path: str, title: str = "") -> None:
     """Cumulative error curves (error on x, % of landmarks on y), as the paper's Fig. 12."""
     import matplotlib
@@ -439,7 +466,7 @@ def plot_curves(evals: list[TargetEvaluation], path: str, title: str = "") -> No
 def add_evaluate_parser(sub) -> None:
     e = sub.add_parser("evaluate", help="measure accuracy and speed on meshes with ground truth")
     e.add_argument("data", nargs="+", help="data folders (TOSCA-style or pose families)")
-    e.add_argument("-o", "--output", default="evaluation", help="folder for summary.json and curves.png")
+    e.add_argument("-o", "--output", default="evaluation", help="folder for summary.json, landmarks.csv and curves.png")
     e.add_argument("--landmarks", type=int, default=100, help="landmarks per source (default 100)")
     e.add_argument("--method", choices=("refined", "paper"), default="refined")
     e.add_argument("--dense", action="store_true", help="with --method paper: the full graph as minimal graph")
@@ -476,6 +503,7 @@ def cmd_evaluate(args) -> int:
     summary = summary_json(evals, params, {"mirror_truth_residual": mirrors, "landmarks": args.landmarks})
     with open(os.path.join(args.output, "summary.json"), "w") as fh:
         json.dump(summary, fh, indent=2)
+    write_landmark_rows(evals, os.path.join(args.output, "landmarks.csv"))
     plot_curves(evals, os.path.join(args.output, "curves.png"), f"ltmg ({args.method})")
     if not args.quiet:
         for name, s in summary["sets"].items():

@@ -39,3 +39,39 @@ def test_a_point_on_an_edge_measures_the_same_from_both_of_its_triangles():
     p = 0.3 * V[i] + 0.7 * V[j]
     assert np.all(d0 >= np.linalg.norm(V[sources] - p, axis=1) - 1e-9)
     assert np.all(d0 <= exact.from_vertices_to_point(sources, f0, [0.0, 1.0, 0.0]) + np.linalg.norm(V[j] - p) + 1e-9)
+
+
+def test_evaluate_writes_one_row_per_landmark_with_its_errors_and_confidence(tmp_path):
+    """End to end on a TOSCA-style folder made of the bundled cat0 -> cat1 pair."""
+    import csv
+    import json
+    import shutil
+
+    from ltmg_core.cli import main
+
+    data = tmp_path / "mini"
+    (data / "corres").mkdir(parents=True)
+    for name in ("cat0", "cat1"):
+        shutil.copy(SAMPLE / f"{name}.off", data)
+        for ext in (".vts", ".sym.vts"):
+            shutil.copy(SAMPLE / "corres" / (name + ext), data / "corres")
+    (data / "test_pairs.txt").write_text("cat0\tcat1\n")
+    out = tmp_path / "out"
+    assert main(["evaluate", str(data), "-o", str(out), "--landmarks", "12", "--quiet"]) == 0
+    with open(out / "landmarks.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 12
+    assert {r["label"] for r in rows} == {f"L{j}" for j in range(1, 13)}
+    assert all(r["target"] == "cat1.off" for r in rows)
+    strict = np.array([float(r["strict"]) for r in rows])
+    forgiven = np.array([float(r["flip_forgiven"]) for r in rows])
+    confidence = np.array([float(r["confidence"]) for r in rows])
+    assert np.all(forgiven <= strict + 1e-12)
+    assert np.all((confidence > 0) & (confidence < 1))
+    # The rows are the figures of the summary (its target's mean strict error), and each
+    # row carries the terms the confidence is made of.
+    summary = json.loads((out / "summary.json").read_text())
+    assert abs(summary["targets"][0]["strict"]["mean"] - strict.mean()) < 1e-5
+    assert all(float(r["local_distortion"]) >= 0 and r["residual"] != "" for r in rows)
+    # Most of the cat's landmarks land close (the pair measures 88-97% within 0.05 at 100).
+    assert np.mean(strict <= 0.05) >= 0.75
