@@ -413,9 +413,9 @@ LANDMARK_COLUMNS = ("set", "source", "target", "label", "source_vertex", "strict
 
 
 def write_landmark_rows(evals: list[TargetEvaluation], path: str) -> None:
-    """One CSV row per landmark and target: its errors, confidence and the confidence's terms
-    (the measures of doubt of :func:`ltmg_core.transfer.confidence_of`, raw), for studying
-    which answers the confidence flags. A failed landmark's errors are ``inf``."""
+    """One CSV row per landmark and target: its errors, confidence and diagnostics (the measures
+    of doubt :func:`ltmg_core.transfer.confidence_of` adds up, raw, and a few others), for
+    studying which answers the confidence flags. A failed landmark's errors are ``inf``."""
     import csv
 
     terms = sorted({k for ev in evals for d in ev.diagnostics for k, v in d.items() if isinstance(v, float)})

@@ -954,12 +954,12 @@ class TargetSession:
             # fits the distances as well as the answer, but turns the wrong way.
             alt = SurfacePoint.on(t.V, t.F, face, bary)
             alt_gap = float(np.linalg.norm(alt.xyz - direct)) / t.scale
-            alt_conf = confidence_of(res / t.scale, boot, drift, distortion, alt_gap,
+            alt_conf = confidence_of(res / t.scale, boot, distortion, alt_gap,
                                      self.round_trip(alt, lm.xyz), local) * (1.0 - disagreement)
             alternatives.append((t.full_point(alt), alt_conf, kind))
         map_gap = float(np.linalg.norm(here.xyz - direct)) / t.scale
         round_trip = self.round_trip(here, lm.xyz)
-        conf = confidence_of(residual, boot, drift, distortion, map_gap, round_trip, local)
+        conf = confidence_of(residual, boot, distortion, map_gap, round_trip, local)
         diag = {"residual": residual, "bootstrap": boot, "drift": drift, "map_distortion": distortion,
                 "map_gap": map_gap, "round_trip": round_trip, "local_distortion": local,
                 "mirror_ratio": float(mirror_ratio)}
@@ -1137,34 +1137,35 @@ def review_threshold(confidences: Sequence[float], share: float = REVIEW_SHARE) 
     return count, float(values[count - 1]) if count else float("nan")
 
 
-def confidence_of(residual: float, bootstrap: float, drift: float, map_distortion: float,
-                  map_gap: float = 0.0, round_trip: float = 0.0, local_distortion: float = 0.0) -> float:
+def confidence_of(residual: float, bootstrap: float, map_distortion: float, map_gap: float = 0.0,
+                  round_trip: float = 0.0, local_distortion: float = 0.0) -> float:
     """Confidence of a refined-method answer, in [0, 1].
 
-    Seven measures of doubt, each divided by its typical value on the evaluation sets (their
+    Six measures of doubt, each divided by its typical value on the evaluation sets (their
     medians, rounded; lengths in units of sqrt(area)): the localization residual (0.006), the
-    bootstrap spread of the answer over subsets of its nodes (0.008), how far its nodes map back
-    from themselves (cycle drift, 0.005), how much the chosen map distorts probe distances (0.06,
-    shared by every landmark of the target), how far the answer lies from where the refined
-    map sends the landmark directly (map gap, 0.009), how far from the landmark a map refined
-    on its own from the target back to the source sends the answer (round trip, 0.010) and how
-    much the map changes the distances among the landmark's nodes (local distortion, 0.04: half
-    its median, so it weighs twice; alone it puts 21 of 51 wrong answers of the evaluation among
-    the least confident tenth, the six others together 25, heat-measured; weights 0.5-4 alike).
-    Their sum s gives exp(-s / 13) (10 before the seventh term, which adds about 2 to a typical
-    s): about 0.5 for a typical landmark (median 0.51), below 0.3 for the doubtful ninth.
+    bootstrap spread of the answer over subsets of its nodes (0.008), how much the chosen map
+    distorts probe distances (0.06, shared by every landmark of the target), how far the answer
+    lies from where the refined map sends the landmark directly (map gap, 0.009), how far from
+    the landmark a map refined on its own from the target back to the source sends the answer
+    (round trip, 0.010) and how much the map changes the distances among the landmark's nodes
+    (local distortion, 0.04: half its median, so it weighs twice). Their sum s gives
+    exp(-s / 11.5): about 0.5 for a typical landmark (median 0.52), below 0.3 for the doubtful
+    ninth.
+
     Measured on TOSCA-5k and Sumner (1400 landmarks, exact errors): rank correlation with the
-    true error 0.57, and the 10% least confident hold 49% of the 55 landmarks off by
-    more than 0.05 (without the local distortion 0.56 and 47%; 0.58 and 58% of 59 before holes
-    were closed on the working mesh, which moved the Sumner horse's). Heat-measured on the 22
-    other partners of the TOSCA sources and 22 TOSCA pairs from other sources, the local
-    distortion moved the rank correlation 0.54 -> 0.56 and 0.49 -> 0.51, the catch 53 -> 56 of
-    124 and 114 -> 115 of 324.
+    true error 0.56, and the 10% least confident hold 29 of the 55 landmarks off by more than
+    0.05 (53%). The nodes' cycle drift (how far they map back from themselves, still the
+    ``drift`` diagnostic) was a seventh term, the weakest alone, and the ranking is better
+    without it on every set measured: 27 of those 55 with it (rank correlation 0.567);
+    heat-measured, with -> without, 25 -> 27 of 47 on the evaluation, 48 -> 49 of 106 on 20
+    further partners of the TOSCA sources (0.565 -> 0.571), 115 -> 118 of 247 on 24 TOSCA pairs
+    from other sources (0.519 -> 0.530). The nodes it would flag are already kept out of the
+    localization (``Params.anchor_cycle_tolerance``).
     """
-    terms = [residual / 0.006, bootstrap / 0.008, drift / 0.005, map_distortion / 0.06, map_gap / 0.009,
+    terms = [residual / 0.006, bootstrap / 0.008, map_distortion / 0.06, map_gap / 0.009,
              round_trip / 0.010, local_distortion / 0.04]
     s = float(sum(x for x in terms if np.isfinite(x)))
-    return float(np.clip(np.exp(-s / 13.0), 0.0, 1.0))
+    return float(np.clip(np.exp(-s / 11.5), 0.0, 1.0))
 
 
 def confidence(residual: float, n_matched: int, n_nodes: int) -> float:
