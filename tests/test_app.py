@@ -188,15 +188,18 @@ def test_gui_stays_responsive_and_a_new_landmark_is_painted_fast(qtbot, window):
         qtbot.waitExposed(v)
     # the new views' first paint and shader warm-up are part of adding them, not of preparing them
     qtbot.waitUntil(lambda: all(v.warmed for v in win._target_views), timeout=5000)
+    repaint = _slowest_repaint(win._target_views)
     last[0] = time.perf_counter()
     timer.start(10)  # from here on the four are prepared (and matched, refined) in the background
     qtbot.waitUntil(lambda: idle(win) and all(t.ready for t in win.model.targets), timeout=WAIT)
     timer.stop()
     # Under Xvfb one software-rendered repaint of a view takes up to ~0.1 s (the largest gaps
-    # measured: 0.07-0.12 s, with or without work in the background); engine work on the GUI
-    # thread would stall it for seconds. Ordinary turns stay short.
+    # measured: 0.07-0.12 s, with or without work in the background), 1.5-3x that on a slow day
+    # of this machine, hence bounds in units of the repaint measured just before; engine work
+    # on the GUI thread would stall it for seconds. Ordinary turns stay short.
     gaps = np.array(gaps[1:])
-    assert len(gaps) > 50 and gaps.max() < 0.25, f"event loop stalled {gaps.max():.3f} s"
+    stall = max(0.25, 4 * repaint)
+    assert len(gaps) > 50 and gaps.max() < stall, f"event loop stalled {gaps.max():.3f} s (repaint {repaint:.3f} s)"
     assert np.quantile(gaps, 0.95) < 0.05, f"slow event-loop turns: 95% within {np.quantile(gaps, 0.95):.3f} s"
     view = win.source_view
     for vertex in (facing_vertex(view), int(np.argmax(view.V[:, 1]))):
@@ -208,9 +211,22 @@ def test_gui_stays_responsive_and_a_new_landmark_is_painted_fast(qtbot, window):
         elapsed = time.perf_counter() - t0
         # The engine's part is under 40 ms for the four (benchmarks/bench_stages.py); the rest is
         # four software-rendered repaints under Xvfb: under 0.5 s on the machine this test was
-        # written on, 0.55-0.62 s on a slower one of the same kind. Preparing or refining again,
-        # or engine work on the GUI thread, would take seconds.
-        assert elapsed < 1.0, f"painted on 4 targets in {elapsed:.3f} s"
+        # written on, 0.55-0.62 s on a slower one of the same kind, 0.85-1.04 s on a slow day
+        # (one repaint 0.13-0.14 s). Preparing or refining again, or engine work on the GUI
+        # thread, would take seconds.
+        bound = max(1.0, 12 * repaint)
+        assert elapsed < bound, f"painted on 4 targets in {elapsed:.3f} s (repaint {repaint:.3f} s)"
+
+
+def _slowest_repaint(views, rounds: int = 3) -> float:
+    """The longest synchronous repaint of one of the views (seconds): this display's speed."""
+    slowest = 0.0
+    for _ in range(rounds):
+        for v in views:
+            t0 = time.perf_counter()
+            v.plotter.ren_win.Render()
+            slowest = max(slowest, time.perf_counter() - t0)
+    return slowest
 
 
 def _point(view, v):

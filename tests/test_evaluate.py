@@ -1,4 +1,4 @@
-"""The evaluation's exact geodesic measure."""
+"""The evaluation: its exact geodesic measure and its per-landmark rows."""
 
 import numpy as np
 from conftest import SAMPLE
@@ -73,5 +73,5 @@ def test_evaluate_writes_one_row_per_landmark_with_its_errors_and_confidence(tmp
     summary = json.loads((out / "summary.json").read_text())
     assert abs(summary["targets"][0]["strict"]["mean"] - strict.mean()) < 1e-5
     assert all(float(r["local_distortion"]) >= 0 and r["residual"] != "" for r in rows)
-    # Most of the cat's landmarks land close (the pair measures 88-97% within 0.05 at 100).
+    # Most of the cat's landmarks land close (measured: 11 of 12 within 0.05, the worst 0.070).
     assert np.mean(strict <= 0.05) >= 0.75
