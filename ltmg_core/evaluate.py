@@ -289,10 +289,10 @@ class TargetEvaluation:
     strict: np.ndarray
     forgiven: np.ndarray
     confidence: np.ndarray
+    labels: list[str]
+    source_vertices: np.ndarray
+    diagnostics: list[dict]
     timings: dict = field(default_factory=dict)
-    labels: list[str] = field(default_factory=list)
-    source_vertices: np.ndarray | None = None
-    diagnostics: list[dict] = field(default_factory=list)
 
 
 def evaluate_case(case: Case, params: Params, n_landmarks: int = 100, report=None) -> list[TargetEvaluation]:
@@ -337,8 +337,8 @@ def evaluate_case(case: Case, params: Params, n_landmarks: int = 100, report=Non
         points = [None if r.point is None else (r.point.face, r.point.bary) for r in results]
         strict, forgiven = landmark_errors(Vt, Ft, points, truth, mirror)
         conf = np.array([r.confidence if r.point is not None else 0.0 for r in results])
-        ev = TargetEvaluation(case.set_name, case.source, target_path, strict, forgiven, conf, timings,
-                              [r.label for r in results], lm_vertices, [dict(r.diagnostics) for r in results])
+        ev = TargetEvaluation(case.set_name, case.source, target_path, strict, forgiven, conf,
+                              [r.label for r in results], lm_vertices, [r.diagnostics for r in results], timings)
         out.append(ev)
         if report is not None:
             report(ev)
@@ -423,13 +423,10 @@ def write_landmark_rows(evals: list[TargetEvaluation], path: str) -> None:
         out = csv.writer(fh)
         out.writerow([*LANDMARK_COLUMNS, *terms])
         for ev in evals:
-            for j in range(len(ev.strict)):
-                diag = ev.diagnostics[j] if j < len(ev.diagnostics) else {}
-                label = ev.labels[j] if j < len(ev.labels) else f"L{j + 1}"
-                vertex = int(ev.source_vertices[j]) if ev.source_vertices is not None else ""
-                out.writerow([ev.set_name, os.path.basename(ev.source), os.path.basename(ev.target), label, vertex,
-                              f"{ev.strict[j]:.6g}", f"{ev.forgiven[j]:.6g}", f"{ev.confidence[j]:.6g}",
-                              *(f"{diag[k]:.6g}" if k in diag else "" for k in terms)])
+            for j, diag in enumerate(ev.diagnostics):
+                out.writerow([ev.set_name, os.path.basename(ev.source), os.path.basename(ev.target), ev.labels[j],
+                              int(ev.source_vertices[j]), f"{ev.strict[j]:.6g}", f"{ev.forgiven[j]:.6g}",
+                              f"{ev.confidence[j]:.6g}", *(f"{diag[k]:.6g}" if k in diag else "" for k in terms)])
 
 
 def plot_curves(evals: list[TargetEvaluation], path: str, title: str = "") -> None:
