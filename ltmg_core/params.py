@@ -179,7 +179,8 @@ class Params:
         Wave kernel energies (evenly spread) whose orientation operators it uses.
     mirror_repair : bool
         Turn back the patches that the refined map mirrors (a turned head with its ears
-        exchanged), using the source's intrinsic symmetry (see :mod:`ltmg_core.symmetry`).
+        exchanged), using the source's intrinsic symmetry, or the target's when the source has
+        none (see :mod:`ltmg_core.symmetry`).
     mirror_agreement : float
         A sample is in a mirrored patch when less than this share of its neighbourhood keeps its
         turning sense under the map (a right map: 0.7-0.8; a mirrored head 0.1-0.25).
@@ -189,7 +190,11 @@ class Params:
         Smallest share of the samples worth a repair.
     mirror_margin : float
         A repair is kept when the patch then keeps its turning sense within this of the rest of
-        the map, and the probe distortion grows by less than this share.
+        the map ...
+    mirror_distortion_margin : float
+        ... and the probe distortion grows by less than this share (TOSCA dog10 -> dog2, its
+        front half mirrored: 0.124 -> 0.140 with the repair, which is right; the repairs that
+        did not turn their patch back changed it by -6% to +71%).
     symmetry_distortion : float
         The source has a left-right symmetry when its map to its mirror copy changes probe
         distances by at most this (TOSCA rest poses 0.007-0.008, posed shapes 0.01-0.1) ...
@@ -271,6 +276,7 @@ class Params:
     mirror_neighbours: int = 40
     mirror_min_share: float = 0.03
     mirror_margin: float = 0.1
+    mirror_distortion_margin: float = 0.25
     symmetry_distortion: float = 0.05
     symmetry_mirrored_share: float = 0.1
 

@@ -9,7 +9,9 @@ mirrored head keeps them), but the turning sense can: :func:`mirrored_samples` f
 whose neighbourhood mostly turns the wrong way.
 
 Such a patch is repaired with the source's own intrinsic symmetry: if the map T sends the patch to
-the mirror side, T(x) = truth(sym(x)), then T(sym(x)) = truth(x). :func:`mirror_copy` gives the
+the mirror side, T(x) = truth(sym(x)), then T(sym(x)) = truth(x); when the source has no clean
+symmetry (a pose that bends its two sides differently), the target's serves: sym_t(T(x)) =
+truth(x). :func:`mirror_copy` gives the
 reflected copy of a mesh, whose orientation-keeping map from the mesh is that symmetry (the engine
 finds it as it finds any map; see ``transfer.source_symmetry``), and :func:`mirrored` the copy of a
 prepared mesh, which shares everything intrinsic (feature points, distance fields, eigenbasis)

@@ -600,10 +600,14 @@ class TargetSession:
 
         Where the samples' neighbourhoods mostly reverse their turning sense (at least
         ``Params.mirror_min_share`` of the samples), each of those samples is restarted at the
-        image of its mirror point (:func:`source_symmetry`) and the whole map refined again from
-        the coarse size. The repair is kept when the patch then keeps its turning sense about as
-        well as the rest of the map did (within ``Params.mirror_margin``) and the probe
-        distortion grows by less than that share. Measured (100 landmarks, heat-method errors):
+        image of its mirror point (:func:`source_symmetry`), or, when the source has no clean
+        symmetry, at the mirror point of its image (the target's symmetry), and the whole map
+        refined again from the coarse size. The repair is kept when the patch then keeps its
+        turning sense about as well as the rest of the map did (within ``Params.mirror_margin``)
+        and the probe distortion grows by less than ``Params.mirror_distortion_margin``. The
+        target's symmetry and the margin of 0.25 (0.1 before) changed one of 73 targets measured:
+        TOSCA dog10 -> dog2 (dog10 has no clean symmetry; its map mirrored the front half), 54
+        -> 86% within 0.05, its distortion 0.124 -> 0.140. Measured (100 landmarks, heat-method errors):
         TOSCA cat0 to cat6 78 -> 84% within 0.05 (its turned head had its ears exchanged, max
         error 0.23 -> 0.08), to cat9 84 -> 94%; the 22 other TOSCA partners 93.6 -> 94.4%, within
         0.10 99.2 -> 99.9%; the evaluation cases, Sumner cat and lion poses 04-07 and horse poses
@@ -629,19 +633,23 @@ class TargetSession:
         patch, turning = mirrored_patch(s, t, src.samples, tsamp[refined], p)
         if patch.mean() < p.mirror_min_share or patch.all():
             return C, refined
-        symmetry = source_symmetry(s, p)
-        if symmetry is None:
-            log.debug("%s: mirrored patch of %.0f%% of the samples, but the source has no symmetry",
-                      t.name, 100 * patch.mean())
-            return C, refined
         k = C.shape[0]
         start = refined.copy()
-        start[patch] = NearestRows(t.basis[tsamp, :k] @ C.T)(s.basis[symmetry[src.samples[patch]], :k])
+        symmetry = source_symmetry(s, p)
+        if symmetry is not None:
+            start[patch] = NearestRows(t.basis[tsamp, :k] @ C.T)(s.basis[symmetry[src.samples[patch]], :k])
+        else:
+            symmetry = source_symmetry(t, p)
+            if symmetry is None:
+                log.debug("%s: mirrored patch of %.0f%% of the samples, but neither mesh has a clean symmetry",
+                          t.name, 100 * patch.mean())
+                return C, refined
+            _, start[patch] = cKDTree(t.V[tsamp]).query(t.V[symmetry[tsamp[refined[patch]]]])
         C2, refined2 = self._refine_full(src, tsamp, start)  # as the refinement it repairs
         _, turning2 = mirrored_patch(s, t, src.samples, tsamp[refined2], p)
         turns_back = turning2[patch].mean() >= turning[~patch].mean() - p.mirror_margin
         before, after = self._distortion(src, C), self._distortion(src, C2)
-        kept = bool(turns_back and after <= (1.0 + p.mirror_margin) * before)
+        kept = bool(turns_back and after <= (1.0 + p.mirror_distortion_margin) * before)
         log.debug("%s: mirrored patch of %.0f%% of the samples; turned back it keeps %.2f of its turning "
                   "(the rest %.2f), distortion %.3f -> %.3f: %s", t.name, 100 * patch.mean(),
                   turning2[patch].mean(), turning[~patch].mean(), before, after, "kept" if kept else "not kept")

@@ -1,4 +1,7 @@
-"""Mirrored patches of a map: found by the turning sense, turned back with the source's symmetry."""
+"""Mirrored patches of a map: found by the turning sense, turned back with the source's symmetry
+(or the target's)."""
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -96,8 +99,14 @@ def test_on_a_real_cat_the_symmetry_matches_the_mirror_truth():
     assert np.mean(gap) < 0.01 and np.mean(gap < 0.05) > 0.97
 
 
-def test_a_map_mirrored_on_the_head_is_turned_back_and_a_right_one_is_left_alone(creatures):
+@pytest.mark.parametrize("symmetric_source", [True, False], ids=["source symmetry", "target symmetry"])
+def test_a_map_mirrored_on_the_head_is_turned_back_and_a_right_one_is_left_alone(creatures, symmetric_source):
     params, source, target, mirror = creatures
+    if not symmetric_source:
+        # A source without a clean symmetry (a pose bent differently on its two sides): the
+        # repair falls back on the target's.
+        source = replace(source, cache={("symmetry", params.symmetry_distortion, params.symmetry_mirrored_share): None})
+        assert source_symmetry(source, params) is None
     session = TargetSession(source, target, params)
     src = source_anchors(source, params)
     tsamp = refinement_samples(target, params.zoomout_target_samples)
