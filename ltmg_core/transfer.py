@@ -1090,7 +1090,8 @@ def mirrored_patch(source: PreparedMesh, target: PreparedMesh, samples: np.ndarr
 
 
 def source_symmetry(source: PreparedMesh, params: Params) -> np.ndarray | None:
-    """The source's intrinsic left-right symmetry, computed on first use and cached on it.
+    """The source's intrinsic left-right symmetry, computed on first use and cached on it (also
+    asked of a target, whose own symmetry repairs a mirrored patch when the source has none).
 
     It is the refined map (:meth:`TargetSession.refined_map`, no anchors) from the source to its
     mirror copy (:func:`ltmg_core.symmetry.mirrored`), which keeps orientation only by
