@@ -195,6 +195,11 @@ class Params:
         ... and the probe distortion grows by less than this share (TOSCA dog10 -> dog2, its
         front half mirrored: 0.124 -> 0.140 with the repair, which is right; the repairs that
         did not turn their patch back changed it by -6% to +71%).
+    torn_stretch : float
+        Neighbouring samples whose images lie more than this many times farther apart than
+        they do are torn apart by the map (:func:`ltmg_core.symmetry.torn_parts`).
+    torn_min_share : float
+        Smallest share of the samples in a torn part worth sending to the other side.
     symmetry_distortion : float
         The source has a left-right symmetry when its map to its mirror copy changes probe
         distances by at most this (TOSCA rest poses 0.007-0.008, posed shapes 0.01-0.1) ...
@@ -277,6 +282,8 @@ class Params:
     mirror_min_share: float = 0.03
     mirror_margin: float = 0.1
     mirror_distortion_margin: float = 0.25
+    torn_stretch: float = 3.0
+    torn_min_share: float = 0.01
     symmetry_distortion: float = 0.05
     symmetry_mirrored_share: float = 0.1
 

@@ -8,6 +8,10 @@ left ear lands on the right one, while the neck and body are right. Distances ca
 mirrored head keeps them), but the turning sense can: :func:`mirrored_samples` finds the samples
 whose neighbourhood mostly turns the wrong way.
 
+A part sent to the other side without mirroring it (a leg onto the other leg: a cylinder maps
+onto a cylinder keeping its turning sense) is torn from the body instead: :func:`torn_parts`
+finds the parts a map holds together.
+
 Such a patch is repaired with the source's own intrinsic symmetry: if the map T sends the patch to
 the mirror side, T(x) = truth(sym(x)), then T(sym(x)) = truth(x); when the source has no clean
 symmetry (a pose that bends its two sides differently), the target's serves: sym_t(T(x)) =
@@ -24,6 +28,7 @@ from dataclasses import replace
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .prepare import PreparedMesh
@@ -104,6 +109,36 @@ def mirrored_samples(turning: np.ndarray, neighbourhoods: np.ndarray, threshold:
     (p,) bool
     """
     return turning[neighbourhoods].mean(axis=1) < threshold
+
+
+def torn_parts(P_s: np.ndarray, P_t: np.ndarray, neighbours: int = 8, stretch: float = 3.0) -> np.ndarray:
+    """Parts of a map that hold together: the samples connected by neighbour pairs whose images
+    lie at most ``stretch`` times farther apart than they do (a map that sends one leg to the
+    other side tears it from the body at a seam).
+
+    Parameters
+    ----------
+    P_s, P_t : (p, 3) float
+        Sample positions and their images.
+    neighbours : int
+        Nearest samples (in space) each one is compared with.
+    stretch : float
+
+    Returns
+    -------
+    (p,) int
+        Label of each sample's part, 0 for the largest.
+    """
+    k = min(neighbours + 1, len(P_s))
+    nb = cKDTree(P_s).query(P_s, k=k)[1][:, 1:]
+    d_s = np.linalg.norm(P_s[nb] - P_s[:, None], axis=2)
+    d_t = np.linalg.norm(P_t[nb] - P_t[:, None], axis=2)
+    held = d_t <= stretch * np.maximum(d_s, 1e-12)
+    rows = np.repeat(np.arange(len(P_s)), nb.shape[1])[held.ravel()]
+    graph = sp.coo_matrix((np.ones(len(rows)), (rows, nb.ravel()[held.ravel()])), shape=(len(P_s),) * 2)
+    _, labels = connected_components(graph, directed=False)
+    rank = np.argsort(np.argsort(-np.bincount(labels), kind="stable"))
+    return rank[labels]
 
 
 def mirror_copy(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

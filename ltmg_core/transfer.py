@@ -50,7 +50,7 @@ from .spectral import (
     zoomout,
 )
 from .surface import SurfacePoint
-from .symmetry import ORIENTATION_RANKS, map_orientation, mirrored, mirrored_samples, sample_turning
+from .symmetry import ORIENTATION_RANKS, map_orientation, mirrored, mirrored_samples, sample_turning, torn_parts
 
 log = logging.getLogger(__name__)
 
@@ -516,6 +516,7 @@ class TargetSession:
                 best, best_final = (score, m, C, refined), final
         score, m, C, refined = best
         C, refined = self._repair_mirrored(src, tsamp, C, refined)
+        C, refined = self._repair_torn(src, tsamp, C, refined)
         self._refined = RefinedMap(C, refined, tsamp, m, float(score), src.samples)
         self.timings["refine"] += time.perf_counter() - t0
         return self._refined
@@ -633,18 +634,11 @@ class TargetSession:
         patch, turning = mirrored_patch(s, t, src.samples, tsamp[refined], p)
         if patch.mean() < p.mirror_min_share or patch.all():
             return C, refined
-        k = C.shape[0]
-        start = refined.copy()
-        symmetry = source_symmetry(s, p)
-        if symmetry is not None:
-            start[patch] = NearestRows(t.basis[tsamp, :k] @ C.T)(s.basis[symmetry[src.samples[patch]], :k])
-        else:
-            symmetry = source_symmetry(t, p)
-            if symmetry is None:
-                log.debug("%s: mirrored patch of %.0f%% of the samples, but neither mesh has a clean symmetry",
-                          t.name, 100 * patch.mean())
-                return C, refined
-            _, start[patch] = cKDTree(t.V[tsamp]).query(t.V[symmetry[tsamp[refined[patch]]]])
+        start = self._mirror_start(src, tsamp, C, refined, patch)
+        if start is None:
+            log.debug("%s: mirrored patch of %.0f%% of the samples, but neither mesh has a clean symmetry",
+                      t.name, 100 * patch.mean())
+            return C, refined
         C2, refined2 = self._refine_full(src, tsamp, start)  # as the refinement it repairs
         _, turning2 = mirrored_patch(s, t, src.samples, tsamp[refined2], p)
         turns_back = turning2[patch].mean() >= turning[~patch].mean() - p.mirror_margin
@@ -655,6 +649,68 @@ class TargetSession:
                   turning2[patch].mean(), turning[~patch].mean(), before, after, "kept" if kept else "not kept")
         if kept:
             self.repaired_share = float(patch.mean())
+            return C2, refined2
+        return C, refined
+
+    def _mirror_start(self, src: SourceAnchors, tsamp: np.ndarray, C: np.ndarray, refined: np.ndarray,
+                      which: np.ndarray, target_first: bool = False) -> np.ndarray | None:
+        """The map's images of the samples with those of ``which`` (bool) sent to the other
+        side: the image of their mirror point under the source's symmetry, or the mirror point
+        of their image under the target's (first when ``target_first``, or when the source has
+        none); None when neither mesh has one."""
+        s, t, p = self.source, self.target, self.params
+        start = refined.copy()
+        for side in ((t, s) if target_first else (s, t)):
+            symmetry = source_symmetry(side, p)
+            if symmetry is None:
+                continue
+            if side is s:
+                k = C.shape[0]
+                start[which] = NearestRows(t.basis[tsamp, :k] @ C.T)(s.basis[symmetry[src.samples[which]], :k])
+            else:
+                _, start[which] = cKDTree(t.V[tsamp]).query(t.V[symmetry[tsamp[refined[which]]]])
+            return start
+        return None
+
+    def _repair_torn(self, src: SourceAnchors, tsamp: np.ndarray, C: np.ndarray,
+                     refined: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The refined map with the parts it tears from the body sent to the other side.
+
+        A leg sent to the other leg keeps the turning sense (a cylinder maps onto a cylinder
+        either way), so :meth:`_repair_mirrored` cannot see it, but the map tears it from the
+        body: neighbouring samples at its root land far apart (:func:`torn_parts`). Each part of
+        at least ``Params.torn_min_share`` of the samples other than the largest is restarted on
+        the other side (:meth:`_mirror_start`) and the map refined again; kept when most of
+        those samples then hold together with the largest part and the probe distortion grows
+        by less than ``Params.mirror_distortion_margin``. Measured (100 landmarks, heat-method
+        errors): TOSCA dog10 -> dog2, whose front legs were exchanged (8% of the samples, torn
+        at the shoulders), 86 -> 90% within 0.05, 94 -> 99% within 0.10, max 0.91 -> 0.12, the
+        distortion 0.140 -> 0.122; the evaluation cases and the other 23 TOSCA pairs from other
+        sources unchanged.
+        """
+        s, t, p = self.source, self.target, self.params
+        if not p.mirror_repair:
+            return C, refined
+        parts = torn_parts(s.V[src.samples], t.V[tsamp[refined]], stretch=p.torn_stretch)
+        sizes = np.bincount(parts)
+        flip = (parts > 0) & (sizes[parts] >= p.torn_min_share * len(parts))
+        if not np.any(flip):
+            return C, refined
+        # The target's symmetry first: a leg sent onto the other one that was mapped right
+        # (both on one side) is sent back by it, not by the source's, whose image of the mirror
+        # leg is that same side.
+        start = self._mirror_start(src, tsamp, C, refined, flip, target_first=True)
+        if start is None:
+            return C, refined
+        C2, refined2 = self._refine_full(src, tsamp, start)
+        joined = float(np.mean(torn_parts(s.V[src.samples], t.V[tsamp[refined2]], stretch=p.torn_stretch)[flip] == 0))
+        before, after = self._distortion(src, C), self._distortion(src, C2)
+        kept = joined >= 0.5 and after <= (1.0 + p.mirror_distortion_margin) * before
+        log.debug("%s: torn parts of %.0f%% of the samples; sent to the other side %.0f%% of them hold to the body, "
+                  "distortion %.3f -> %.3f: %s", t.name, 100 * flip.mean(), 100 * joined, before, after,
+                  "kept" if kept else "not kept")
+        if kept:
+            self.repaired_share = max(self.repaired_share, float(flip.mean()))
             return C2, refined2
         return C, refined
 

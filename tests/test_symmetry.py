@@ -13,7 +13,7 @@ from ltmg_core import Params, prepare_mesh, read_mesh
 from ltmg_core.descriptor import grid_samples
 from ltmg_core.mesh import face_normals, vertex_normals
 from ltmg_core.orientation import face_gradient_basis, triple_orientation, vertex_gradient_operator
-from ltmg_core.symmetry import map_orientation, mirror_copy, mirrored, mirrored_samples, sample_turning
+from ltmg_core.symmetry import map_orientation, mirror_copy, mirrored, mirrored_samples, sample_turning, torn_parts
 from ltmg_core.transfer import TargetSession, refinement_samples, sample_fits, source_anchors, source_symmetry
 
 
@@ -139,6 +139,41 @@ def test_a_map_mirrored_on_the_head_is_turned_back_and_a_right_one_is_left_alone
     # border is its neck).
     assert right_side(inside & lateral) > 0.9
     assert right_side(front & lateral) > 0.4
+
+
+def test_torn_parts_are_the_blocks_a_map_sends_away_from_their_neighbours():
+    g = np.arange(10.0)
+    P = np.array([(x, y, 0.0) for x in g for y in g])
+    block = (P[:, 0] >= 7) & (P[:, 1] >= 7)  # a 3 x 3 corner of the 10 x 10 grid
+    Q = P * 1.5 + np.where(block[:, None], [0.0, 0.0, 40.0], 0.0)  # stretched, the corner lifted away
+    parts = torn_parts(P, Q)
+    assert np.all(parts[~block] == 0) and np.all(parts[block] == 1)
+    assert np.all(torn_parts(P, P * 1.5) == 0)  # a uniform stretch by less than 3 tears nothing
+
+
+def test_a_leg_sent_to_the_other_leg_is_sent_back(creatures):
+    params, source, target, mirror = creatures
+    # The creature's front legs are only 2.5-4 sample spacings apart at their roots (a dog's,
+    # 10 and more), so a tear is a stretch of 2 here.
+    params = params.replace(torn_stretch=2.0)
+    session = TargetSession(source, target, params)
+    src = source_anchors(source, params)
+    assert np.all(torn_parts(source.V[src.samples], target.V[src.samples], stretch=2.0) == 0)  # the right map
+    tsamp = refinement_samples(target, params.zoomout_target_samples)
+    k = params.spectral_k
+    fits = sample_fits(source, src.samples, k)
+    P = source.V[src.samples]
+    axis = np.array([0.5, 0.6, -0.6]) / np.linalg.norm([0.5, 0.6, -0.6])
+    leg = P @ axis > 1.15  # the left front leg
+    assert 0.015 < leg.mean() < 0.05
+    wrong = np.where(leg, mirror[src.samples], src.samples)  # on the right front leg, torn from the body
+    assert np.all(torn_parts(P, target.V[tsamp[wrong]], stretch=params.torn_stretch)[leg] > 0)
+    _, repaired = session._repair_torn(src, tsamp, fits.fit(k, target.basis[tsamp][wrong, :k]), wrong)
+    assert session.repaired_share >= leg.mean()
+    W = target.V
+    right_side = np.linalg.norm(W[tsamp[repaired[leg]]] - W[src.samples[leg]], axis=1) < np.linalg.norm(
+        W[tsamp[repaired[leg]]] - W[mirror[src.samples[leg]]], axis=1)
+    assert right_side.mean() > 0.9
 
 
 def test_a_cat_whose_turned_head_was_mirrored_gets_it_back(shared_dir):
