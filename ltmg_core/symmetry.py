@@ -111,7 +111,8 @@ def mirrored_samples(turning: np.ndarray, neighbourhoods: np.ndarray, threshold:
     return turning[neighbourhoods].mean(axis=1) < threshold
 
 
-def torn_parts(P_s: np.ndarray, P_t: np.ndarray, neighbours: int = 8, stretch: float = 3.0) -> np.ndarray:
+def torn_parts(P_s: np.ndarray, P_t: np.ndarray, neighbours: int = 8, stretch: float = 3.0,
+               nearest: np.ndarray | None = None) -> np.ndarray:
     """Parts of a map that hold together: the samples connected by neighbour pairs whose images
     lie at most ``stretch`` times farther apart than they do (a map that sends one leg to the
     other side tears it from the body at a seam).
@@ -123,6 +124,9 @@ def torn_parts(P_s: np.ndarray, P_t: np.ndarray, neighbours: int = 8, stretch: f
     neighbours : int
         Nearest samples (in space) each one is compared with.
     stretch : float
+    nearest : (p, > neighbours) int, optional
+        The samples nearest each sample, itself first (when several maps of the same samples
+        are judged); found here otherwise.
 
     Returns
     -------
@@ -130,7 +134,7 @@ def torn_parts(P_s: np.ndarray, P_t: np.ndarray, neighbours: int = 8, stretch: f
         Label of each sample's part, 0 for the largest.
     """
     k = min(neighbours + 1, len(P_s))
-    nb = cKDTree(P_s).query(P_s, k=k)[1][:, 1:]
+    nb = (nearest if nearest is not None else cKDTree(P_s).query(P_s, k=k)[1])[:, 1:k]
     d_s = np.linalg.norm(P_s[nb] - P_s[:, None], axis=2)
     d_t = np.linalg.norm(P_t[nb] - P_t[:, None], axis=2)
     held = d_t <= stretch * np.maximum(d_s, 1e-12)

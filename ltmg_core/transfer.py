@@ -691,7 +691,8 @@ class TargetSession:
         s, t, p = self.source, self.target, self.params
         if not p.mirror_repair:
             return C, refined
-        parts = torn_parts(s.V[src.samples], t.V[tsamp[refined]], stretch=p.torn_stretch)
+        P_s, nearest = s.V[src.samples], sample_neighbourhoods(s, src.samples, p)
+        parts = torn_parts(P_s, t.V[tsamp[refined]], stretch=p.torn_stretch, nearest=nearest)
         sizes = np.bincount(parts)
         flip = (parts > 0) & (sizes[parts] >= p.torn_min_share * len(parts))
         if not np.any(flip):
@@ -703,7 +704,8 @@ class TargetSession:
         if start is None:
             return C, refined
         C2, refined2 = self._refine_full(src, tsamp, start)
-        joined = float(np.mean(torn_parts(s.V[src.samples], t.V[tsamp[refined2]], stretch=p.torn_stretch)[flip] == 0))
+        parts2 = torn_parts(P_s, t.V[tsamp[refined2]], stretch=p.torn_stretch, nearest=nearest)
+        joined = float(np.mean(parts2[flip] == 0))
         before, after = self._distortion(src, C), self._distortion(src, C2)
         kept = joined >= 0.5 and after <= (1.0 + p.mirror_distortion_margin) * before
         log.debug("%s: torn parts of %.0f%% of the samples; sent to the other side %.0f%% of them hold to the body, "
@@ -1137,12 +1139,19 @@ def mirrored_patch(source: PreparedMesh, target: PreparedMesh, samples: np.ndarr
     turning : (p,) float
         :func:`ltmg_core.symmetry.sample_turning` of the map.
     """
-    P_s = source.V[samples]
-    turning = sample_turning(P_s, target.V[images], source.vertex_normals[samples], target.vertex_normals[images])
+    turning = sample_turning(source.V[samples], target.V[images], source.vertex_normals[samples],
+                             target.vertex_normals[images])
+    return mirrored_samples(turning, sample_neighbourhoods(source, samples, params), params.mirror_agreement), turning
+
+
+def sample_neighbourhoods(source: PreparedMesh, samples: np.ndarray, params: Params) -> np.ndarray:
+    """For each source sample, its ``Params.mirror_neighbours`` nearest samples in space, itself
+    first, (p, c) int; cached on the source (every target's repairs judge the same samples)."""
     key = ("turning_neighbourhoods", len(samples), params.mirror_neighbours)
     if key not in source.cache:
+        P_s = source.V[samples]
         source.cache[key] = cKDTree(P_s).query(P_s, k=min(params.mirror_neighbours, len(P_s)))[1]
-    return mirrored_samples(turning, source.cache[key], params.mirror_agreement), turning
+    return source.cache[key]
 
 
 def source_symmetry(source: PreparedMesh, params: Params) -> np.ndarray | None:
