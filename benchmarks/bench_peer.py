@@ -7,8 +7,11 @@ measured with the same exact geodesic errors. Each method runs in its own proces
 RSS is its own.
 
     python benchmarks/bench_peer.py [DATA ...] [--landmarks 100] [--json OUT.json]
+    python benchmarks/bench_peer.py ../shared/data/sumner --poses 04,05,06,07 --families cat,lion
 
-DATA defaults to ``../shared/data/tosca-5k`` and ``../shared/data/sumner``.
+DATA defaults to ``../shared/data/tosca-5k`` and ``../shared/data/sumner``. ``--poses`` sends
+each pose family's first pose to the named poses instead of the next two (the far poses beyond
+the evaluation cases); ``--families`` keeps only the named pose families.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -72,27 +76,40 @@ def run_peer(case, target_path, lm):
     return Vt, Ft, [_vertex_point(Vt, Ft, int(p2p[v])) for v in lm], elapsed
 
 
-def method_main(method: str, roots: list[str], n: int, out_path: str) -> None:
+def select_cases(roots: list[str], poses: str | None, families: str | None) -> list:
+    """The cases of ``ltmg evaluate`` in ``roots``, with pose families' targets replaced by the
+    poses named in ``poses`` (comma-separated file stems) and only the ``families`` named."""
+    cases = [case for root in roots for case in detect_cases(root)]
+    if families:
+        wanted = families.split(",")
+        cases = [c for c in cases if c.kind != "poses" or any(c.set_name.startswith(w) for w in wanted)]
+    if poses:
+        cases = [replace(c, targets=[os.path.join(os.path.dirname(c.source), stem + ".obj")
+                                     for stem in poses.split(",")]) if c.kind == "poses" else c
+                 for c in cases]
+    return cases
+
+
+def method_main(method: str, cases: list, n: int, out_path: str) -> None:
     """One method over every case (runs in a child process)."""
     from ltmg_core.prepare import prepare_mesh
 
     rows = []
-    for root in roots:
-        for case in detect_cases(root):
-            Vs, Fs, _ = read_mesh(case.source)
-            source = prepare_mesh(Vs, Fs, Params(), os.path.basename(case.source)) if method == "ours" else None
-            lm, rows_k = case_landmarks(case, Vs, Fs, n)
-            for target_path in case.targets:
-                truth, mirror = target_truth(case, target_path, rows_k)
-                if method == "ours":
-                    Vt, Ft, points, secs = run_ours(case, target_path, lm, Vs, Fs, source)
-                else:
-                    Vt, Ft, points, secs = run_peer(case, target_path, lm)
-                strict, forgiven = landmark_errors(Vt, Ft, points, truth, mirror)
-                rows.append({"set": case.set_name, "target": os.path.basename(target_path), "seconds": secs,
-                             "strict": strict.tolist(), "forgiven": forgiven.tolist()})
-                print(f"{method:5s} {case.set_name:12s} {os.path.basename(target_path):14s} "
-                      f"strict<0.05 {np.mean(strict <= 0.05):6.1%}  {secs:5.1f} s", file=sys.stderr)
+    for case in cases:
+        Vs, Fs, _ = read_mesh(case.source)
+        source = prepare_mesh(Vs, Fs, Params(), os.path.basename(case.source)) if method == "ours" else None
+        lm, rows_k = case_landmarks(case, Vs, Fs, n)
+        for target_path in case.targets:
+            truth, mirror = target_truth(case, target_path, rows_k)
+            if method == "ours":
+                Vt, Ft, points, secs = run_ours(case, target_path, lm, Vs, Fs, source)
+            else:
+                Vt, Ft, points, secs = run_peer(case, target_path, lm)
+            strict, forgiven = landmark_errors(Vt, Ft, points, truth, mirror)
+            rows.append({"set": case.set_name, "target": os.path.basename(target_path), "seconds": secs,
+                         "strict": strict.tolist(), "forgiven": forgiven.tolist()})
+            print(f"{method:5s} {case.set_name:12s} {os.path.basename(target_path):14s} "
+                  f"strict<0.05 {np.mean(strict <= 0.05):6.1%}  {secs:5.1f} s", file=sys.stderr)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     with open(out_path, "w") as fh:
         json.dump({"rows": rows, "peak_rss_mb": peak_mb}, fh)
@@ -120,17 +137,21 @@ def main(argv=None) -> int:
     ap.add_argument("--landmarks", type=int, default=100)
     ap.add_argument("--methods", default="ours,peer")
     ap.add_argument("--json", help="write the per-target errors and times here")
+    ap.add_argument("--poses", help="pose families: these poses (e.g. 04,05) instead of the next two")
+    ap.add_argument("--families", help="pose families: only these (e.g. cat,lion)")
     ap.add_argument("--_child", help=argparse.SUPPRESS)
     ap.add_argument("--_out", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args._child:
-        method_main(args._child, args.data, args.landmarks, args._out)
+        method_main(args._child, select_cases(args.data, args.poses, args.families), args.landmarks, args._out)
         return 0
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
         for method in args.methods.split(","):
             out = os.path.join(tmp, method + ".json")
-            subprocess.run([sys.executable, __file__, *args.data, "--landmarks", str(args.landmarks),
+            extra = [a for opt in ("poses", "families") if getattr(args, opt)
+                     for a in (f"--{opt}", getattr(args, opt))]
+            subprocess.run([sys.executable, __file__, *args.data, "--landmarks", str(args.landmarks), *extra,
                             "--_child", method, "--_out", out], check=True)
             with open(out) as fh:
                 results[method] = json.load(fh)
