@@ -84,9 +84,16 @@ def select_cases(roots: list[str], poses: str | None, families: str | None) -> l
         wanted = families.split(",")
         cases = [c for c in cases if c.kind != "poses" or any(c.set_name.startswith(w) for w in wanted)]
     if poses:
-        cases = [replace(c, targets=[os.path.join(os.path.dirname(c.source), stem + ".obj")
-                                     for stem in poses.split(",")]) if c.kind == "poses" else c
-                 for c in cases]
+        chosen = []
+        for c in cases:
+            if c.kind == "poses":
+                targets = [os.path.join(os.path.dirname(c.source), stem + ".obj") for stem in poses.split(",")]
+                missing = [t for t in targets if not os.path.isfile(t)]
+                if missing:
+                    print(f"{c.set_name}: no {', '.join(map(os.path.basename, missing))}", file=sys.stderr)
+                c = replace(c, targets=[t for t in targets if t not in missing])
+            chosen.append(c)
+        cases = chosen
     return cases
 
 
