@@ -642,8 +642,8 @@ class TargetSession:
         C2, refined2 = self._refine_full(src, tsamp, start)  # as the refinement it repairs
         _, turning2 = mirrored_patch(s, t, src.samples, tsamp[refined2], p)
         turns_back = turning2[patch].mean() >= turning[~patch].mean() - p.mirror_margin
-        before, after = self._distortion(src, C), self._distortion(src, C2)
-        kept = bool(turns_back and after <= (1.0 + p.mirror_distortion_margin) * before)
+        before, after, bounded = self._repair_distortion(src, C, C2)
+        kept = bool(turns_back and bounded)
         log.debug("%s: mirrored patch of %.0f%% of the samples; turned back it keeps %.2f of its turning "
                   "(the rest %.2f), distortion %.3f -> %.3f: %s", t.name, 100 * patch.mean(),
                   turning2[patch].mean(), turning[~patch].mean(), before, after, "kept" if kept else "not kept")
@@ -651,6 +651,12 @@ class TargetSession:
             self.repaired_share = float(patch.mean())
             return C2, refined2
         return C, refined
+
+    def _repair_distortion(self, src: SourceAnchors, C: np.ndarray, C2: np.ndarray) -> tuple[float, float, bool]:
+        """Probe distortion of a map and of its repair, and whether the repair grows it by less
+        than ``Params.mirror_distortion_margin`` (the bound both repairs keep)."""
+        before, after = self._distortion(src, C), self._distortion(src, C2)
+        return before, after, after <= (1.0 + self.params.mirror_distortion_margin) * before
 
     def _mirror_start(self, src: SourceAnchors, tsamp: np.ndarray, C: np.ndarray, refined: np.ndarray,
                       which: np.ndarray, target_first: bool = False) -> np.ndarray | None:
@@ -706,8 +712,8 @@ class TargetSession:
         C2, refined2 = self._refine_full(src, tsamp, start)
         parts2 = torn_parts(P_s, t.V[tsamp[refined2]], stretch=p.torn_stretch, nearest=nearest)
         joined = float(np.mean(parts2[flip] == 0))
-        before, after = self._distortion(src, C), self._distortion(src, C2)
-        kept = joined >= 0.5 and after <= (1.0 + p.mirror_distortion_margin) * before
+        before, after, bounded = self._repair_distortion(src, C, C2)
+        kept = joined >= 0.5 and bounded
         log.debug("%s: torn parts of %.0f%% of the samples; sent to the other side %.0f%% of them hold to the body, "
                   "distortion %.3f -> %.3f: %s", t.name, 100 * flip.mean(), 100 * joined, before, after,
                   "kept" if kept else "not kept")
