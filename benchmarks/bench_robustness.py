@@ -1,5 +1,5 @@
 """Accuracy when the targets are not clean: noise, holes, parts that touch, coarser meshes, other
-units and poses in space, other proportions.
+units and poses in space, other proportions, a part missing.
 
 The cases of ``ltmg evaluate`` on TOSCA-5k (each class's first shape to its first two partners,
 100 farthest-point-sampled landmarks with ground truth). Each target is perturbed, the landmarks
@@ -7,7 +7,8 @@ are transferred to the perturbed mesh, and each answer is carried back to the cl
 closest point, after undoing the rigid motion and scale) where the exact geodesic error to the
 truth is measured, divided by sqrt(area), strict (a left-right flip is an error). A stretched
 target (other proportions, not a near-isometry of the source) is measured on itself: it keeps the
-clean target's triangulation, so the truth is the same vertices.
+clean target's triangulation, so the truth is the same vertices. A target with a part missing is
+measured on the landmarks whose place it still has.
 
     python benchmarks/bench_robustness.py [DATA] [--landmarks 100] [--only NAME ...]
 
@@ -31,6 +32,7 @@ from ltmg_core.proxy import simplify
 from ltmg_core.surface import ClosestPointFinder
 from ltmg_core.transfer import TargetSession, plan_landmark
 
+MISSING_RADIUS = 0.2
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_DATA = os.path.normpath(os.path.join(HERE, "..", "..", "shared", "data", "tosca-5k"))
 
@@ -79,6 +81,21 @@ def moved(V, F, rng, factor=1000.0):
     return (V @ Q.T) * factor + factor * np.array([3.0, -1.0, 2.0]), F
 
 
+def tip_distances(V, F):
+    """Heat-method distance from a tip (the vertex farthest from vertex 0: a tail, a leg or the
+    head), relative to sqrt(area), (n,)."""
+    solver = GeodesicSolver(V, F)
+    return solver.from_vertex(int(np.argmax(solver.from_vertex(0)))) / sqrt_area(V, F)
+
+
+def missing_part(V, F, rng, radius=MISSING_RADIUS):
+    """A part missing, as on a broken specimen or a scan that did not reach it: every face with
+    a vertex within ``radius`` sqrt(area) of a tip cut off (3-9% of the vertices; the rim left is
+    closed by the engine when it is short). Measured only on the landmarks whose truth lies more
+    than ``radius + 0.02`` from the tip."""
+    return V, F[~(tip_distances(V, F)[F] < radius).any(axis=1)]
+
+
 def stretched(V, F, rng, factors=(1.2, 1.0, 0.85)):
     """Other proportions, as of another individual: 20% longer along the mesh's principal axis,
     15% thinner along its third (distances change by up to 20%: not an isometry)."""
@@ -89,7 +106,7 @@ def stretched(V, F, rng, factors=(1.2, 1.0, 0.85)):
 
 PERTURBATIONS = {"clean": None, "noise 0.5%": noise, "5 holes": holes, "touching parts": contact,
                  "2000 vertices": coarser, "rotated, x1000": moved,
-                 "stretched": stretched}
+                 "stretched": stretched, "missing part": missing_part}
 
 
 def back_to_clean(xyz, perturbed_V, clean_V):
@@ -146,6 +163,8 @@ def main() -> None:
                 faces, bary, _ = finder.query(np.where(ok[:, None], xyz, Vt[0]))
                 points = [(int(f), b) if k else None for f, b, k in zip(faces, bary, ok, strict=True)]
                 strict, _ = landmark_errors(Vt, Ft, points, truth, None)
+                if perturb is missing_part:  # a landmark whose place was cut off has no right answer
+                    strict = strict[tip_distances(Vt, Ft)[truth] > MISSING_RADIUS + 0.02]
                 errors[name].append(strict)
                 s = summarize(strict)
                 print(f"{os.path.basename(target_path):14s} {name:16s} within 0.05 {s['within_0.05']:.0%}", flush=True)
