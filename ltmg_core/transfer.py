@@ -693,6 +693,14 @@ class TargetSession:
         at the shoulders), 86 -> 90% within 0.05, 94 -> 99% within 0.10, max 0.91 -> 0.12, the
         distortion 0.140 -> 0.122; the evaluation cases and the other 23 TOSCA pairs from other
         sources unchanged.
+
+        When the other side does not rejoin them (a part sent onto a part that is not its
+        mirror: a far pose's tail onto a leg), the torn samples are restarted where their
+        geodesic distances to the probe anchors on the body say (:meth:`_body_start`), under
+        the same test. Measured (heat-method errors): Sumner cat and lion poses 04-07, within
+        0.05 69.62 -> 71.75%, within 0.10 90.62 -> 91.75%, max 0.88 -> 0.63 (cat 06 68 -> 77%,
+        its max 0.42 -> 0.08; lion 05, its tail and a leg exchanged, 47 -> 55%, max 0.88 ->
+        0.25).
         """
         s, t, p = self.source, self.target, self.params
         if not p.mirror_repair:
@@ -706,21 +714,43 @@ class TargetSession:
         # The target's symmetry first: a leg sent onto the other one that was mapped right
         # (both on one side) is sent back by it, not by the source's, whose image of the mirror
         # leg is that same side.
-        start = self._mirror_start(src, tsamp, C, refined, flip, target_first=True)
-        if start is None:
-            return C, refined
-        C2, refined2 = self._refine_full(src, tsamp, start)
-        parts2 = torn_parts(P_s, t.V[tsamp[refined2]], stretch=p.torn_stretch, nearest=nearest)
-        joined = float(np.mean(parts2[flip] == 0))
-        before, after, bounded = self._repair_distortion(src, C, C2)
-        kept = joined >= 0.5 and bounded
-        log.debug("%s: torn parts of %.0f%% of the samples; sent to the other side %.0f%% of them hold to the body, "
-                  "distortion %.3f -> %.3f: %s", t.name, 100 * flip.mean(), 100 * joined, before, after,
-                  "kept" if kept else "not kept")
-        if kept:
-            self.repaired_share = max(self.repaired_share, float(flip.mean()))
-            return C2, refined2
+        starts = (("sent to the other side",
+                   lambda: self._mirror_start(src, tsamp, C, refined, flip, target_first=True)),
+                  ("placed from the body", lambda: self._body_start(src, tsamp, C, refined, flip, parts == 0)))
+        for how, make_start in starts:
+            start = make_start()
+            if start is None:
+                continue
+            C2, refined2 = self._refine_full(src, tsamp, start)
+            parts2 = torn_parts(P_s, t.V[tsamp[refined2]], stretch=p.torn_stretch, nearest=nearest)
+            joined = float(np.mean(parts2[flip] == 0))
+            before, after, bounded = self._repair_distortion(src, C, C2)
+            kept = joined >= 0.5 and bounded
+            log.debug("%s: torn parts of %.0f%% of the samples; %s %.0f%% of them hold to the body, "
+                      "distortion %.3f -> %.3f: %s", t.name, 100 * flip.mean(), how, 100 * joined, before, after,
+                      "kept" if kept else "not kept")
+            if kept:
+                self.repaired_share = max(self.repaired_share, float(flip.mean()))
+                return C2, refined2
         return C, refined
+
+    def _body_start(self, src: SourceAnchors, tsamp: np.ndarray, C: np.ndarray, refined: np.ndarray,
+                    which: np.ndarray, body: np.ndarray) -> np.ndarray | None:
+        """The map's images of the samples with those of ``which`` (bool) placed by their geodesic
+        coordinates to the probe anchors on the body (samples ``body``, bool): each goes to the
+        target sample whose distances to those anchors' images match its own best."""
+        s, t, p = self.source, self.target, self.params
+        probes = np.arange(min(p.n_final_probes, len(src.vertices)))
+        on_body = body[cKDTree(s.V[src.samples]).query(s.V[src.vertices[probes]])[1]]
+        probes = probes[on_body]
+        if len(probes) < 4:
+            return None
+        images = map_points(s.basis[src.vertices[probes]], t.basis, C)
+        coords_t = self._target_fields(images)[:, tsamp]
+        coords_s = self.kappa * src.fields[np.ix_(probes, src.samples[which])]
+        start = refined.copy()
+        start[which] = cKDTree(coords_t.T).query(coords_s.T)[1]
+        return start
 
     def _reverse_map(self, src: SourceAnchors, images: np.ndarray, k: int) -> NearestRows:
         """A map refined on its own from target to source: nearest-row queries against the source

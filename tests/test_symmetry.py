@@ -202,3 +202,34 @@ def test_cli_says_which_target_had_a_mirrored_part_turned_back(shared_dir, tmp_p
     notes = [line for line in capsys.readouterr().err.splitlines() if "turned back" in line]
     # Measured: cat6's turned head, 19% of the samples; cat1's map has no mirrored part kept.
     assert len(notes) == 1 and notes[0].startswith("ltmg: note: cat6.off: a part of its map (19% of the surface)")
+
+
+def test_a_tail_sent_onto_a_leg_is_placed_back_from_the_body(creatures):
+    """A part sent onto another part that is not its mirror (a far pose's tail onto a hind leg):
+    the other side does not rejoin it to the body, its geodesic coordinates to the body do."""
+    params, source, target, _ = creatures
+    params = params.replace(torn_stretch=2.0)  # as above: the creature's parts are close at their roots
+    session = TargetSession(source, target, params)
+    src = source_anchors(source, params)
+    tsamp = refinement_samples(target, params.zoomout_target_samples)
+    k = params.spectral_k
+    P = source.V[src.samples]
+    tail_axis, leg_axis = np.array([-1.0, 0.0, 0.2]), np.array([-0.5, 0.6, -0.6])
+    tail_axis, leg_axis = tail_axis / np.linalg.norm(tail_axis), leg_axis / np.linalg.norm(leg_axis)
+    tail = P @ tail_axis > 1.15
+    assert 0.01 < tail.mean() < 0.05
+    # The rotation taking the tail's axis onto the left hind leg's sends each tail sample onto the leg.
+    v = np.cross(tail_axis, leg_axis)
+    c = float(tail_axis @ leg_axis)
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    R = np.eye(3) + vx + vx @ vx / (1 + c)
+    tree = cKDTree(source.V[tsamp])  # the same triangulation: a source vertex is its target image
+    wrong = np.arange(len(P))
+    _, wrong = tree.query(source.V[src.samples])
+    _, wrong[tail] = tree.query(P[tail] @ R.T)
+    assert np.all(torn_parts(P, target.V[tsamp[wrong]], stretch=params.torn_stretch)[tail] > 0)
+    C = sample_fits(source, src.samples, k).fit(k, target.basis[tsamp][wrong, :k])
+    _, repaired = session._repair_torn(src, tsamp, C, wrong)
+    assert session.repaired_share >= tail.mean()
+    gap = np.linalg.norm(target.V[tsamp[repaired[tail]]] - target.V[src.samples[tail]], axis=1)
+    assert np.mean(gap < 0.3) > 0.9  # back on the tail (the tail is 0.7 long, the leg 1.3 away)
