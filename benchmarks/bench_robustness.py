@@ -90,7 +90,7 @@ def tip_distances(V, F):
 
 def missing_part(V, F, rng, radius=MISSING_RADIUS):
     """A part missing, as on a broken specimen or a scan that did not reach it: every face with
-    a vertex within ``radius`` sqrt(area) of a tip cut off (3-9% of the vertices; the rim left is
+    a vertex within ``radius`` sqrt(area) of a tip cut off (4-9% of the vertices; the rim left is
     closed by the engine when it is short). Measured only on the landmarks whose truth lies more
     than ``radius + 0.02`` from the tip."""
     return V, F[~(tip_distances(V, F)[F] < radius).any(axis=1)]

@@ -737,8 +737,10 @@ class TargetSession:
     def _body_start(self, src: SourceAnchors, tsamp: np.ndarray, C: np.ndarray, refined: np.ndarray,
                     which: np.ndarray, body: np.ndarray) -> np.ndarray | None:
         """The map's images of the samples with those of ``which`` (bool) placed by their geodesic
-        coordinates to the probe anchors on the body (samples ``body``, bool): each goes to the
-        target sample whose distances to those anchors' images match its own best."""
+        coordinates to the probe anchors on the body (of the first ``Params.n_final_probes``
+        anchors, those whose nearest sample is one of ``body``, bool): each goes to the target
+        sample whose distances to those anchors' images match its own best; None when fewer than
+        four anchors are on the body."""
         s, t, p = self.source, self.target, self.params
         probes = np.arange(min(p.n_final_probes, len(src.vertices)))
         on_body = body[cKDTree(s.V[src.samples]).query(s.V[src.vertices[probes]])[1]]

@@ -224,7 +224,6 @@ def test_a_tail_sent_onto_a_leg_is_placed_back_from_the_body(creatures):
     vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
     R = np.eye(3) + vx + vx @ vx / (1 + c)
     tree = cKDTree(source.V[tsamp])  # the same triangulation: a source vertex is its target image
-    wrong = np.arange(len(P))
     _, wrong = tree.query(source.V[src.samples])
     _, wrong[tail] = tree.query(P[tail] @ R.T)
     assert np.all(torn_parts(P, target.V[tsamp[wrong]], stretch=params.torn_stretch)[tail] > 0)
@@ -232,4 +231,4 @@ def test_a_tail_sent_onto_a_leg_is_placed_back_from_the_body(creatures):
     _, repaired = session._repair_torn(src, tsamp, C, wrong)
     assert session.repaired_share >= tail.mean()
     gap = np.linalg.norm(target.V[tsamp[repaired[tail]]] - target.V[src.samples[tail]], axis=1)
-    assert np.mean(gap < 0.3) > 0.9  # back on the tail (the tail is 0.7 long, the leg 1.3 away)
+    assert np.mean(gap < 0.3) > 0.9  # back on the tail (their images on the leg lay 1.4 and more away)
