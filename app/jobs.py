@@ -65,7 +65,7 @@ class TransferBatch:
     results: tuple[tuple[int, LandmarkResult], ...]  # (landmark version, result)
     error: str | None = None
     map_distortion: float = float("nan")  # of the map behind them (a route's worse leg)
-    repaired_share: float = 0.0  # of that map's samples in a mirrored part turned back (a route's larger)
+    repaired_share: float = 0.0  # of that map's samples in a part put back (a route's larger)
     descriptor_start: bool = False  # a leg's map started from the wave kernel signature (too few feature points)
 
 

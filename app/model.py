@@ -65,7 +65,7 @@ class TargetState:
     accepted: dict[str, tuple[int, LandmarkResult]] = field(default_factory=dict)
     route: str | None = None  # key of the target it is reached through (ltmg_core.family), if any
     map_distortion: float = float("nan")  # of the map behind the latest results
-    repaired_share: float = 0.0  # of that map's samples in a mirrored part turned back
+    repaired_share: float = 0.0  # of that map's samples in a part put back (mirrored, or on another part)
     descriptor_start: bool = False  # that map started from the wave kernel signature (too few feature points)
 
 

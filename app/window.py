@@ -438,7 +438,7 @@ class MainWindow(QtWidgets.QMainWindow):
             # as ltmg transfer's note: the map changes probe distances more than ordinary poses'
             name += f" - far pose ({100 * t.map_distortion:.0f}%): review"
         if not shared and t.repaired_share > 0:  # as ltmg transfer's note
-            name += " - mirrored part turned back: review"
+            name += " - part of its map put back: review"
         if not shared and t.descriptor_start:  # as ltmg transfer's note
             name += " - too few feature points matched: review"
         self._target_views[i].set_title(name)

@@ -163,8 +163,8 @@ def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, para
         results = [session.transfer(p) for p in plans]
         if session.repaired_share > 0:
             messages.append(f"ltmg: note: {name}: a part of its map ({100 * session.repaired_share:.0f}% of the "
-                            "surface) came out mirrored and was turned back with the shape's left-right "
-                            "symmetry: review the landmarks there")
+                            "surface) came out mirrored or on another part and was put back: review the "
+                            "landmarks there")
         if session.descriptor_start:
             messages.append(f"ltmg: note: {name}: too few feature points to match ({source.n_features} on the source, "
                             f"{target.n_features} here): its map started from the shape's wave kernel signature "

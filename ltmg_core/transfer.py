@@ -374,7 +374,7 @@ class TargetSession:
         self._anchors: TargetAnchors | None = None
         self._refined: RefinedMap | None = None
         self._field_cache: dict[int, np.ndarray] = {}
-        self.repaired_share = 0.0  # share of the refined map's samples in a mirrored patch turned back
+        self.repaired_share = 0.0  # share of the refined map's samples in a part put back (mirrored or torn)
         self._pulled: NearestRows | None = None
         self._pushed: NearestRows | None = None
         self._node_cost = descriptor_cost(source, target) if target.n_features and source.n_features else None

@@ -371,7 +371,7 @@ def test_a_target_whose_map_had_a_mirrored_part_turned_back_says_so_in_its_title
     # its turning 0.65 of the time against 0.79 elsewhere: refused, but kept with a margin of 0.2.
     win.apply_params(win.model.params.replace(mirror_margin=0.2))
     qtbot.waitUntil(lambda: idle(win) and all(len(t.results) == 12 for t in win.model.targets), timeout=WAIT)
-    assert [v.title.text() for v in win._target_views] == ["cat1.off - mirrored part turned back: review",
+    assert [v.title.text() for v in win._target_views] == ["cat1.off - part of its map put back: review",
                                                             "cat10.off"]
     assert win.model.targets[0].repaired_share > 0.05
     win.apply_params(win.model.params.replace(mirror_margin=0.1))

@@ -199,7 +199,7 @@ def test_cli_says_which_target_had_a_mirrored_part_turned_back(shared_dir, tmp_p
     root = shared_dir / "tosca-5k"
     args = [str(root / "cat0.off"), str(SAMPLE / "cat0_landmarks.csv"), str(root / "cat6.off"), str(root / "cat1.off")]
     assert cli_main(["transfer", *args, "--jobs", "1", "-o", str(tmp_path / "out.csv")]) == 0
-    notes = [line for line in capsys.readouterr().err.splitlines() if "turned back" in line]
+    notes = [line for line in capsys.readouterr().err.splitlines() if "put back" in line]
     # Measured: cat6's turned head, 19% of the samples; cat1's map has no mirrored part kept.
     assert len(notes) == 1 and notes[0].startswith("ltmg: note: cat6.off: a part of its map (19% of the surface)")
 
