@@ -154,7 +154,7 @@ def representatives(labels: np.ndarray, n_clusters: int, extremity: np.ndarray) 
     return reps
 
 
-def farthest_point_sampling(solver, k: int, start: int = 0, return_fields: bool = False):
+def farthest_point_sampling(solver, k: int, start: int = 0, return_fields: bool = False, prefix=None):
     """k vertices spread by geodesic farthest-point sampling.
 
     Parameters
@@ -165,6 +165,10 @@ def farthest_point_sampling(solver, k: int, start: int = 0, return_fields: bool 
         First vertex.
     return_fields : bool
         Also return the distance field of each chosen vertex (the sampling computes them anyway).
+    prefix : tuple of ((j,) int, (j, n) float), optional
+        The first j vertices of this same sampling and their fields (j <= k), made earlier: the
+        sampling goes on from them instead of starting again (the first vertices of a longer
+        sampling are those of a shorter one).
 
     Returns
     -------
@@ -172,10 +176,15 @@ def farthest_point_sampling(solver, k: int, start: int = 0, return_fields: bool 
     fields : (k, n) float
         Only with ``return_fields``.
     """
-    chosen = [int(start)]
-    fields = [solver.from_vertex(start)]
-    dmin = fields[0]
-    for _ in range(1, k):
+    if prefix is not None and len(prefix[0]):
+        chosen = [int(v) for v in prefix[0][:k]]
+        fields = list(prefix[1][:k])
+        dmin = np.min(prefix[1][:k], axis=0)
+    else:
+        chosen = [int(start)]
+        fields = [solver.from_vertex(start)]
+        dmin = fields[0]
+    for _ in range(len(chosen), k):
         nxt = int(np.argmax(dmin))
         chosen.append(nxt)
         fields.append(solver.from_vertex(nxt))

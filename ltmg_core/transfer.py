@@ -241,23 +241,46 @@ def refinement_samples(mesh: PreparedMesh, count: int) -> np.ndarray:
     return mesh.cache[key]
 
 
-def source_anchors(source: PreparedMesh, params: Params) -> SourceAnchors:
-    """Anchors and refinement samples of a source, cached on the prepared mesh."""
-    key = ("anchors", params.n_anchors, params.zoomout_samples)
+def probe_count(params: Params) -> int:
+    """How many of the first source anchors a refined map uses (its probes: the screening, the
+    coarse maps, the finalists and the repairs); the others only place landmarks."""
+    return max(params.n_screen_probes, params.n_probes, params.n_final_probes)
+
+
+def source_anchors(source: PreparedMesh, params: Params, count: int | None = None) -> SourceAnchors:
+    """Anchors and refinement samples of a source, cached on the prepared mesh.
+
+    ``count``: only the first this many anchors (all ``Params.n_anchors`` by default). A map
+    that places no landmark (a mesh to its mirror copy, :func:`source_symmetry`) needs only its
+    probes (:func:`probe_count`); when all are asked for later, the farthest-point sampling goes
+    on from those, so the anchors are the same either way.
+    """
+    M = min(params.n_anchors if count is None else count, params.n_anchors, len(source.V))
+    key = ("anchors", M, params.zoomout_samples)
     if key not in source.cache:
-        start = int(source.feature_vertices[0]) if source.n_features else 0
-        M = min(params.n_anchors, len(source.V))
-        verts, fields = farthest_point_sampling(source.solver, M, start, return_fields=True)
-        samples = refinement_samples(source, params.zoomout_samples)
-        source.cache[key] = SourceAnchors(verts, fields, samples)
+        made = sorted(((k[1], a) for k, a in source.cache.items()
+                       if len(k) == 3 and k[0] == "anchors" and k[2] == params.zoomout_samples), key=lambda x: x[0])
+        longer = [a for m, a in made if m >= M]
+        if longer:
+            source.cache[key] = SourceAnchors(longer[0].vertices[:M], longer[0].fields[:M], longer[0].samples)
+        else:
+            start = int(source.feature_vertices[0]) if source.n_features else 0
+            prefix = (made[-1][1].vertices, made[-1][1].fields) if made else None
+            verts, fields = farthest_point_sampling(source.solver, M, start, return_fields=True, prefix=prefix)
+            anchors = SourceAnchors(verts, fields, refinement_samples(source, params.zoomout_samples))
+            for m, _ in made:  # the shorter ones become views of this one: no field kept twice
+                source.cache[("anchors", m, params.zoomout_samples)] = replace(anchors, vertices=verts[:m],
+                                                                              fields=fields[:m])
+            source.cache[key] = anchors
     return source.cache[key]
 
 
-def far_samples(source: PreparedMesh, params: Params) -> SourceAnchors:
-    """The source's anchors with the finer refinement samples of a far pose: its
-    ``Params.zoomout_samples`` and as many more as make up ``Params.far_samples``, cached."""
-    src = source_anchors(source, params)
-    key = ("far_samples", params.zoomout_samples, params.far_samples)
+def far_samples(source: PreparedMesh, params: Params, count: int | None = None) -> SourceAnchors:
+    """The source's anchors (the first ``count``, as :func:`source_anchors`) with the finer
+    refinement samples of a far pose: its ``Params.zoomout_samples`` and as many more as make up
+    ``Params.far_samples``, cached."""
+    src = source_anchors(source, params, count)
+    key = ("far_samples", params.zoomout_samples, params.far_samples, len(src.vertices))
     if key not in source.cache:
         rest = np.setdiff1d(np.arange(len(source.V)), src.samples)
         extra = rest[random_subset(len(rest), max(params.far_samples - len(src.samples), 0), seed=3)]
@@ -464,7 +487,7 @@ class TargetSession:
         if not matchings and (s.wave_kernel is None or t.wave_kernel is None):
             return None
         t0 = time.perf_counter()
-        src = source_anchors(s, p)
+        src = source_anchors(s, p, probe_count(p))  # the others are needed by anchors() only
         tsamp = refinement_samples(t, p.zoomout_target_samples)
         Bt = t.basis[tsamp]
         # The coarse maps only choose between candidates and start the final refinement, so they
@@ -505,7 +528,7 @@ class TargetSession:
                     score, coarse = self._coarse_map(src, Bt_c, tsamp_c, init, k_start, k_coarse, fits, nearest)
                     candidates.append((score, m, coarse))
         if far_pose:
-            finalists, src = self._finalists(candidates, tsamp_c), far_samples(s, p)
+            finalists, src = self._finalists(candidates, tsamp_c), far_samples(s, p, probe_count(p))
         else:
             finalists = [min(candidates, key=lambda c: c[0])]
         best = best_final = None
@@ -1221,7 +1244,7 @@ def source_symmetry(source: PreparedMesh, params: Params) -> np.ndarray | None:
         if found is not None and found.distortion <= params.symmetry_distortion:
             k = found.C.shape[0]
             candidate = NearestRows(copy.basis[:, :k] @ found.C.T)(source.basis[:, :k])
-            samples = source_anchors(source, params).samples
+            samples = source_anchors(source, params, probe_count(params)).samples
             patch, _ = mirrored_patch(source, copy, samples, candidate[samples], params)
             if patch.mean() <= params.symmetry_mirrored_share:
                 symmetry = candidate

@@ -137,3 +137,29 @@ def test_farthest_point_sampling_spreads_over_a_capsule_and_hands_back_its_own_f
     # Vertex 0 is one tip (z = -5): the second sample is the other tip, the third on the waist.
     np.testing.assert_allclose(V[chosen[:2]], [[0, 0, -5], [0, 0, 5]])
     assert abs(V[chosen[2], 2]) < 0.5 and fields[0, chosen[1]] == fields[0].max()
+    # Going on from its first three gives the same six, with three more solves, not six.
+    before = solver.n_solves
+    longer, longer_fields = farthest_point_sampling(solver, 6, start=0, return_fields=True,
+                                                    prefix=(again[:3], fields[:3]))
+    np.testing.assert_array_equal(longer, again)
+    np.testing.assert_array_equal(longer_fields, fields)
+    assert solver.n_solves - before == 3
+
+
+def test_source_anchors_asked_for_a_few_first_are_the_first_of_all():
+    from ltmg_core.transfer import source_anchors
+
+    params = Params(n_anchors=12)
+    mesh = prepare_mesh(*capsule(), params, "capsule")
+    alone = source_anchors(prepare_mesh(*capsule(), params, "capsule"), params)
+    solves = mesh.solver.n_solves
+    few = source_anchors(mesh, params, 5)
+    assert mesh.solver.n_solves - solves == 5
+    every = source_anchors(mesh, params)
+    assert mesh.solver.n_solves - solves == 12  # went on from the five
+    np.testing.assert_array_equal(every.vertices, alone.vertices)
+    np.testing.assert_array_equal(every.fields, alone.fields)
+    np.testing.assert_array_equal(few.vertices, every.vertices[:5])
+    # The five are now a view of the twelve (no field kept twice), and asking again solves nothing.
+    again = source_anchors(mesh, params, 5)
+    assert np.shares_memory(again.fields, every.fields) and mesh.solver.n_solves - solves == 12
