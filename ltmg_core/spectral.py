@@ -150,6 +150,45 @@ class NearestRows:
         return out
 
 
+class LazyNearestRows:
+    """The (n,) int array ``NearestRows(points)(queries)``, each entry found when first read.
+
+    A map kept for every vertex of a mesh may be read at only a few (a symmetry, read where a
+    patch is repaired): searching all n rows at once costs n x p x d, 1.3 s for 15k x 15k in 100
+    dimensions here, against 0.07 s for the 1000 samples usually read. Indexes like that array
+    (an int, int array or bool mask); ``np.asarray`` of it finds every entry.
+
+    Parameters
+    ----------
+    queries : (n, d) float
+    points : (p, d) float
+    """
+
+    def __init__(self, queries: np.ndarray, points: np.ndarray):
+        self.queries = queries
+        self.nearest = NearestRows(points)
+        self.found = np.full(len(queries), -1, dtype=np.int64)
+
+    def __len__(self) -> int:
+        return len(self.found)
+
+    @property
+    def shape(self) -> tuple[int]:
+        return self.found.shape
+
+    def __getitem__(self, index):
+        rows = np.arange(len(self.found))[index]
+        wanted = np.atleast_1d(rows)
+        missing = np.unique(wanted[self.found[wanted] < 0])
+        if len(missing):
+            self.found[missing] = self.nearest(self.queries[missing])
+        return self.found[rows]
+
+    def __array__(self, dtype=None, copy=None):
+        values = self[:]
+        return values if dtype is None else values.astype(dtype)
+
+
 @njit(cache=True, fastmath=True)  # fastmath lets the float64 sums be reordered into SIMD lanes: 4x
 def nearest_candidates(queries: np.ndarray, points: np.ndarray, candidates: np.ndarray) -> np.ndarray:
     """For each query, the nearest of its own candidate rows of ``points``.

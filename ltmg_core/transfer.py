@@ -40,6 +40,7 @@ from .params import Params
 from .prepare import PreparedMesh, Progress, iter_prepare
 from .shared_mesh import carry_point, same_triangulation
 from .spectral import (
+    LazyNearestRows,
     NearestRows,
     WeightedLeastSquares,
     fmap_from_functions,
@@ -1229,11 +1230,11 @@ def source_symmetry(source: PreparedMesh, params: Params) -> np.ndarray | None:
 
     Returns
     -------
-    (n,) int or None
-        Vertex of the mirror image of each vertex; None when the source has no clean symmetry
-        (that map distorts probe distances more than ``Params.symmetry_distortion``, or mirrors
-        a patch of more than ``Params.symmetry_mirrored_share`` of the surface: it is the
-        identity there).
+    (n,) int (a :class:`~ltmg_core.spectral.LazyNearestRows`) or None
+        Vertex of the mirror image of each vertex, found when first read; None when the source
+        has no clean symmetry (that map distorts probe distances more than
+        ``Params.symmetry_distortion``, or mirrors a patch of more than
+        ``Params.symmetry_mirrored_share`` of the surface: it is the identity there).
     """
     key = ("symmetry", params.symmetry_distortion, params.symmetry_mirrored_share)
     if key not in source.cache:
@@ -1243,7 +1244,8 @@ def source_symmetry(source: PreparedMesh, params: Params) -> np.ndarray | None:
         symmetry = None
         if found is not None and found.distortion <= params.symmetry_distortion:
             k = found.C.shape[0]
-            candidate = NearestRows(copy.basis[:, :k] @ found.C.T)(source.basis[:, :k])
+            # Read only at the samples and where a patch is repaired: searched row by row.
+            candidate = LazyNearestRows(source.basis[:, :k], copy.basis[:, :k] @ found.C.T)
             samples = source_anchors(source, params, probe_count(params)).samples
             patch, _ = mirrored_patch(source, copy, samples, candidate[samples], params)
             if patch.mean() <= params.symmetry_mirrored_share:

@@ -5,6 +5,7 @@ from shapes import capsule
 
 from ltmg_core.mesh import vertex_areas
 from ltmg_core.spectral import (
+    LazyNearestRows,
     WeightedLeastSquares,
     laplacian_eigenbasis,
     nearest_candidates,
@@ -107,3 +108,18 @@ def test_nearest_rows_and_nearest_candidates_agree_with_brute_force():
     own = np.take_along_axis(dist, candidates, axis=1)
     expected = candidates[np.arange(50), np.argmin(own, axis=1)]
     np.testing.assert_array_equal(nearest_candidates(queries, points, candidates), expected)
+
+
+def test_lazy_nearest_rows_read_like_the_array_and_search_only_the_rows_read():
+    rng = np.random.default_rng(5)
+    points = rng.standard_normal((300, 12))
+    queries = rng.standard_normal((80, 12))
+    expected = np.argmin(np.linalg.norm(queries[:, None, :] - points[None, :, :], axis=2), axis=1)
+    lazy = LazyNearestRows(queries, points)
+    assert lazy[7] == expected[7] and np.array_equal(lazy[[3, 3, 40]], expected[[3, 3, 40]])
+    assert np.count_nonzero(lazy.found >= 0) == 3  # rows 3, 7 and 40 only
+    mask = np.arange(80) % 5 == 0
+    np.testing.assert_array_equal(lazy[mask], expected[mask])
+    np.testing.assert_array_equal(points[lazy], points[expected])  # as an index array: every row
+    np.testing.assert_array_equal(np.asarray(lazy), expected)
+    assert len(lazy) == 80 and lazy.shape == (80,)
