@@ -257,23 +257,16 @@ def source_anchors(source: PreparedMesh, params: Params, count: int | None = Non
     on from those, so the anchors are the same either way.
     """
     M = min(params.n_anchors if count is None else count, params.n_anchors, len(source.V))
-    key = ("anchors", M, params.zoomout_samples)
-    if key not in source.cache:
-        made = sorted(((k[1], a) for k, a in source.cache.items()
-                       if len(k) == 3 and k[0] == "anchors" and k[2] == params.zoomout_samples), key=lambda x: x[0])
-        longer = [a for m, a in made if m >= M]
-        if longer:
-            source.cache[key] = SourceAnchors(longer[0].vertices[:M], longer[0].fields[:M], longer[0].samples)
-        else:
-            start = int(source.feature_vertices[0]) if source.n_features else 0
-            prefix = (made[-1][1].vertices, made[-1][1].fields) if made else None
-            verts, fields = farthest_point_sampling(source.solver, M, start, return_fields=True, prefix=prefix)
-            anchors = SourceAnchors(verts, fields, refinement_samples(source, params.zoomout_samples))
-            for m, _ in made:  # the shorter ones become views of this one: no field kept twice
-                source.cache[("anchors", m, params.zoomout_samples)] = replace(anchors, vertices=verts[:m],
-                                                                              fields=fields[:m])
-            source.cache[key] = anchors
-    return source.cache[key]
+    key = ("anchors", params.zoomout_samples)  # the longest sampling made; shorter ones are its views
+    made = source.cache.get(key)
+    if made is None or len(made.vertices) < M:
+        start = int(source.feature_vertices[0]) if source.n_features else 0
+        prefix = None if made is None else (made.vertices, made.fields)
+        verts, fields = farthest_point_sampling(source.solver, M, start, return_fields=True, prefix=prefix)
+        made = source.cache[key] = SourceAnchors(verts, fields, refinement_samples(source, params.zoomout_samples))
+    if len(made.vertices) == M:
+        return made
+    return replace(made, vertices=made.vertices[:M], fields=made.fields[:M])
 
 
 def far_samples(source: PreparedMesh, params: Params, count: int | None = None) -> SourceAnchors:
