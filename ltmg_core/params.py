@@ -95,6 +95,11 @@ class Params:
     zoomout_neighbours : int
         After the coarse stage, each sample looks for its new image only among this many target
         points around its current one (0: everywhere).
+    vertex_refine_k : int
+        When positive, the final map is refined once more on every source vertex, restarted
+        from this basis size: more precise, not more often within 0.05, 0.3-0.5 s more per 5k
+        target (0, the default: not done; see
+        :meth:`~ltmg_core.transfer.TargetSession._refine_on_vertices`).
     n_anchors : int
         Anchors spread on the source by farthest-point sampling and placed by the refined map.
     anchor_neighbors : int
@@ -241,6 +246,7 @@ class Params:
     zoomout_samples: int = 1000
     zoomout_target_samples: int = 1_000_000
     zoomout_neighbours: int = 64
+    vertex_refine_k: int = 0
     coarse_target_samples: int = 2500
     n_anchors: int = 128
     anchor_neighbors: int = 8

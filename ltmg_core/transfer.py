@@ -307,13 +307,16 @@ def sample_fits(mesh: PreparedMesh, samples: np.ndarray, k: int) -> WeightedLeas
 
 def warm_source(source: PreparedMesh, params: Params) -> None:
     """Compute now what every refined-method session from this source needs of it, cached on it:
-    its anchors and refinement samples, their ZoomOut fits and the spatial neighbours the reverse
-    maps search (its symmetry, needed only by a target with a mirrored patch, is
+    its anchors and refinement samples, their ZoomOut fits (and those on every vertex, of
+    :meth:`TargetSession._refine_on_vertices`) and the spatial neighbours the reverse maps
+    search (its symmetry, needed only by a target with a mirrored patch, is
     :func:`source_symmetry`). A batch hands the warmed source to its worker processes; the app's
     worker does it while the user is still placing landmarks."""
     if params.method != "refined":
         return
     sample_fits(source, source_anchors(source, params).samples, params.spectral_k)
+    if params.vertex_refine_k > 0:
+        sample_fits(source, refinement_samples(source, len(source.V)), params.spectral_k)
     vertex_neighbours(source, params)
 
 
@@ -534,6 +537,7 @@ class TargetSession:
         score, m, C, refined = best
         C, refined = self._repair_mirrored(src, tsamp, C, refined)
         C, refined = self._repair_torn(src, tsamp, C, refined)
+        C, refined = self._refine_on_vertices(src, tsamp, C, refined)
         self._refined = RefinedMap(C, refined, tsamp, m, float(score), src.samples)
         self.timings["refine"] += time.perf_counter() - t0
         return self._refined
@@ -571,9 +575,12 @@ class TargetSession:
            on every target it did not reliably help ordinary ones (evaluation cases 96.4 ->
            96.6% or 95.9%, the 22 pairs 85.3 -> 85.8% or 84.2%, with the coarse maps' samples
            changed or not: per-pair swings of up to 15 points either way), for 11% more time.
-        3. It is refined to the full basis and places the anchors. Anchors that do not map back
-           near themselves, and matched feature points that the map sends away from their match,
-           are marked unreliable. A reverse map is refined too (:meth:`_reverse_map`).
+        3. It is refined to the full basis, its mirrored and torn parts are repaired (and, if
+           ``Params.vertex_refine_k`` asks for it, it is refined once more on every source
+           vertex: :meth:`_refine_on_vertices`), and it places the anchors. Anchors that do not
+           map back near themselves, and matched feature points that the map sends away from
+           their match, are marked unreliable. A reverse map is refined too
+           (:meth:`_reverse_map`).
         """
         if self._anchors is not None:
             return self._anchors
@@ -912,6 +919,47 @@ class TargetSession:
         return zoomout(s.basis[src.samples], t.basis[tsamp], start, min(p.coarse_k, p.spectral_k) + p.zoomout_step,
                        p.spectral_k, p.zoomout_step, neighbours=spatial_neighbours(t, tsamp, p.zoomout_neighbours),
                        weights=s.vertex_area[src.samples], source_fit=sample_fits(s, src.samples, p.spectral_k))
+
+    def _refine_on_vertices(self, src: SourceAnchors, tsamp: np.ndarray, C: np.ndarray,
+                            refined: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The final map refined once more, by ZoomOut on every source vertex instead of the
+        refinement samples, restarted from the basis size ``Params.vertex_refine_k`` (off when
+        that is 0, the default).
+
+        Fitted on its samples alone, the map slides by a few hundredths of sqrt(area) where
+        nothing pins it (TOSCA horse14 -> horse5: the map's own image of 100 landmarks is 58 / 87%
+        within 0.025 / 0.05; refined like this 82 / 100%; pyFM's map, refined on every vertex,
+        89 / 100%). Started from its own image at the small basis size, the map settles again
+        under all of the surface's constraints; the images of the samples follow it.
+
+        Measured with 20 (100 landmarks; exact errors on the evaluation cases, heat-method
+        errors elsewhere), within 0.025 / 0.05 and the mean error:
+
+        - evaluation cases: 76.6 -> 79.7%, 96.1 -> 95.6%, 0.0176 -> 0.0162; but TOSCA-5k within
+          0.05 97.0 -> 96.2% (the centaurs get landmarks near the midline on the other side),
+          Sumner horse 94.5 -> 92.5%, and the least confident tenth catches 48% of the
+          landmarks beyond 0.05 instead of 53%;
+        - 44 other TOSCA pairs: 71.6 -> 73.2%, 92.8 -> 93.4%, 0.0213 -> 0.0203;
+        - Sumner cat and lion poses 04-07: 44.1 -> 46.3%, 71.8 -> 73.3%, 0.042 -> 0.038 (max
+          0.63 -> 0.23).
+
+        So it is not the default: the bars are met within 0.05, where it does not help. It costs
+        0.3-0.5 s per 5k target.
+        """
+        s, t, p = self.source, self.target, self.params
+        k, k0 = C.shape[0], p.vertex_refine_k
+        if k0 <= 0 or k0 + p.zoomout_step > k:
+            return C, refined
+        every = refinement_samples(s, len(s.V))
+        fits = sample_fits(s, every, p.spectral_k)
+        Bs, Bt = s.basis[every], t.basis[tsamp]
+        start = NearestRows(Bt[:, :k] @ C.T)(Bs[:, :k])
+        start = NearestRows(Bt[:, :k0] @ fits.fit(k0, Bt[start, :k0]).T)(Bs[:, :k0])
+        C2, _ = zoomout(Bs, Bt, start, k0 + p.zoomout_step, k, p.zoomout_step,
+                        neighbours=spatial_neighbours(t, tsamp, p.zoomout_neighbours),
+                        weights=s.vertex_area[every], source_fit=fits)
+        refined2 = NearestRows(Bt[:, :k] @ C2.T)(s.basis[src.samples, :k])
+        return C2, refined2
 
     def _finalists(self, candidates: list, tsamp_c: np.ndarray) -> list:
         """The coarse maps of a far pose refined to the full basis before the choice: the

@@ -1,6 +1,7 @@
 """What goes beyond the paper: the right side, alternatives, confidence, large meshes."""
 
 import csv
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,7 +15,8 @@ from ltmg_core.evaluate import confidence_quality
 from ltmg_core.geodesics import GeodesicSolver
 from ltmg_core.localize import localize
 from ltmg_core.mesh import subdivide_midpoint
-from ltmg_core.transfer import LandmarkResult, TargetSession, plan_landmark
+from ltmg_core.spectral import NearestRows
+from ltmg_core.transfer import LandmarkResult, TargetSession, plan_landmark, source_anchors
 
 
 def test_on_a_mirror_symmetric_shape_landmarks_land_on_their_own_side():
@@ -105,6 +107,35 @@ def test_a_copy_of_the_source_gets_every_landmark_exactly_back(prepared_sample):
     assert max(moved) < 1e-6
     assert max(r.diagnostics["round_trip"] for r in results) < 1e-6
     assert max(r.diagnostics["local_distortion"] for r in results) < 1e-6  # distances kept exactly
+
+
+def test_refining_on_every_vertex_restarts_small_and_drops_a_wrong_fine_scale(prepared_sample):
+    # On a copy of the source the true map is the identity, C = I in any basis. Give the final
+    # refinement one whose coarse part is right and whose fine part (basis
+    # functions 21-100) is turned at random: its images slide (0.17 sqrt(area) on average).
+    # Restarted from 20 on every vertex, it comes back (0.0002).
+    params, source, _ = prepared_sample
+    params = replace(params, vertex_refine_k=20)
+    copy = prepare_mesh(source.V.copy(), source.F.copy(), params, "copy")
+    session = TargetSession(source, copy, params)
+    k, k0 = params.spectral_k, params.vertex_refine_k
+    rotation, _ = np.linalg.qr(np.random.default_rng(3).standard_normal((k - k0, k - k0)))
+    wrong = np.eye(k)
+    wrong[k0:, k0:] = rotation
+    tsamp = np.arange(len(copy.V))
+    samples = source_anchors(source, params).samples
+
+    def slide(C):  # mean distance from each sample's image to itself, / sqrt(area)
+        images = NearestRows(copy.basis[:, :k] @ C.T)(source.basis[samples, :k])
+        return np.mean(np.linalg.norm(copy.V[images] - source.V[samples], axis=1)) / source.scale
+
+    C, images = session._refine_on_vertices(source_anchors(source, params), tsamp, wrong, np.zeros(len(samples), int))
+    assert slide(wrong) > 0.03
+    assert slide(C) < 0.003
+    assert np.array_equal(images, NearestRows(copy.basis[:, :k] @ C.T)(source.basis[samples, :k]))
+    off = replace(params, vertex_refine_k=0)
+    kept = TargetSession(source, copy, off)._refine_on_vertices(source_anchors(source, off), tsamp, wrong, images)
+    assert kept[0] is wrong and kept[1] is images
 
 
 class _CountedStarts(TargetSession):
