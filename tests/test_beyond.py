@@ -1,7 +1,6 @@
 """What goes beyond the paper: the right side, alternatives, confidence, large meshes."""
 
 import csv
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -111,11 +110,11 @@ def test_a_copy_of_the_source_gets_every_landmark_exactly_back(prepared_sample):
 
 def test_refining_on_every_vertex_restarts_small_and_drops_a_wrong_fine_scale(prepared_sample):
     # On a copy of the source the true map is the identity, C = I in any basis. Give the final
-    # refinement one whose coarse part is right and whose fine part (basis
-    # functions 21-100) is turned at random: its images slide (0.17 sqrt(area) on average).
-    # Restarted from 20 on every vertex, it comes back (0.0002).
+    # refinement one whose coarse part is right and whose fine part (basis functions 21-100) is
+    # turned at random: its images slide (0.17 sqrt(area) on average). Restarted from 20 on
+    # every vertex, it comes back (0.0002).
     params, source, _ = prepared_sample
-    params = replace(params, vertex_refine_k=20)
+    params = params.replace(vertex_refine_k=20)
     copy = prepare_mesh(source.V.copy(), source.F.copy(), params, "copy")
     session = TargetSession(source, copy, params)
     k, k0 = params.spectral_k, params.vertex_refine_k
@@ -130,10 +129,10 @@ def test_refining_on_every_vertex_restarts_small_and_drops_a_wrong_fine_scale(pr
         return np.mean(np.linalg.norm(copy.V[images] - source.V[samples], axis=1)) / source.scale
 
     C, images = session._refine_on_vertices(source_anchors(source, params), tsamp, wrong, np.zeros(len(samples), int))
-    assert slide(wrong) > 0.03
+    assert slide(wrong) > 0.1
     assert slide(C) < 0.003
     assert np.array_equal(images, NearestRows(copy.basis[:, :k] @ C.T)(source.basis[samples, :k]))
-    off = replace(params, vertex_refine_k=0)
+    off = params.replace(vertex_refine_k=0)
     kept = TargetSession(source, copy, off)._refine_on_vertices(source_anchors(source, off), tsamp, wrong, images)
     assert kept[0] is wrong and kept[1] is images
 
