@@ -25,7 +25,9 @@ from ltmg_core import Params, SurfacePoint, read_landmarks, read_mesh
 
 pytestmark = pytest.mark.gui
 TARGETS = [str(SAMPLE / n) for n in ("cat1.off", "cat10.off", "cat2.off")]
-WAIT = 120_000
+# The worker prepares the source and three targets: 30-60 s alone here, but a clean-clone run
+# timed out at 120 s while two other transfers shared the machine's two cores.
+WAIT = 300_000
 
 
 @pytest.fixture
