@@ -939,7 +939,7 @@ class TargetSession:
           0.05 97.0 -> 96.2% (the centaurs get landmarks near the midline on the other side),
           Sumner horse 94.5 -> 92.5%, and the least confident tenth catches 48% of the
           landmarks beyond 0.05 instead of 53%;
-        - 44 other TOSCA pairs: 71.6 -> 73.2%, 92.8 -> 93.4%, 0.0213 -> 0.0203;
+        - 44 other TOSCA pairs: 71.6 -> 73.2%, 92.8 -> 93.4%, 0.0214 -> 0.0204;
         - Sumner cat and lion poses 04-07: 44.1 -> 46.3%, 71.8 -> 73.3%, 0.042 -> 0.038 (max
           0.63 -> 0.23).
 
