@@ -131,21 +131,23 @@ class NearestRows:
     """
 
     def __init__(self, points: np.ndarray):
-        self.points = np.asarray(points, dtype=np.float32)
-        self.norms = np.einsum("ij,ij->i", self.points, self.points)
+        points = np.asarray(points, dtype=np.float32)
+        self.norms = np.einsum("ij,ij->i", points, points)
+        # -2 p instead of p: scaling by a power of two is exact, so q . (-2 p) is -2 (q . p) to
+        # the bit, and each block needs one pass less (these blocks are megabytes).
+        self._minus_twice = -2.0 * points
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.points.shape
+        return self._minus_twice.shape
 
     def __call__(self, queries: np.ndarray, chunk: int = 2048) -> np.ndarray:
         """Index of the nearest point for each row of ``queries`` (q, d), (q,) int."""
         queries = np.asarray(queries, dtype=np.float32)
         out = np.empty(len(queries), dtype=np.int64)
         for s in range(0, len(queries), chunk):
-            block = queries[s : s + chunk] @ self.points.T
-            block *= -2.0  # in place: these blocks are megabytes, allocated once
-            block += self.norms[None, :]
+            block = queries[s : s + chunk] @ self._minus_twice.T
+            block += self.norms[None, :]  # in place
             out[s : s + chunk] = np.argmin(block, axis=1)
         return out
 

@@ -467,11 +467,13 @@ class TargetSession:
         self.timings["idw"] += time.perf_counter() - t0
         return corrected
 
-    def refined_map(self) -> RefinedMap | None:
+    def refined_map(self, accept_below: float | None = None) -> RefinedMap | None:
         """The refined map from source samples to target samples (computed on first use; steps 1
         and 2 of :meth:`anchors`, or :meth:`_descriptor_start` when too few feature points are
         matched, then the refinement to the full basis and the repair of its mirrored patches).
-        None when nothing is matched and a mesh has no wave kernel signature."""
+        None when nothing is matched and a mesh has no wave kernel signature, or when every
+        coarse map distorts the probes more than ``accept_below`` (a caller that would refuse
+        such a map: its refinement is not made)."""
         if self._refined is not None:
             return self._refined
         s, t, p = self.source, self.target, self.params
@@ -513,17 +515,26 @@ class TargetSession:
         # A far pose (its best map so far distorts the probes more than the evaluation poses'
         # ever do) gets a third start per matching, aided by the wave kernel signature.
         far_pose = False
+        mirrored = {}  # candidate index -> its map, a mirror map whose distortion is not measured yet
         for far in (False, True):
-            if far and (min(c[0] for c in candidates) <= p.wks_distortion or s.wave_kernel is None
+            if far:
+                self._score_mirrored(src, candidates, mirrored)
+                if (min(c[0] for c in candidates) <= p.wks_distortion or s.wave_kernel is None
                         or t.wave_kernel is None):
-                break
+                    break
             far_pose = far
             for m in matchings:
                 s_nodes, t_nodes = m.pairs()
                 corrected = self.corrected_fields(s_nodes, t_nodes)
                 for init, k_start in self._initial_maps(s_nodes, corrected, src.samples, tsamp_c, far):
-                    score, coarse = self._coarse_map(src, Bt_c, tsamp_c, init, k_start, k_coarse, fits, nearest)
+                    score, coarse, C = self._coarse_map(src, Bt_c, tsamp_c, init, k_start, k_coarse, fits,
+                                                        nearest, defer_mirrored=True)
+                    if not np.isfinite(score):
+                        mirrored[len(candidates)] = C
                     candidates.append((score, m, coarse))
+        self._score_mirrored(src, candidates, mirrored)
+        if accept_below is not None and min(c[0] for c in candidates) > accept_below:
+            return None
         if far_pose:
             finalists, src = self._finalists(candidates, tsamp_c), far_samples(s, p, probe_count(p))
         else:
@@ -666,7 +677,8 @@ class TargetSession:
         C2, refined2 = self._refine_full(src, tsamp, start)  # as the refinement it repairs
         _, turning2 = mirrored_patch(s, t, src.samples, tsamp[refined2], p)
         turns_back = turning2[patch].mean() >= turning[~patch].mean() - p.mirror_margin
-        before, after, bounded = self._repair_distortion(src, C, C2)
+        # The distortion (heat solves) only where the turning does not refuse the repair already.
+        before, after, bounded = self._repair_distortion(src, C, C2) if turns_back else (np.nan, np.nan, False)
         kept = bool(turns_back and bounded)
         log.debug("%s: mirrored patch of %.0f%% of the samples; turned back it keeps %.2f of its turning "
                   "(the rest %.2f), distortion %.3f -> %.3f: %s", t.name, 100 * patch.mean(),
@@ -748,7 +760,7 @@ class TargetSession:
             C2, refined2 = self._refine_full(src, tsamp, start)
             parts2 = torn_parts(P_s, t.V[tsamp[refined2]], stretch=p.torn_stretch, nearest=nearest)
             joined = float(np.mean(parts2[flip] == 0))
-            before, after, bounded = self._repair_distortion(src, C, C2)
+            before, after, bounded = self._repair_distortion(src, C, C2) if joined >= 0.5 else (np.nan, np.nan, False)
             kept = joined >= 0.5 and bounded
             log.debug("%s: torn parts of %.0f%% of the samples; %s %.0f%% of them hold to the body, "
                       "distortion %.3f -> %.3f: %s", t.name, 100 * flip.mean(), how, 100 * joined, before, after,
@@ -813,17 +825,37 @@ class TargetSession:
         return float(np.linalg.norm(s.V[back] - origin)) / s.scale
 
     def _coarse_map(self, src: SourceAnchors, Bt_c: np.ndarray, tsamp_c: np.ndarray, init: np.ndarray,
-                    k_start: int, k_coarse: int, fits: WeightedLeastSquares,
-                    nearest: np.ndarray) -> tuple[float, np.ndarray]:
+                    k_start: int, k_coarse: int, fits: WeightedLeastSquares, nearest: np.ndarray,
+                    defer_mirrored: bool = False):
         """One candidate of :meth:`refined_map`: the start ``init`` (image of each source sample,
         index into ``tsamp_c``) refined by ZoomOut from ``k_start`` to ``k_coarse``, and its score,
-        the probe distortion plus 1 when it reverses the turning sense of small triangles."""
+        the probe distortion plus 1 when it reverses the turning sense of small triangles.
+
+        Returns ``(score, coarse)``; with ``defer_mirrored``, ``(score, coarse, C)`` and a score
+        of inf for a map that reverses the turning sense, whose distortion is measured only if
+        it is needed (:meth:`_score_mirrored`)."""
         s, t, p = self.source, self.target, self.params
         C, coarse = zoomout(s.basis[src.samples], Bt_c, init, k_start, k_coarse, p.zoomout_step,
                             weights=s.vertex_area[src.samples], source_fit=fits)
         kept = map_orientation(s.V[src.samples], t.V[tsamp_c[coarse]], s.vertex_normals[src.samples],
                                t.vertex_normals[tsamp_c[coarse]], nearest=nearest)
+        if defer_mirrored:
+            return (np.inf if kept < 0.5 else self._distortion(src, C)), coarse, C
         return self._distortion(src, C) + (1.0 if kept < 0.5 else 0.0), coarse
+
+    def _score_mirrored(self, src: SourceAnchors, candidates: list, mirrored: dict) -> None:
+        """Score the deferred mirror maps of ``candidates`` (in place; ``mirrored`` emptied) when
+        they could matter. A mirror map scores its distortion plus 1, so when another candidate
+        scores below 1 / (1 + ``Params.final_margin``) it can neither be the best nor come
+        within the margin of it: the choices are those of scoring every map, without the heat
+        solves of its probe images (up to 100 fewer on a target)."""
+        others = [c[0] for i, c in enumerate(candidates) if i not in mirrored]
+        if not mirrored or (others and min(others) * (1.0 + self.params.final_margin) < 1.0):
+            return
+        for i, C in mirrored.items():
+            _, m, coarse = candidates[i]
+            candidates[i] = (self._distortion(src, C) + 1.0, m, coarse)
+        mirrored.clear()
 
     def _descriptor_start(self, src: SourceAnchors, Bt_c: np.ndarray, tsamp_c: np.ndarray, k_coarse: int,
                           fits: WeightedLeastSquares, nearest: np.ndarray) -> tuple[float, Matching, np.ndarray]:
@@ -1281,7 +1313,9 @@ def source_symmetry(source: PreparedMesh, params: Params) -> np.ndarray | None:
     if key not in source.cache:
         inner = params.replace(mirror_repair=False)
         copy = mirrored(source)
-        found = TargetSession(source, copy, inner).refined_map()
+        # The coarse maps decide (their distortion is the map's): none is refined when every
+        # one distorts too much, as for a horse, 0.1-0.2 s less per mesh.
+        found = TargetSession(source, copy, inner).refined_map(accept_below=params.symmetry_distortion)
         symmetry = None
         if found is not None and found.distortion <= params.symmetry_distortion:
             k = found.C.shape[0]

@@ -232,3 +232,40 @@ def test_a_tail_sent_onto_a_leg_is_placed_back_from_the_body(creatures):
     assert session.repaired_share >= tail.mean()
     gap = np.linalg.norm(target.V[tsamp[repaired[tail]]] - target.V[src.samples[tail]], axis=1)
     assert np.mean(gap < 0.3) > 0.9  # back on the tail (their images on the leg lay 1.4 and more away)
+
+
+def test_a_mesh_without_a_clean_symmetry_is_refused_before_its_map_is_refined(creatures):
+    params, source, _, _ = creatures
+    V = source.V.copy()
+    V[V[:, 1] > 0, 1] *= 1.6  # one side wider: the mirror is no longer an isometry
+    lopsided = prepare_mesh(V, source.F, params, "lopsided")
+    session = TargetSession(lopsided, mirrored(lopsided), params.replace(mirror_repair=False))
+    assert session.refined_map(accept_below=params.symmetry_distortion) is None
+    # Refined anyway, the map is refused all the same: its coarse map distorts too much.
+    assert session.refined_map().distortion > params.symmetry_distortion
+    assert source_symmetry(lopsided, params) is None
+
+
+def test_mirror_maps_are_scored_only_when_they_could_win():
+    class Session:
+        params = Params()
+
+        def __init__(self):
+            self.scored = []
+
+        def _distortion(self, src, C):
+            self.scored.append(C)
+            return 0.2
+
+    session = Session()
+    candidates = [(np.inf, "m0", "coarse0"), (0.3, "m1", "coarse1")]
+    mirrored_maps = {0: "C0"}
+    TargetSession._score_mirrored(session, None, candidates, mirrored_maps)
+    # 0.3 beats any mirror map (its distortion plus 1), by more than the finalists' margin.
+    assert session.scored == [] and candidates[0][0] == np.inf and mirrored_maps == {0: "C0"}
+    candidates[1] = (0.96, "m1", "coarse1")  # a mirror map scoring 1.01 would be within 6% of it
+    TargetSession._score_mirrored(session, None, candidates, mirrored_maps)
+    assert session.scored == ["C0"] and candidates[0] == (1.2, "m0", "coarse0") and mirrored_maps == {}
+    only_mirrored = [(np.inf, "m0", "coarse0")]
+    TargetSession._score_mirrored(session, None, only_mirrored, {0: "C1"})
+    assert only_mirrored[0][0] == 1.2
