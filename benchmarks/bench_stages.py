@@ -3,9 +3,11 @@
 For every case of ``ltmg evaluate`` (100 farthest-point-sampled landmarks): the time of each
 stage of preparing the target (geodesics, wave descriptor, feature points, graph, spectrum),
 of matching it to the source (graph matching, IDW fields, map refinement) and of localizing
-the landmarks. The work done once per source (its preparation, the landmark plans, the anchors
-of the refined map, its left-right symmetry) is listed apart. Then the interactive case: one more landmark placed on the
-source of the first data set, transferred to all of its targets already prepared.
+the landmarks, and how many heat-method solves the target took (the main cost, and a measure
+of the work that does not vary from run to run as the times do). The work done once per
+source (its preparation, the landmark plans, the anchors of the refined map, its left-right
+symmetry) is listed apart. Then the interactive case: one more landmark placed on the source
+of the first data set, transferred to all of its targets already prepared.
 
     python benchmarks/bench_stages.py [DATA ...] [--landmarks 100]
 """
@@ -70,16 +72,18 @@ def main(argv=None) -> int:
                 for plan in plans:
                     session.transfer(plan)
                 times = {"load": t_load, **target.timings, **session.timings, "total": time.perf_counter() - t0}
-                rows.append((case.set_name, os.path.basename(target_path), len(Vt), times))
+                # Heat solves on the target (its preparation and the session): the main cost, and
+                # a count that does not change with the machine's speed from run to run.
+                rows.append((case.set_name, os.path.basename(target_path), len(Vt), times, target.solver.n_solves))
             if interactive is None:
                 interactive = (case, source, Vs, Fs)
     cols = [c for c in (*PREPARE, *SESSION) if any(c in r[3] for r in rows)]
-    print("| set | target | vertices | " + " | ".join(cols) + " | total s | ms / landmark |")
-    print("|---|---|---|" + "---|" * len(cols) + "---|---|")
-    for name, target, n, t in rows:
+    print("| set | target | vertices | " + " | ".join(cols) + " | total s | ms / landmark | heat solves |")
+    print("|---|---|---|" + "---|" * len(cols) + "---|---|---|")
+    for name, target, n, t, solves in rows:
         per_lm = 1000 * t.get("localize", 0.0) / args.landmarks
         print(f"| {name} | {target} | {n} | " + " | ".join(f"{t.get(c, 0.0):.2f}" for c in cols)
-              + f" | {t['total']:.2f} | {per_lm:.1f} |")
+              + f" | {t['total']:.2f} | {per_lm:.1f} | {solves} |")
     print("\n| set | source | vertices | load + prepare s | plans + anchors s | symmetry s |")
     print("|---|---|---|---|---|---|")
     for name, src, n, t_prep, t_once, t_symmetry in sources:
