@@ -1313,8 +1313,9 @@ def source_symmetry(source: PreparedMesh, params: Params) -> np.ndarray | None:
     if key not in source.cache:
         inner = params.replace(mirror_repair=False)
         copy = mirrored(source)
-        # The coarse maps decide (their distortion is the map's): none is refined when every
-        # one distorts too much, as for a horse, 0.1-0.2 s less per mesh.
+        # The coarse maps decide (their distortion is the map's): none is refined further when
+        # every one distorts too much, as for 22 of the 62 TOSCA-5k and Sumner meshes (most
+        # Sumner horse poses).
         found = TargetSession(source, copy, inner).refined_map(accept_below=params.symmetry_distortion)
         symmetry = None
         if found is not None and found.distortion <= params.symmetry_distortion:
