@@ -515,10 +515,10 @@ class TargetSession:
         # A far pose (its best map so far distorts the probes more than the evaluation poses'
         # ever do) gets a third start per matching, aided by the wave kernel signature.
         far_pose = False
-        mirrored = {}  # candidate index -> its map, a mirror map whose distortion is not measured yet
+        deferred = {}  # candidate index -> its map, a mirror map whose distortion is not measured yet
         for far in (False, True):
             if far:
-                self._score_mirrored(src, candidates, mirrored)
+                self._score_mirrored(src, candidates, deferred)
                 if (min(c[0] for c in candidates) <= p.wks_distortion or s.wave_kernel is None
                         or t.wave_kernel is None):
                     break
@@ -527,12 +527,11 @@ class TargetSession:
                 s_nodes, t_nodes = m.pairs()
                 corrected = self.corrected_fields(s_nodes, t_nodes)
                 for init, k_start in self._initial_maps(s_nodes, corrected, src.samples, tsamp_c, far):
-                    score, coarse, C = self._coarse_map(src, Bt_c, tsamp_c, init, k_start, k_coarse, fits,
-                                                        nearest, defer_mirrored=True)
+                    score, coarse, C = self._coarse_map(src, Bt_c, tsamp_c, init, k_start, k_coarse, fits, nearest)
                     if not np.isfinite(score):
-                        mirrored[len(candidates)] = C
+                        deferred[len(candidates)] = C
                     candidates.append((score, m, coarse))
-        self._score_mirrored(src, candidates, mirrored)
+        self._score_mirrored(src, candidates, deferred)
         if accept_below is not None and min(c[0] for c in candidates) > accept_below:
             return None
         if far_pose:
@@ -825,23 +824,19 @@ class TargetSession:
         return float(np.linalg.norm(s.V[back] - origin)) / s.scale
 
     def _coarse_map(self, src: SourceAnchors, Bt_c: np.ndarray, tsamp_c: np.ndarray, init: np.ndarray,
-                    k_start: int, k_coarse: int, fits: WeightedLeastSquares, nearest: np.ndarray,
-                    defer_mirrored: bool = False):
+                    k_start: int, k_coarse: int, fits: WeightedLeastSquares,
+                    nearest: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """One candidate of :meth:`refined_map`: the start ``init`` (image of each source sample,
-        index into ``tsamp_c``) refined by ZoomOut from ``k_start`` to ``k_coarse``, and its score,
-        the probe distortion plus 1 when it reverses the turning sense of small triangles.
-
-        Returns ``(score, coarse)``; with ``defer_mirrored``, ``(score, coarse, C)`` and a score
-        of inf for a map that reverses the turning sense, whose distortion is measured only if
-        it is needed (:meth:`_score_mirrored`)."""
+        index into ``tsamp_c``) refined by ZoomOut from ``k_start`` to ``k_coarse``, as
+        ``(score, coarse, C)``. The score is the probe distortion, plus 1 when the map reverses
+        the turning sense of small triangles: such a map scores inf here, its distortion measured
+        only if it is needed (:meth:`_score_mirrored`)."""
         s, t, p = self.source, self.target, self.params
         C, coarse = zoomout(s.basis[src.samples], Bt_c, init, k_start, k_coarse, p.zoomout_step,
                             weights=s.vertex_area[src.samples], source_fit=fits)
         kept = map_orientation(s.V[src.samples], t.V[tsamp_c[coarse]], s.vertex_normals[src.samples],
                                t.vertex_normals[tsamp_c[coarse]], nearest=nearest)
-        if defer_mirrored:
-            return (np.inf if kept < 0.5 else self._distortion(src, C)), coarse, C
-        return self._distortion(src, C) + (1.0 if kept < 0.5 else 0.0), coarse
+        return (np.inf if kept < 0.5 else self._distortion(src, C)), coarse, C
 
     def _score_mirrored(self, src: SourceAnchors, candidates: list, mirrored: dict) -> None:
         """Score the deferred mirror maps of ``candidates`` (in place; ``mirrored`` emptied) when
@@ -882,16 +877,19 @@ class TargetSession:
         s, t, p = self.source, self.target, self.params
         Bs = s.basis[src.samples]
         empty = Matching(np.full(s.n_features, -1, dtype=np.int64), np.inf, 0)
-        best = None
+        starts, deferred = [], {}
         for k0 in p.descriptor_start_k:
             for weight in p.orientation_weights:
                 C0 = self._oriented_descriptor_map(k0, weight)
-                score, coarse = self._coarse_map(src, Bt_c, tsamp_c, map_points(Bs, Bt_c, C0), C0.shape[0],
-                                                 k_coarse, fits, nearest)
+                score, coarse, C = self._coarse_map(src, Bt_c, tsamp_c, map_points(Bs, Bt_c, C0), C0.shape[0],
+                                                    k_coarse, fits, nearest)
                 log.debug("%s: wave kernel start, k %d, orientation weight %.1f: score %.3f", t.name, k0, weight,
                           score)
-                if best is None or score < best[0]:
-                    best = (score, empty, coarse)
+                if not np.isfinite(score):
+                    deferred[len(starts)] = C
+                starts.append((score, empty, coarse))
+        self._score_mirrored(src, starts, deferred)
+        best = min(starts, key=lambda c: c[0])
         log.info("%s: too few feature points matched; the map started from the wave kernel signature "
                  "(probe distortion %.3f)", t.name, best[0])
         return best
