@@ -142,8 +142,9 @@ class _TargetOutcome:
 
 
 def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, params: Params,
-                     reporter: _Reporter | None = None) -> _TargetOutcome:
-    """Load, prepare and transfer one target; never raises (failures become rows)."""
+                     reporter: _Reporter | None = None, keep_prepared: bool = False) -> _TargetOutcome:
+    """Load, prepare and transfer one target; never raises (failures become rows). With
+    ``keep_prepared`` the outcome holds the prepared target."""
     name = os.path.basename(target_path)
     messages = []
     try:
@@ -171,7 +172,7 @@ def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, para
                             "alone; review its least confident landmarks")
         rows = transfer_rows(target_path, TargetResult(index=0, name=name, landmarks=results))
         return _TargetOutcome(rows, any(r["status"] != "ok" for r in rows), messages, results,
-                              session.map_distortion)
+                              session.map_distortion, target if keep_prepared else None)
     except LtmgError as exc:
         reason = str(exc)
         messages.append(f"ltmg: {reason}" if reason.startswith(name) else f"ltmg: {name}: {reason}")
@@ -206,7 +207,50 @@ def _worker_target(token: str, blob: bytes, target_path: str) -> _TargetOutcome:
     if w.get("token") != token:  # unpickled once per worker (the heat solver re-factors then)
         source, plans, labels, params = pickle.loads(blob)
         w.update(token=token, source=source, plans=plans, labels=labels, params=params)
-    return _transfer_target(w["source"], w["plans"], w["labels"], target_path, w["params"])
+    outcome = _transfer_target(w["source"], w["plans"], w["labels"], target_path, w["params"], keep_prepared=True)
+    if outcome.prepared is not None:  # kept here for the routes, not sent back
+        _keep_prepared((target_path, w["params"]), outcome.prepared)
+        outcome.prepared = None
+    return outcome
+
+
+# A worker keeps the last targets it prepared, for the legs of the routes through the family:
+# at most this many, with this many vertices in all, working and full meshes (measured: a
+# prepared 7k-vertex mesh pickles to 13 MB; an 80k-vertex scan, with its 12k-vertex proxy, 28 MB).
+_KEPT_MESHES, _KEPT_VERTICES = 6, 400_000
+
+
+def _kept_size(mesh: PreparedMesh) -> int:
+    return len(mesh.V) + (len(mesh.full_mesh[0]) if mesh.proxy is not None else 0)
+
+
+def _keep_prepared(key, mesh: PreparedMesh) -> None:
+    kept = _WORKER.setdefault("prepared", {})
+    kept.pop(key, None)
+    kept[key] = mesh  # dicts keep insertion order: the first entry is the least recently used
+    while len(kept) > 1 and (len(kept) > _KEPT_MESHES or sum(map(_kept_size, kept.values())) > _KEPT_VERTICES):
+        kept.pop(next(iter(kept)))
+
+
+def _worker_prepared(path: str, params: Params) -> PreparedMesh:
+    mesh = _WORKER.get("prepared", {}).get((path, params))
+    if mesh is None:
+        V, F, _ = read_mesh(path)
+        mesh = prepare_mesh(V, F, params, os.path.basename(path))
+    _keep_prepared((path, params), mesh)
+    return mesh
+
+
+def _worker_leg(params: Params, via_path: str, target_path: str, via: int, to: int, direct, first_leg):
+    """One leg of a route (:func:`ltmg_core.family.measure_leg`); NaN when it cannot be mapped."""
+    from .family import MeasuredLeg, measure_leg
+
+    try:
+        return measure_leg(_worker_prepared(via_path, params), _worker_prepared(target_path, params), via, to,
+                           direct, first_leg, params)
+    except Exception:  # the route is not taken; the direct answers stay
+        log.exception("the leg %s -> %s failed", via_path, target_path)
+        return MeasuredLeg(float("nan"), None)
 
 
 def _start_workers(n: int):
@@ -324,7 +368,7 @@ def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0) -> int:
                         reporter.say(m)
                     reporter.advance()
             if len(args.targets) > 1:
-                _route_through_family(args.targets, outcomes, params, reporter)
+                _route_through_family(args.targets, outcomes, params, reporter, pool)
     finally:
         rows = [r for o in outcomes if o is not None for r in o.rows]
         atomic_write_text(args.output, format_rows(TRANSFER_COLUMNS, rows))
@@ -403,9 +447,11 @@ def _stem(path: str) -> str:
     return os.path.splitext(os.path.basename(path))[0]
 
 
-def _route_through_family(target_paths, outcomes: list[_TargetOutcome], params: Params, reporter) -> None:
-    """Targets far in pose from the source reached through milder ones (:mod:`ltmg_core.family`)."""
-    from .family import reroute
+def _route_through_family(target_paths, outcomes: list[_TargetOutcome], params: Params, reporter,
+                          pool=None) -> None:
+    """Targets far in pose from the source reached through milder ones (:mod:`ltmg_core.family`);
+    with a pool of workers (``--jobs``), the legs of the routes are computed in it."""
+    from .family import legs_to_measure, reroute
 
     direct = [o.distortion if o.results is not None else float("nan") for o in outcomes]
 
@@ -418,7 +464,9 @@ def _route_through_family(target_paths, outcomes: list[_TargetOutcome], params: 
         return o.prepared
 
     results = [o.results if o.results is not None else [] for o in outcomes]
-    for i, (route, answers) in enumerate(reroute(results, direct, prepared, params)):
+    legs = legs_to_measure(direct, params)
+    measured = _measure_legs(pool, legs, target_paths, direct, results, params, reporter) if pool and legs else {}
+    for i, (route, answers) in enumerate(reroute(results, direct, prepared, params, measured)):
         if route.via is None:
             continue
         name, via = os.path.basename(target_paths[i]), os.path.basename(target_paths[route.via])
@@ -427,6 +475,24 @@ def _route_through_family(target_paths, outcomes: list[_TargetOutcome], params: 
                                      route.distortion, outcomes[i].prepared)
         reporter.say(f"ltmg: {name}: reached through {via} (its direct map changes distances by "
                      f"{100 * route.direct_distortion:.0f}%, the route's worse leg by {100 * route.distortion:.0f}%)")
+
+
+def _measure_legs(pool, legs, target_paths, direct, results, params: Params, reporter) -> dict:
+    """Every leg of the routes, one task each in the pool: ``{(via, target): MeasuredLeg}``."""
+    import concurrent.futures as cf
+
+    with _one_thread_each():
+        futures = {pool.submit(_worker_leg, params, target_paths[m], target_paths[t], m, t, direct, results[m]): (m, t)
+                   for m, t in legs}
+    measured = {}
+    for done, fut in enumerate(cf.as_completed(futures), 1):
+        m, t = futures[fut]
+        try:
+            measured[(m, t)] = fut.result()
+        except Exception:  # a worker died: this route is not taken
+            log.exception("the leg %s -> %s failed", target_paths[m], target_paths[t])
+        reporter.stage(f"routes through the family: {done} of {len(legs)} legs")
+    return measured
 
 
 def _short(reason: str, name: str) -> str:

@@ -48,6 +48,48 @@ class Route:
     direct_distortion: float
 
 
+def intermediates(target: int, direct: Sequence[float], params: Params) -> list[int]:
+    """The targets tried as intermediates on the way to ``target``, mildest direct map first.
+
+    Empty for a target whose direct map is mild (or failed). Otherwise at most
+    ``Params.chain_intermediates``, each with a milder direct map than the target's, and only
+    those whose own direct map can still leave a route's worse leg clearly milder than the
+    direct map (below ``Params.chain_gain`` times it): the other legs cannot win, whatever they
+    measure, so they are not computed.
+
+    Parameters
+    ----------
+    target : int
+    direct : sequence of float
+        Probe distortion of every target's direct map (NaN where there is none).
+    params : Params
+
+    Returns
+    -------
+    list of int
+    """
+    d_direct = float(direct[target])
+    if not d_direct > params.chain_distortion or params.chain_intermediates <= 0:
+        return []
+    others = [int(m) for m in np.argsort(np.nan_to_num(direct, nan=np.inf), kind="stable")
+              if m != target and np.isfinite(direct[m]) and direct[m] < d_direct]
+    return [m for m in others[: params.chain_intermediates] if float(direct[m]) < params.chain_gain * d_direct]
+
+
+def legs_to_measure(direct: Sequence[float], params: Params) -> list[tuple[int, int]]:
+    """Every ``(via, target)`` leg :func:`choose_routes` measures, target by target, so that a
+    batch can compute them all at once (in several processes) and hand them in."""
+    return [(m, t) for t in range(len(direct)) for m in intermediates(t, direct, params)]
+
+
+def could_win(via: int, target: int, direct: Sequence[float], leg_distortion: float, params: Params) -> bool:
+    """Whether the route through ``via`` is clearly milder than ``target``'s direct map, so that
+    :func:`choose_route` may keep it (it keeps the mildest of those)."""
+    if not np.isfinite(leg_distortion):  # the leg could not be mapped
+        return False
+    return max(float(direct[via]), float(leg_distortion)) < params.chain_gain * float(direct[target])
+
+
 def choose_route(target: int, direct: Sequence[float], leg: Callable[[int, int], float],
                  params: Params) -> Route:
     """The route to one target (see the module docstring).
@@ -59,7 +101,7 @@ def choose_route(target: int, direct: Sequence[float], leg: Callable[[int, int],
         Probe distortion of every target's direct map (NaN where there is none).
     leg : callable
         ``leg(via, target)``: distortion of the map from target ``via`` to ``target`` (computed
-        only for the intermediates considered).
+        only for the :func:`intermediates`).
     params : Params
 
     Returns
@@ -67,20 +109,13 @@ def choose_route(target: int, direct: Sequence[float], leg: Callable[[int, int],
     Route
     """
     d_direct = float(direct[target])
-    direct_route = Route(None, d_direct, d_direct)
-    if not d_direct > params.chain_distortion or params.chain_intermediates <= 0:
-        return direct_route
-    others = [m for m in np.argsort(np.nan_to_num(direct, nan=np.inf), kind="stable")
-              if m != target and np.isfinite(direct[m]) and direct[m] < d_direct]
-    best = None
-    for m in others[: params.chain_intermediates]:
-        second = float(leg(int(m), target))
-        if not np.isfinite(second):
-            continue
+    best = Route(None, d_direct, d_direct)
+    for m in intermediates(target, direct, params):
+        second = float(leg(m, target))
         worse = max(float(direct[m]), second)
-        if worse < params.chain_gain * d_direct and (best is None or worse < best.distortion):
-            best = Route(int(m), worse, d_direct)
-    return best or direct_route
+        if could_win(m, target, direct, second, params) and (best.via is None or worse < best.distortion):
+            best = Route(m, worse, d_direct)
+    return best
 
 
 def choose_routes(direct: Sequence[float], leg: Callable[[int, int], float], params: Params) -> list[Route]:
@@ -123,8 +158,36 @@ def through(intermediate: PreparedMesh, target: PreparedMesh, first_leg: Sequenc
     return out
 
 
+@dataclass(frozen=True)
+class MeasuredLeg:
+    """A leg computed ahead of :func:`reroute` (in another process, say).
+
+    Attributes
+    ----------
+    distortion : float
+        Probe distortion of the map from the intermediate to the target (NaN if it failed).
+    answers : list of LandmarkResult or None
+        The landmarks carried along it (:func:`through`), when the route :func:`could_win`.
+    """
+
+    distortion: float
+    answers: list[LandmarkResult] | None
+
+
+def measure_leg(intermediate: PreparedMesh, target: PreparedMesh, via: int, to: int, direct: Sequence[float],
+                first_leg: Sequence[LandmarkResult], params: Params) -> MeasuredLeg:
+    """The leg ``via -> to`` as :func:`reroute` would compute it: its distortion, and its answers
+    when its route could be chosen (any such leg may be, so all of them carry their answers)."""
+    session = TargetSession(intermediate, target, params)
+    distortion = session.map_distortion
+    answers = (through(intermediate, target, first_leg, params, session)
+               if could_win(via, to, direct, distortion, params) else None)
+    return MeasuredLeg(distortion, answers)
+
+
 def reroute(direct_results: Sequence[Sequence[LandmarkResult]], direct: Sequence[float],
-            prepared: Callable[[int], PreparedMesh], params: Params) -> list[tuple[Route, list[LandmarkResult]]]:
+            prepared: Callable[[int], PreparedMesh], params: Params,
+            measured: dict[tuple[int, int], MeasuredLeg] | None = None) -> list[tuple[Route, list[LandmarkResult]]]:
     """Routes and answers for every target of a family.
 
     Parameters
@@ -137,12 +200,16 @@ def reroute(direct_results: Sequence[Sequence[LandmarkResult]], direct: Sequence
     prepared : callable
         ``prepared(i)``: target i prepared (only asked for the targets a route may use).
     params : Params
+    measured : dict, optional
+        Legs already computed (:func:`measure_leg`), by ``(via, target)``; the others are
+        computed here.
 
     Returns
     -------
     list of (Route, list of LandmarkResult)
         One per target, in order; the direct answers where the direct route stays.
     """
+    measured = dict(measured or {})
     sessions: dict[tuple[int, int], TargetSession] = {}
 
     def session(m: int, t: int) -> TargetSession:
@@ -151,12 +218,14 @@ def reroute(direct_results: Sequence[Sequence[LandmarkResult]], direct: Sequence
         return sessions[(m, t)]
 
     def leg(m: int, t: int) -> float:
-        return session(m, t).map_distortion
+        return measured[(m, t)].distortion if (m, t) in measured else session(m, t).map_distortion
 
     out = []
     for t, route in enumerate(choose_routes(direct, leg, params)):
         if route.via is None:
             out.append((route, list(direct_results[t])))
+        elif (route.via, t) in measured and measured[(route.via, t)].answers is not None:
+            out.append((route, list(measured[(route.via, t)].answers)))
         else:
             m = route.via
             out.append((route, through(prepared(m), prepared(t), direct_results[m], params, session(m, t))))

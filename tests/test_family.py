@@ -8,7 +8,7 @@ from conftest import SAMPLE, vts
 
 from ltmg_core import Landmark, Params, SurfacePoint, prepare_mesh, read_mesh
 from ltmg_core.evaluate import ExactDistances, fps_landmarks
-from ltmg_core.family import Route, choose_route, reroute, through
+from ltmg_core.family import MeasuredLeg, Route, choose_route, intermediates, legs_to_measure, reroute, through
 from ltmg_core.transfer import TargetSession, plan_landmark
 
 
@@ -36,6 +36,34 @@ def test_route_is_the_one_whose_worse_leg_is_mildest_and_clearly_milder_than_dir
     assert choose_route(1, direct, leg, params.replace(chain_intermediates=1)).via is None
     # A leg that could not be mapped (NaN) is no route.
     assert choose_route(1, direct, lambda m, t: float("nan"), params).via is None
+
+
+def test_legs_that_cannot_win_are_not_measured():
+    params = Params(chain_distortion=0.12, chain_intermediates=3, chain_gain=0.8)
+    # Target 1 (0.20): intermediates by direct map, mildest first; 3 (0.17) cannot leave a worse
+    # leg below 0.8 * 0.20 = 0.16 whatever its leg measures, so it is not tried.
+    direct = [0.05, 0.20, 0.08, 0.17, float("nan"), 0.10]
+    assert intermediates(1, direct, params) == [0, 2, 5]
+    assert intermediates(3, direct, params) == [0, 2, 5]
+    assert intermediates(0, direct, params) == [] and intermediates(4, direct, params) == []
+    assert legs_to_measure(direct, params) == [(0, 1), (2, 1), (5, 1), (0, 3), (2, 3), (5, 3)]
+    asked = []
+    choose_route(1, direct, lambda m, t: asked.append((m, t)) or 0.01, params)
+    assert asked == [(0, 1), (2, 1), (5, 1)]
+
+
+def test_reroute_takes_legs_measured_elsewhere_without_preparing_anything():
+    params = Params(chain_distortion=0.12, chain_intermediates=2, chain_gain=0.8)
+    direct = [0.05, 0.20, 0.08]
+    answers = [object()]   # stands for the landmarks carried along the leg
+    measured = {(0, 1): MeasuredLeg(0.15, answers), (2, 1): MeasuredLeg(0.17, None)}
+
+    def prepared(i):
+        raise AssertionError("nothing to prepare: every leg was measured")
+
+    routes = reroute([["d0"], ["d1"], ["d2"]], direct, prepared, params, measured)
+    assert [r.via for r, _ in routes] == [None, 0, None]
+    assert routes[1] == (Route(0, 0.15, 0.20), answers) and routes[2][1] == ["d2"]
 
 
 @pytest.fixture(scope="module")
@@ -99,6 +127,30 @@ def test_cli_reports_the_route_and_writes_its_answers(tmp_path, monkeypatch, cap
     with open(out) as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 2 * 12 and all(r["status"] == "ok" for r in rows)
+
+
+def test_cli_computes_the_routes_in_its_workers_with_the_same_rows(tmp_path, monkeypatch):
+    """--jobs 2: the legs of the routes are measured in the worker processes (which receive the
+    parameters), with the rows of one process."""
+    import ltmg_core.cli as cli
+
+    monkeypatch.setattr(cli, "_params_from", lambda args: Params(chain_distortion=0.0, chain_gain=10.0))
+    measured = []
+    measure = cli._measure_legs
+    monkeypatch.setattr(cli, "_measure_legs", lambda *a: measured.append(measure(*a)) or measured[-1])
+    args = [str(SAMPLE / "cat0.off"), str(SAMPLE / "cat0_landmarks.csv"), str(SAMPLE / "cat1.off"),
+            str(SAMPLE / "cat10.off")]
+    rows = []
+    for jobs in ("1", "2"):
+        out = tmp_path / f"jobs{jobs}.csv"
+        assert cli.main(["transfer", *args, "-o", str(out), "--quiet", "--jobs", jobs]) == 0
+        with open(out) as fh:
+            rows.append(list(csv.DictReader(fh)))
+    # One process measures no leg ahead; the two workers measured the one leg the route needs
+    # (from the target with the milder direct map), with its answers.
+    [legs] = measured
+    assert len(legs) == 1 and all(leg.answers is not None and len(leg.answers) == 12 for leg in legs.values())
+    assert rows[0] == rows[1] and len(rows[0]) == 2 * 12
 
 
 def test_cli_names_the_targets_far_in_pose(tmp_path, monkeypatch, capsys):
