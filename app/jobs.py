@@ -19,7 +19,7 @@ import numpy as np
 
 from ltmg_core import Params, Progress
 from ltmg_core.errors import LtmgError
-from ltmg_core.family import choose_routes, through
+from ltmg_core.family import choose_routes, legs_to_measure, through
 from ltmg_core.prepare import PreparedMesh, iter_prepare
 from ltmg_core.surface import SurfacePoint
 from ltmg_core.transfer import Landmark, LandmarkResult, TargetSession, plan_landmark, source_symmetry, warm_source
@@ -254,8 +254,18 @@ class RouteJob(Job):
             if (self.source_key, key) not in state.sessions:
                 yield Progress("refine", None, i / len(members), f"{state.prepared[key].name}: matching and refining")
             direct.append(state.session(self.source_key, key).map_distortion)
+        # One step per leg of the routes (each a whole map, a second or more): reported, and the
+        # job can be cancelled between them.
+        legs = legs_to_measure(direct, self.params)
+        measured = {}
+        for j, (m, t) in enumerate(legs):
+            if (members[m], members[t]) not in state.sessions:
+                names = f"{state.prepared[members[m]].name} -> {state.prepared[members[t]].name}"
+                yield Progress("route", None, j / len(legs),
+                               f"routes through the family: {names} ({j + 1} of {len(legs)})")
+            measured[(m, t)] = state.session(members[m], members[t]).map_distortion
         routes = []
-        chosen = choose_routes(direct, lambda m, t: state.session(members[m], members[t]).map_distortion, self.params)
+        chosen = choose_routes(direct, lambda m, t: measured[(m, t)], self.params)
         for key, route in zip(members, chosen, strict=True):
             via = members[route.via] if route.via is not None else None
             if via is None:

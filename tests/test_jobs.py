@@ -11,7 +11,7 @@ import pytest
 from conftest import ROOT, SAMPLE
 
 from app.jobs import MeshData, PreparedInfo, PrepareJob, TransferBatch, TransferJob, WorkerState
-from ltmg_core import Params, read_mesh
+from ltmg_core import Params, Progress, read_mesh
 from ltmg_core.inputs import load_landmarks
 from ltmg_core.transfer import TargetSession, plan_landmark
 
@@ -69,6 +69,29 @@ def test_an_idle_worker_warms_the_source_up_so_its_first_session_needs_nothing_m
     state.warm_up("cat0")
     state.forget("cat0")
     assert not state.idle_work and not state.run_idle_step()
+
+
+def test_the_route_job_reports_each_leg_of_the_routes_before_computing_it():
+    from app.jobs import RouteInfo, RouteJob
+
+    # Forced (any route is taken); small proxies: a fast test.
+    params = Params(proxy_vertices=1500, chain_distortion=0.0, chain_gain=10.0)
+    state = WorkerState()
+    for name, index in (("cat0", None), ("cat1", 0), ("cat10", 1)):
+        list(PrepareJob(MeshData(name, name, *read_mesh(SAMPLE / f"{name}.off")[:2]), params, index).run(state))
+    job = RouteJob("cat0", ("cat1", "cat10"), params)
+    events = list(job.run(state))
+    steps = [ev for ev in events if isinstance(ev, Progress) and ev.stage == "route"]
+    [info] = [ev for ev in events if isinstance(ev, RouteInfo)]
+    # One leg: from the target with the milder direct map to the other, reported before it is
+    # computed; that target is then reached through the milder one.
+    direct = {k: state.session("cat0", k).map_distortion for k in ("cat1", "cat10")}
+    near, far = sorted(direct, key=direct.get)
+    assert [ev.message for ev in steps] == [f"routes through the family: {near} -> {far} (1 of 1)"]
+    assert dict(info.routes) == {near: None, far: near}
+    # Asked again, nothing is left to compute: no step is reported.
+    assert not [ev for ev in RouteJob("cat0", ("cat1", "cat10"), params).run(state)
+                if isinstance(ev, Progress) and ev.stage == "route"]
 
 
 _WINDOW = """
