@@ -137,7 +137,7 @@ class _TargetOutcome:
     messages: list
     results: list | None = None  # the direct answers, for routes through the family
     distortion: float = float("nan")
-    prepared: PreparedMesh | None = None  # only while routing (not kept for every target: memory)
+    prepared: PreparedMesh | None = None  # with keep_prepared only, on its way to _KEPT
     shared: bool = False  # the source's triangulation: landmarks carried, not transferred
 
 
@@ -207,37 +207,50 @@ def _worker_target(token: str, blob: bytes, target_path: str) -> _TargetOutcome:
     if w.get("token") != token:  # unpickled once per worker (the heat solver re-factors then)
         source, plans, labels, params = pickle.loads(blob)
         w.update(token=token, source=source, plans=plans, labels=labels, params=params)
-    outcome = _transfer_target(w["source"], w["plans"], w["labels"], target_path, w["params"], keep_prepared=True)
-    if outcome.prepared is not None:  # kept here for the routes, not sent back
-        _keep_prepared((target_path, w["params"]), outcome.prepared)
+    return _kept_transfer(w["source"], w["plans"], w["labels"], target_path, w["params"])
+
+
+# The last targets this process prepared are kept for the legs of the routes through the family:
+# at most this many, with this many vertices in all, working and full meshes (measured: a
+# prepared 7k-vertex mesh pickles to 13 MB; an 80k-vertex scan, with its 12k-vertex proxy, 28 MB).
+_KEPT_MESHES, _KEPT_VERTICES = 6, 400_000
+_KEPT: dict = {}  # (path, modification time, size, params) -> PreparedMesh, least recently used first
+
+
+def _kept_transfer(source: PreparedMesh, plans, labels, target_path: str, params: Params,
+                   reporter: _Reporter | None = None) -> _TargetOutcome:
+    """:func:`_transfer_target`, its prepared target kept in this process (not in the outcome)."""
+    outcome = _transfer_target(source, plans, labels, target_path, params, reporter, keep_prepared=True)
+    if outcome.prepared is not None:
+        _keep(_kept_key(target_path, params), outcome.prepared)
         outcome.prepared = None
     return outcome
 
 
-# A worker keeps the last targets it prepared, for the legs of the routes through the family:
-# at most this many, with this many vertices in all, working and full meshes (measured: a
-# prepared 7k-vertex mesh pickles to 13 MB; an 80k-vertex scan, with its 12k-vertex proxy, 28 MB).
-_KEPT_MESHES, _KEPT_VERTICES = 6, 400_000
+def _kept_key(path: str, params: Params) -> tuple:
+    stat = os.stat(path)
+    return (os.path.abspath(path), stat.st_mtime_ns, stat.st_size, params)
 
 
 def _kept_size(mesh: PreparedMesh) -> int:
     return len(mesh.V) + (len(mesh.full_mesh[0]) if mesh.proxy is not None else 0)
 
 
-def _keep_prepared(key, mesh: PreparedMesh) -> None:
-    kept = _WORKER.setdefault("prepared", {})
-    kept.pop(key, None)
-    kept[key] = mesh  # dicts keep insertion order: the first entry is the least recently used
-    while len(kept) > 1 and (len(kept) > _KEPT_MESHES or sum(map(_kept_size, kept.values())) > _KEPT_VERTICES):
-        kept.pop(next(iter(kept)))
+def _keep(key, mesh: PreparedMesh) -> None:
+    _KEPT.pop(key, None)
+    _KEPT[key] = mesh  # dicts keep insertion order: the first entry is the least recently used
+    while len(_KEPT) > 1 and (len(_KEPT) > _KEPT_MESHES or sum(map(_kept_size, _KEPT.values())) > _KEPT_VERTICES):
+        _KEPT.pop(next(iter(_KEPT)))
 
 
-def _worker_prepared(path: str, params: Params) -> PreparedMesh:
-    mesh = _WORKER.get("prepared", {}).get((path, params))
+def _prepared_for_route(path: str, params: Params) -> PreparedMesh:
+    """A target prepared: kept from its transfer, or prepared again (and kept)."""
+    key = _kept_key(path, params)
+    mesh = _KEPT.get(key)
     if mesh is None:
         V, F, _ = read_mesh(path)
         mesh = prepare_mesh(V, F, params, os.path.basename(path))
-    _keep_prepared((path, params), mesh)
+    _keep(key, mesh)
     return mesh
 
 
@@ -246,7 +259,7 @@ def _worker_leg(params: Params, via_path: str, target_path: str, via: int, to: i
     from .family import MeasuredLeg, measure_leg
 
     try:
-        return measure_leg(_worker_prepared(via_path, params), _worker_prepared(target_path, params), via, to,
+        return measure_leg(_prepared_for_route(via_path, params), _prepared_for_route(target_path, params), via, to,
                            direct, first_leg, params)
     except Exception:  # the route is not taken; the direct answers stay
         log.exception("the leg %s -> %s failed", via_path, target_path)
@@ -343,6 +356,7 @@ def cmd_transfer(args) -> int:
     try:
         return _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0)
     finally:
+        _KEPT.clear()
         if pool is not None:
             pool.shutdown(cancel_futures=True)
 
@@ -363,7 +377,7 @@ def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0) -> int:
                 outcomes = _run_parallel(pool, args, source, plans, labels, params, reporter)
             else:
                 for target_path in args.targets:
-                    outcomes.append(_transfer_target(source, plans, labels, target_path, params, reporter))
+                    outcomes.append(_kept_transfer(source, plans, labels, target_path, params, reporter))
                     for m in outcomes[-1].messages:
                         reporter.say(m)
                     reporter.advance()
@@ -456,12 +470,8 @@ def _route_through_family(target_paths, outcomes: list[_TargetOutcome], params: 
     direct = [o.distortion if o.results is not None else float("nan") for o in outcomes]
 
     def prepared(i: int) -> PreparedMesh:
-        o = outcomes[i]
-        if o.prepared is None:  # prepared again (a batch of large scans would not fit in memory)
-            reporter.stage(f"{os.path.basename(target_paths[i])}: preparing for a route")
-            V, F, _ = read_mesh(target_paths[i])
-            o.prepared = prepare_mesh(V, F, params, os.path.basename(target_paths[i]))
-        return o.prepared
+        reporter.stage(f"{os.path.basename(target_paths[i])}: ready for a route")
+        return _prepared_for_route(target_paths[i], params)
 
     results = [o.results if o.results is not None else [] for o in outcomes]
     legs = legs_to_measure(direct, params)
@@ -472,7 +482,7 @@ def _route_through_family(target_paths, outcomes: list[_TargetOutcome], params: 
         name, via = os.path.basename(target_paths[i]), os.path.basename(target_paths[route.via])
         rows = transfer_rows(target_paths[i], TargetResult(index=0, name=name, landmarks=answers))
         outcomes[i] = _TargetOutcome(rows, any(r["status"] != "ok" for r in rows), outcomes[i].messages, answers,
-                                     route.distortion, outcomes[i].prepared)
+                                     route.distortion)
         reporter.say(f"ltmg: {name}: reached through {via} (its direct map changes distances by "
                      f"{100 * route.direct_distortion:.0f}%, the route's worse leg by {100 * route.distortion:.0f}%)")
 

@@ -131,13 +131,14 @@ def test_cli_reports_the_route_and_writes_its_answers(tmp_path, monkeypatch, cap
 
 def test_cli_computes_the_routes_in_its_workers_with_the_same_rows(tmp_path, monkeypatch):
     """--jobs 2: the legs of the routes are measured in the worker processes (which receive the
-    parameters), with the rows of one process."""
+    parameters), with the rows of one process; --jobs 1 reuses the targets it prepared."""
     import ltmg_core.cli as cli
 
     monkeypatch.setattr(cli, "_params_from", lambda args: Params(chain_distortion=0.0, chain_gain=10.0))
-    measured = []
-    measure = cli._measure_legs
+    measured, prepared_again = [], []
+    measure, prepare = cli._measure_legs, cli.prepare_mesh
     monkeypatch.setattr(cli, "_measure_legs", lambda *a: measured.append(measure(*a)) or measured[-1])
+    monkeypatch.setattr(cli, "prepare_mesh", lambda *a: prepared_again.append(a[-1]) or prepare(*a))
     args = [str(SAMPLE / "cat0.off"), str(SAMPLE / "cat0_landmarks.csv"), str(SAMPLE / "cat1.off"),
             str(SAMPLE / "cat10.off")]
     rows = []
@@ -146,8 +147,10 @@ def test_cli_computes_the_routes_in_its_workers_with_the_same_rows(tmp_path, mon
         assert cli.main(["transfer", *args, "-o", str(out), "--quiet", "--jobs", jobs]) == 0
         with open(out) as fh:
             rows.append(list(csv.DictReader(fh)))
-    # One process measures no leg ahead; the two workers measured the one leg the route needs
-    # (from the target with the milder direct map), with its answers.
+    # One process measures no leg ahead, and its route needs no target prepared again (kept from
+    # their transfers); the two workers measured the one leg the route needs (from the target
+    # with the milder direct map), with its answers.
+    assert prepared_again == []
     [legs] = measured
     assert len(legs) == 1 and all(leg.answers is not None and len(leg.answers) == 12 for leg in legs.values())
     assert rows[0] == rows[1] and len(rows[0]) == 2 * 12
