@@ -470,7 +470,7 @@ def _route_through_family(target_paths, outcomes: list[_TargetOutcome], params: 
     direct = [o.distortion if o.results is not None else float("nan") for o in outcomes]
 
     def prepared(i: int) -> PreparedMesh:
-        reporter.stage(f"{os.path.basename(target_paths[i])}: ready for a route")
+        reporter.stage(f"{os.path.basename(target_paths[i])}: routes through the family")
         return _prepared_for_route(target_paths[i], params)
 
     results = [o.results if o.results is not None else [] for o in outcomes]
@@ -499,7 +499,7 @@ def _measure_legs(pool, legs, target_paths, direct, results, params: Params, rep
         m, t = futures[fut]
         try:
             measured[(m, t)] = fut.result()
-        except Exception:  # a worker died: this route is not taken
+        except Exception:  # a worker died: reroute computes this leg here
             log.exception("the leg %s -> %s failed", target_paths[m], target_paths[t])
         reporter.stage(f"routes through the family: {done} of {len(legs)} legs")
     return measured

@@ -40,16 +40,17 @@ def test_route_is_the_one_whose_worse_leg_is_mildest_and_clearly_milder_than_dir
 
 def test_legs_that_cannot_win_are_not_measured():
     params = Params(chain_distortion=0.12, chain_intermediates=3, chain_gain=0.8)
-    # Target 1 (0.20): intermediates by direct map, mildest first; 3 (0.17) cannot leave a worse
-    # leg below 0.8 * 0.20 = 0.16 whatever its leg measures, so it is not tried.
-    direct = [0.05, 0.20, 0.08, 0.17, float("nan"), 0.10]
-    assert intermediates(1, direct, params) == [0, 2, 5]
-    assert intermediates(3, direct, params) == [0, 2, 5]
+    direct = [0.05, 0.20, 0.17, 0.18, float("nan"), 0.30]
+    # Target 1 (0.20): its three mildest others are 0, 2 and 3, but a route through 2 (0.17) or
+    # 3 (0.18) has a worse leg of at least that, never below 0.8 * 0.20 = 0.16: only 0 is tried.
+    assert intermediates(1, direct, params) == [0]
+    assert intermediates(5, direct, params) == [0, 2, 3]   # below 0.8 * 0.30 = 0.24
+    assert intermediates(2, direct, params) == [0] and intermediates(3, direct, params) == [0]
     assert intermediates(0, direct, params) == [] and intermediates(4, direct, params) == []
-    assert legs_to_measure(direct, params) == [(0, 1), (2, 1), (5, 1), (0, 3), (2, 3), (5, 3)]
+    assert legs_to_measure(direct, params) == [(0, 1), (0, 2), (0, 3), (0, 5), (2, 5), (3, 5)]
     asked = []
-    choose_route(1, direct, lambda m, t: asked.append((m, t)) or 0.01, params)
-    assert asked == [(0, 1), (2, 1), (5, 1)]
+    assert choose_route(1, direct, lambda m, t: asked.append((m, t)) or 0.01, params) == Route(0, 0.05, 0.20)
+    assert asked == [(0, 1)]
 
 
 def test_reroute_takes_legs_measured_elsewhere_without_preparing_anything():
