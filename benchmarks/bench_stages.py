@@ -72,8 +72,7 @@ def main(argv=None) -> int:
                 for plan in plans:
                     session.transfer(plan)
                 times = {"load": t_load, **target.timings, **session.timings, "total": time.perf_counter() - t0}
-                # Heat solves on the target (its preparation and the session): the main cost, and
-                # a count that does not change with the machine's speed from run to run.
+                # Heat solves on the target: its preparation and the session.
                 rows.append((case.set_name, os.path.basename(target_path), len(Vt), times, target.solver.n_solves))
             if interactive is None:
                 interactive = (case, source, Vs, Fs)

@@ -137,14 +137,13 @@ class _TargetOutcome:
     messages: list
     results: list | None = None  # the direct answers, for routes through the family
     distortion: float = float("nan")
-    prepared: PreparedMesh | None = None  # with keep_prepared only, on its way to _KEPT
     shared: bool = False  # the source's triangulation: landmarks carried, not transferred
 
 
 def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, params: Params,
-                     reporter: _Reporter | None = None, keep_prepared: bool = False) -> _TargetOutcome:
-    """Load, prepare and transfer one target; never raises (failures become rows). With
-    ``keep_prepared`` the outcome holds the prepared target."""
+                     reporter: _Reporter | None = None) -> _TargetOutcome:
+    """Load, prepare and transfer one target; never raises (failures become rows). The prepared
+    target is kept in this process for the routes through the family (:func:`_keep`)."""
     name = os.path.basename(target_path)
     messages = []
     try:
@@ -170,9 +169,10 @@ def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, para
             messages.append(f"ltmg: note: {name}: too few feature points to match ({source.n_features} on the source, "
                             f"{target.n_features} here): its map started from the shape's wave kernel signature "
                             "alone; review its least confident landmarks")
+        _keep(_kept_key(target_path, params), target)
         rows = transfer_rows(target_path, TargetResult(index=0, name=name, landmarks=results))
         return _TargetOutcome(rows, any(r["status"] != "ok" for r in rows), messages, results,
-                              session.map_distortion, target if keep_prepared else None)
+                              session.map_distortion)
     except LtmgError as exc:
         reason = str(exc)
         messages.append(f"ltmg: {reason}" if reason.startswith(name) else f"ltmg: {name}: {reason}")
@@ -207,7 +207,7 @@ def _worker_target(token: str, blob: bytes, target_path: str) -> _TargetOutcome:
     if w.get("token") != token:  # unpickled once per worker (the heat solver re-factors then)
         source, plans, labels, params = pickle.loads(blob)
         w.update(token=token, source=source, plans=plans, labels=labels, params=params)
-    return _kept_transfer(w["source"], w["plans"], w["labels"], target_path, w["params"])
+    return _transfer_target(w["source"], w["plans"], w["labels"], target_path, w["params"])
 
 
 # The last targets this process prepared are kept for the legs of the routes through the family:
@@ -215,16 +215,6 @@ def _worker_target(token: str, blob: bytes, target_path: str) -> _TargetOutcome:
 # prepared 7k-vertex mesh pickles to 13 MB; an 80k-vertex scan, with its 12k-vertex proxy, 28 MB).
 _KEPT_MESHES, _KEPT_VERTICES = 6, 400_000
 _KEPT: dict = {}  # (path, modification time, size, params) -> PreparedMesh, least recently used first
-
-
-def _kept_transfer(source: PreparedMesh, plans, labels, target_path: str, params: Params,
-                   reporter: _Reporter | None = None) -> _TargetOutcome:
-    """:func:`_transfer_target`, its prepared target kept in this process (not in the outcome)."""
-    outcome = _transfer_target(source, plans, labels, target_path, params, reporter, keep_prepared=True)
-    if outcome.prepared is not None:
-        _keep(_kept_key(target_path, params), outcome.prepared)
-        outcome.prepared = None
-    return outcome
 
 
 def _kept_key(path: str, params: Params) -> tuple:
@@ -377,7 +367,7 @@ def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0) -> int:
                 outcomes = _run_parallel(pool, args, source, plans, labels, params, reporter)
             else:
                 for target_path in args.targets:
-                    outcomes.append(_kept_transfer(source, plans, labels, target_path, params, reporter))
+                    outcomes.append(_transfer_target(source, plans, labels, target_path, params, reporter))
                     for m in outcomes[-1].messages:
                         reporter.say(m)
                     reporter.advance()

@@ -209,7 +209,7 @@ def reroute(direct_results: Sequence[Sequence[LandmarkResult]], direct: Sequence
     list of (Route, list of LandmarkResult)
         One per target, in order; the direct answers where the direct route stays.
     """
-    measured = dict(measured or {})
+    measured = measured or {}
     sessions: dict[tuple[int, int], TargetSession] = {}
 
     def session(m: int, t: int) -> TargetSession:

@@ -838,19 +838,19 @@ class TargetSession:
                                t.vertex_normals[tsamp_c[coarse]], nearest=nearest)
         return (np.inf if kept < 0.5 else self._distortion(src, C)), coarse, C
 
-    def _score_mirrored(self, src: SourceAnchors, candidates: list, mirrored: dict) -> None:
-        """Score the deferred mirror maps of ``candidates`` (in place; ``mirrored`` emptied) when
+    def _score_mirrored(self, src: SourceAnchors, candidates: list, deferred: dict) -> None:
+        """Score the deferred mirror maps of ``candidates`` (in place; ``deferred`` emptied) when
         they could matter. A mirror map scores its distortion plus 1, so when another candidate
         scores below 1 / (1 + ``Params.final_margin``) it can neither be the best nor come
         within the margin of it: the choices are those of scoring every map, without the heat
         solves of its probe images (up to 100 fewer on a target)."""
-        others = [c[0] for i, c in enumerate(candidates) if i not in mirrored]
-        if not mirrored or (others and min(others) * (1.0 + self.params.final_margin) < 1.0):
+        others = [c[0] for i, c in enumerate(candidates) if i not in deferred]
+        if not deferred or (others and min(others) * (1.0 + self.params.final_margin) < 1.0):
             return
-        for i, C in mirrored.items():
+        for i, C in deferred.items():
             _, m, coarse = candidates[i]
             candidates[i] = (self._distortion(src, C) + 1.0, m, coarse)
-        mirrored.clear()
+        deferred.clear()
 
     def _descriptor_start(self, src: SourceAnchors, Bt_c: np.ndarray, tsamp_c: np.ndarray, k_coarse: int,
                           fits: WeightedLeastSquares, nearest: np.ndarray) -> tuple[float, Matching, np.ndarray]:
