@@ -22,6 +22,7 @@ from ltmg_core.errors import LtmgError
 from ltmg_core.family import choose_routes, legs_to_measure, through
 from ltmg_core.prepare import PreparedMesh, iter_prepare
 from ltmg_core.surface import SurfacePoint
+from ltmg_core.threads import one_blas_thread
 from ltmg_core.transfer import Landmark, LandmarkResult, TargetSession, plan_landmark, source_symmetry, warm_source
 
 log = logging.getLogger(__name__)
@@ -337,6 +338,7 @@ def next_job(pending: deque) -> Job:
 def _worker_main(jobs, results, cancel_below) -> None:
     """The worker process: run jobs until told to stop, skipping and interrupting cancelled ones."""
     logging.basicConfig(level=logging.WARNING)
+    one_blas_thread()  # the answers of ltmg transfer, whatever its --jobs
     if hasattr(os, "nice"):
         # On a machine with few cores the engine would otherwise compete with the window for the CPU;
         # at a lower priority it still gets every idle cycle, and the event loop never waits for it.

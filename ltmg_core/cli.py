@@ -33,6 +33,7 @@ from .mesh import read_mesh
 from .params import Params
 from .prepare import PreparedMesh, Progress, iter_prepare, prepare_mesh
 from .shared_mesh import same_triangulation
+from .threads import one_blas_thread
 from .transfer import (
     TargetResult,
     TargetSession,
@@ -543,7 +544,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.ERROR if getattr(args, "quiet", False) else logging.WARNING,
                         format="ltmg: %(levelname)s: %(message)s")
     try:
-        return args.func(args)
+        with one_blas_thread():  # as in the --jobs workers: the same rows with any --jobs
+            return args.func(args)
     except (_UsageError, LtmgError) as exc:
         print(f"ltmg: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -98,6 +98,26 @@ def test_progress_goes_to_stderr_unless_quiet(tmp_path):
     assert f"review first the least confident tenth: 2 answer(s) with confidence <= {conf[1]:.2f}" in proc.stderr
 
 
+def test_a_command_runs_on_one_blas_thread_as_the_workers_do(tmp_path, monkeypatch):
+    """The --jobs workers run one BLAS thread; so does the command itself (its rows would
+    otherwise depend on --jobs where rounding decides between near-equal maps), and the
+    process's own limit is back afterwards."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    import ltmg_core.cli as cli
+
+    def blas_threads():
+        return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+
+    seen = []
+    monkeypatch.setattr(cli, "cmd_transfer", lambda args: seen.append(blas_threads()) or 0)
+    with threadpool_limits(limits=2, user_api="blas"):  # as a process on two cores starts
+        assert blas_threads() == {2}
+        assert main(["transfer", SRC, LMS, SRC, "-o", str(tmp_path / "out.csv"), "--quiet"]) == 0
+        assert seen == [{1}]
+        assert blas_threads() == {2}
+
+
 def test_transfer_runs_in_parallel_by_default_only_where_it_pays():
     from ltmg_core.cli import auto_jobs
 
