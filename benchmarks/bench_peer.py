@@ -100,7 +100,10 @@ def select_cases(roots: list[str], poses: str | None, families: str | None) -> l
 def method_main(method: str, cases: list, n: int, out_path: str) -> None:
     """One method over every case (runs in a child process)."""
     from ltmg_core.prepare import prepare_mesh
+    from ltmg_core.threads import one_blas_thread
 
+    if method == "ours":
+        one_blas_thread()  # as ltmg transfer runs the engine; the peer keeps its default
     rows = []
     for case in cases:
         Vs, Fs, _ = read_mesh(case.source)

@@ -30,6 +30,7 @@ from ltmg_core.geodesics import GeodesicSolver, sqrt_area
 from ltmg_core.mesh import vertex_normals
 from ltmg_core.proxy import simplify
 from ltmg_core.surface import ClosestPointFinder
+from ltmg_core.threads import one_blas_thread
 from ltmg_core.transfer import TargetSession, plan_landmark
 
 MISSING_RADIUS = 0.2
@@ -126,6 +127,7 @@ def main() -> None:
     ap.add_argument("--landmarks", type=int, default=100)
     ap.add_argument("--only", nargs="*", help="perturbations to run (default: all)")
     args = ap.parse_args()
+    one_blas_thread()  # as ltmg transfer runs the engine (ltmg_core/threads.py)
     chosen = {k: v for k, v in PERTURBATIONS.items() if not args.only or k in args.only}
     params = Params()
     errors: dict[str, list] = {k: [] for k in chosen}

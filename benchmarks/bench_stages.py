@@ -24,6 +24,7 @@ import numpy as np
 from ltmg_core import Landmark, Params, SurfacePoint, prepare_mesh, read_mesh
 from ltmg_core.evaluate import detect_cases, fps_landmarks
 from ltmg_core.geodesics import GeodesicSolver
+from ltmg_core.threads import one_blas_thread
 from ltmg_core.transfer import TargetSession, plan_landmark, source_anchors, source_symmetry
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -41,6 +42,7 @@ def main(argv=None) -> int:
     ap.add_argument("data", nargs="*", default=DEFAULT_DATA)
     ap.add_argument("--landmarks", type=int, default=100)
     args = ap.parse_args(argv)
+    one_blas_thread()  # as ltmg transfer runs the engine (ltmg_core/threads.py)
     params = Params()
     rows, sources, interactive = [], [], None
     for root in args.data:
