@@ -1,6 +1,7 @@
 """Laplace-Beltrami basis and ZoomOut on meshes whose answers are known."""
 
 import numpy as np
+import pytest
 from shapes import capsule
 
 from ltmg_core.mesh import vertex_areas
@@ -123,3 +124,23 @@ def test_lazy_nearest_rows_read_like_the_array_and_search_only_the_rows_read():
     np.testing.assert_array_equal(points[lazy], points[expected])  # as an index array: every row
     np.testing.assert_array_equal(np.asarray(lazy), expected)
     assert len(lazy) == 80 and lazy.shape == (80,)
+
+
+def test_a_prepared_mesh_has_the_basis_of_its_working_mesh_computed_beside_the_other_stages():
+    """The preparation computes the eigenbasis in a thread while the descriptor and the feature
+    points are made: the same basis to the bit as computed alone, and a failure in it reaches
+    the caller."""
+    from ltmg_core import Params, prepare_mesh
+    from ltmg_core.prepare import _Background
+
+    V, F = capsule(n_around=16, n_along=24)
+    params = Params(spectral_k=20)
+    prepared = prepare_mesh(V, F, params)
+    _, evecs = laplacian_eigenbasis(prepared.V, prepared.F, 20)
+    assert np.array_equal(prepared.basis, evecs)
+
+    def fails():
+        raise ValueError("no eigenpairs")
+
+    with pytest.raises(ValueError, match="no eigenpairs"):
+        _Background(fails).result()
