@@ -146,7 +146,7 @@ class PreparedMesh:
         return self.descriptor[self.feature_vertices]
 
 
-class _Background:
+class Background:
     """A function running in a thread of its own; ``result()`` waits for it (and raises what it
     raised)."""
 
@@ -212,7 +212,7 @@ def iter_prepare(
     # interpreter lock is released (sparse solves, BLAS): in a thread it runs beside them, on the
     # core they leave idle. Measured on 8 TOSCA-5k targets: preparation 4.4-4.5 -> 3.55-3.6 s,
     # the same basis. A preparation abandoned midway lets it finish on its own.
-    spectrum = _Background(laplacian_eigenbasis, V, F, params.spectral_k) if params.method == "refined" else None
+    spectrum = Background(laplacian_eigenbasis, V, F, params.spectral_k) if params.method == "refined" else None
     t0 = time.perf_counter()
     yield Progress("geodesics", mesh_index, 0.0, f"{name}: factoring the heat method")
     solver = GeodesicSolver(V, F)

@@ -191,7 +191,9 @@ class LazyNearestRows:
         return values if dtype is None else values.astype(dtype)
 
 
-@njit(cache=True, fastmath=True)  # fastmath lets the float64 sums be reordered into SIMD lanes: 4x
+# fastmath lets the float64 sums be reordered into SIMD lanes: 4x; nogil lets it run in a thread
+# beside heat solves (the reverse map of TargetSession.anchors).
+@njit(cache=True, fastmath=True, nogil=True)
 def nearest_candidates(queries: np.ndarray, points: np.ndarray, candidates: np.ndarray) -> np.ndarray:
     """For each query, the nearest of its own candidate rows of ``points``.
 

@@ -37,7 +37,7 @@ from .matching import Matching, match_graphs
 from .mesh import face_areas
 from .minimal_graph import MinimalGraph, minimal_graph
 from .params import Params
-from .prepare import PreparedMesh, Progress, iter_prepare
+from .prepare import Background, PreparedMesh, Progress, iter_prepare
 from .shared_mesh import carry_point, same_triangulation
 from .spectral import (
     LazyNearestRows,
@@ -605,12 +605,15 @@ class TargetSession:
         k = C.shape[0]
         self._pulled = NearestRows(t.basis[:, :k] @ C.T)  # kept for each landmark's map gap
         target_vertices = self._pulled(s.basis[src.vertices, :k])  # as map_points
-        self._pushed = self._reverse_map(replace(src, samples=refined_map.source_samples), tsamp[refined], k)
+        # The reverse map (BLAS and a numba loop, the interpreter lock mostly released) is refined
+        # in a thread while the heat solves of the anchors' images hold that lock here.
+        pushed = Background(self._reverse_map, replace(src, samples=refined_map.source_samples), tsamp[refined], k)
         # Cycle check: an anchor whose image maps back far from it sits where the map is unsure.
         back = nearest_rows(t.basis[target_vertices, :k], s.basis[:, :k] @ C)
         drift = src.fields[np.arange(len(src.vertices)), back] / s.scale
         reliable = drift <= p.anchor_cycle_tolerance
         anchor_fields = self._target_fields(target_vertices)
+        self._pushed = pushed.result()
         # A matched feature point that the refined map sends elsewhere (two ear tips swapped by
         # the matching, which the map put right) would pull its landmarks to the wrong place.
         feature_images = self._pulled(s.basis[s.feature_vertices[s_nodes], :k])
