@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -523,11 +524,18 @@ class TargetSession:
                         or t.wave_kernel is None):
                     break
             far_pose = far
-            for m in matchings:
-                s_nodes, t_nodes = m.pairs()
-                corrected = self.corrected_fields(s_nodes, t_nodes)
-                for init, k_start in self._initial_maps(s_nodes, corrected, src.samples, tsamp_c, far):
-                    score, coarse, C = self._coarse_map(src, Bt_c, tsamp_c, init, k_start, k_coarse, fits, nearest)
+            # The refinements run one after another in a thread (BLAS: the interpreter lock
+            # released) while this one makes the next starts and solves the probes of those done.
+            with ThreadPoolExecutor(max_workers=1) as refining:
+                started = []
+                for m in matchings:
+                    s_nodes, t_nodes = m.pairs()
+                    corrected = self.corrected_fields(s_nodes, t_nodes)
+                    for init, k_start in self._initial_maps(s_nodes, corrected, src.samples, tsamp_c, far):
+                        started.append((m, refining.submit(self._coarse_zoomout, src, Bt_c, tsamp_c, init, k_start,
+                                                           k_coarse, fits, nearest)))
+                for m, refinement in started:
+                    score, coarse, C = self._score_coarse(src, *refinement.result())
                     if not np.isfinite(score):
                         deferred[len(candidates)] = C
                     candidates.append((score, m, coarse))
@@ -834,12 +842,25 @@ class TargetSession:
         ``(score, coarse, C)``. The score is the probe distortion, plus 1 when the map reverses
         the turning sense of small triangles: such a map scores inf here, its distortion measured
         only if it is needed (:meth:`_score_mirrored`)."""
+        return self._score_coarse(src, *self._coarse_zoomout(src, Bt_c, tsamp_c, init, k_start, k_coarse, fits,
+                                                             nearest))
+
+    def _coarse_zoomout(self, src: SourceAnchors, Bt_c: np.ndarray, tsamp_c: np.ndarray, init: np.ndarray,
+                        k_start: int, k_coarse: int, fits: WeightedLeastSquares,
+                        nearest: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+        """The refinement of :meth:`_coarse_map`, as ``(C, coarse, mirrored)`` (no heat solve: it
+        can run in a thread while another candidate's probes are solved)."""
         s, t, p = self.source, self.target, self.params
         C, coarse = zoomout(s.basis[src.samples], Bt_c, init, k_start, k_coarse, p.zoomout_step,
                             weights=s.vertex_area[src.samples], source_fit=fits)
         kept = map_orientation(s.V[src.samples], t.V[tsamp_c[coarse]], s.vertex_normals[src.samples],
                                t.vertex_normals[tsamp_c[coarse]], nearest=nearest)
-        return (np.inf if kept < 0.5 else self._distortion(src, C)), coarse, C
+        return C, coarse, kept < 0.5
+
+    def _score_coarse(self, src: SourceAnchors, C: np.ndarray, coarse: np.ndarray,
+                      mirrored: bool) -> tuple[float, np.ndarray, np.ndarray]:
+        """``(score, coarse, C)`` of :meth:`_coarse_map`."""
+        return (np.inf if mirrored else self._distortion(src, C)), coarse, C
 
     def _score_mirrored(self, src: SourceAnchors, candidates: list, deferred: dict) -> None:
         """Score the deferred mirror maps of ``candidates`` (in place; ``deferred`` emptied) when
