@@ -9,7 +9,6 @@ to the end.
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Generator
 from dataclasses import dataclass, field
@@ -27,6 +26,7 @@ from .params import Params
 from .proxy import ProxyLink, simplify
 from .spectral import laplacian_eigenbasis, wave_kernel_signature
 from .surface import SurfacePoint
+from .threads import Background
 
 
 @dataclass(frozen=True)
@@ -144,28 +144,6 @@ class PreparedMesh:
     def feature_descriptors(self) -> np.ndarray:
         """(K, n_isocurves) float."""
         return self.descriptor[self.feature_vertices]
-
-
-class Background:
-    """A function running in a thread of its own; ``result()`` waits for it (and raises what it
-    raised)."""
-
-    def __init__(self, fn, *args):
-        self._value = self._error = None
-        self._thread = threading.Thread(target=self._run, args=(fn, args), daemon=True)
-        self._thread.start()
-
-    def _run(self, fn, args):
-        try:
-            self._value = fn(*args)
-        except BaseException as exc:  # handed to the caller of result()
-            self._error = exc
-
-    def result(self):
-        self._thread.join()
-        if self._error is not None:
-            raise self._error
-        return self._value
 
 
 def iter_prepare(

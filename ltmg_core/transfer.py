@@ -38,7 +38,7 @@ from .matching import Matching, match_graphs
 from .mesh import face_areas
 from .minimal_graph import MinimalGraph, minimal_graph
 from .params import Params
-from .prepare import Background, PreparedMesh, Progress, iter_prepare
+from .prepare import PreparedMesh, Progress, iter_prepare
 from .shared_mesh import carry_point, same_triangulation
 from .spectral import (
     LazyNearestRows,
@@ -53,6 +53,7 @@ from .spectral import (
 )
 from .surface import SurfacePoint
 from .symmetry import ORIENTATION_RANKS, map_orientation, mirrored, mirrored_samples, sample_turning, torn_parts
+from .threads import Background
 
 log = logging.getLogger(__name__)
 

@@ -131,7 +131,7 @@ def test_a_prepared_mesh_has_the_basis_of_its_working_mesh_computed_beside_the_o
     points are made: the same basis to the bit as computed alone, and a failure in it reaches
     the caller."""
     from ltmg_core import Params, prepare_mesh
-    from ltmg_core.prepare import Background
+    from ltmg_core.threads import Background
 
     V, F = capsule(n_around=16, n_along=24)
     params = Params(spectral_k=20)
