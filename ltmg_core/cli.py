@@ -195,7 +195,8 @@ def _carried(target_path: str, landmarks, Vt, Ft, messages: list) -> _TargetOutc
 # source and its plans then go with every target, pickled once here and unpickled once per worker --
 
 _WORKER: dict = {}
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS",
+                "LTMG_STEPS_IN_PLACE")
 
 
 def _start_worker() -> int:
@@ -271,9 +272,10 @@ def _start_workers(n: int):
 
 @contextlib.contextmanager
 def _one_thread_each():
-    """One BLAS (and numba) thread in the processes started inside: the processes are the
-    parallelism (with two BLAS threads each, two workers on two cores ran 1.6x slower than one
-    process)."""
+    """One BLAS (and numba) thread in the processes started inside, and the engine's steps that
+    would run in a thread beside the others in place (``ltmg_core.threads.IN_PLACE``): the
+    processes are the parallelism (with two BLAS threads each, two workers on two cores ran 1.6x
+    slower than one process)."""
     saved = {k: os.environ.get(k) for k in _THREAD_VARS}
     os.environ.update({k: "1" for k in _THREAD_VARS})
     try:

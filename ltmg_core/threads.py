@@ -17,6 +17,7 @@ numba loop) runs in a :class:`Background` thread beside them, on the core they l
 
 from __future__ import annotations
 
+import os
 import threading
 
 from threadpoolctl import threadpool_limits
@@ -28,14 +29,24 @@ def one_blas_thread() -> threadpool_limits:
     return threadpool_limits(limits=1, user_api="blas")
 
 
+# A process that shares the cores with others like it (an ``ltmg transfer --jobs`` worker) runs
+# these steps in place: the processes already keep every core busy, and threads would only
+# contend with them.
+IN_PLACE = os.environ.get("LTMG_STEPS_IN_PLACE") == "1"
+
+
 class Background:
-    """A function running in a thread of its own; ``result()`` waits for it (and raises what it
-    raised)."""
+    """A function running in a thread of its own (in place, at once, when :data:`IN_PLACE`);
+    ``result()`` waits for it and gives its value, or raises what it raised."""
 
     def __init__(self, fn, *args):
         self._value = self._error = None
-        self._thread = threading.Thread(target=self._run, args=(fn, args), daemon=True)
-        self._thread.start()
+        self._thread = None
+        if IN_PLACE:
+            self._run(fn, args)
+        else:
+            self._thread = threading.Thread(target=self._run, args=(fn, args), daemon=True)
+            self._thread.start()
 
     def _run(self, fn, args):
         try:
@@ -43,8 +54,36 @@ class Background:
         except BaseException as exc:  # handed to the caller of result()
             self._error = exc
 
+    def wait(self) -> None:
+        if self._thread is not None:
+            self._thread.join()
+
     def result(self):
-        self._thread.join()
+        self.wait()
         if self._error is not None:
             raise self._error
         return self._value
+
+
+class InOrder:
+    """Functions run one after another beside the caller, each in a :class:`Background` that
+    starts when the one before has ended; as a context manager, which waits for the last."""
+
+    def __enter__(self) -> InOrder:
+        self._last: Background | None = None
+        return self
+
+    def submit(self, fn, *args) -> Background:
+        before = self._last
+
+        def in_turn():
+            if before is not None:
+                before.wait()
+            return fn(*args)
+
+        self._last = Background(in_turn)
+        return self._last
+
+    def __exit__(self, *exc) -> None:
+        if self._last is not None:
+            self._last.wait()

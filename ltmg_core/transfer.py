@@ -23,7 +23,6 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Iterator, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -53,7 +52,7 @@ from .spectral import (
 )
 from .surface import SurfacePoint
 from .symmetry import ORIENTATION_RANKS, map_orientation, mirrored, mirrored_samples, sample_turning, torn_parts
-from .threads import Background
+from .threads import Background, InOrder
 
 log = logging.getLogger(__name__)
 
@@ -527,7 +526,7 @@ class TargetSession:
             far_pose = far
             # The refinements run one after another in a thread (BLAS: the interpreter lock
             # released) while this one makes the next starts and solves the probes of those done.
-            with ThreadPoolExecutor(max_workers=1) as refining:
+            with InOrder() as refining:
                 started = []
                 for m in matchings:
                     s_nodes, t_nodes = m.pairs()
