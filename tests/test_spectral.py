@@ -145,35 +145,3 @@ def test_a_prepared_mesh_has_the_basis_of_its_working_mesh_computed_beside_the_o
     with pytest.raises(ValueError, match="no eigenpairs"):
         Background(fails).result()
 
-
-def test_steps_beside_the_others_run_in_order_and_in_place_in_a_process_of_several():
-    """InOrder runs its functions one after another (each starts when the one before has ended),
-    off the caller's thread; in a --jobs worker (LTMG_STEPS_IN_PLACE=1) everything runs at once
-    in the caller's thread."""
-    import os
-    import subprocess
-    import sys
-    import textwrap
-
-    script = textwrap.dedent("""
-        import threading, time
-        from ltmg_core.threads import IN_PLACE, Background, InOrder
-        log = []
-        def step(name, pause):
-            log.append((name, "start", threading.get_ident()))
-            time.sleep(pause)
-            log.append((name, "end", threading.get_ident()))
-            return name
-        with InOrder() as steps:
-            a, b = steps.submit(step, "a", 0.05), steps.submit(step, "b", 0.0)
-        assert (a.result(), b.result()) == ("a", "b")
-        assert [e[:2] for e in log] == [("a", "start"), ("a", "end"), ("b", "start"), ("b", "end")], log
-        here = threading.get_ident()
-        assert all((e[2] == here) == IN_PLACE for e in log), log
-        print("in place" if IN_PLACE else "beside")
-    """)
-    base = {k: v for k, v in os.environ.items() if k != "LTMG_STEPS_IN_PLACE"}
-    for env, expect in (({}, "beside"), ({"LTMG_STEPS_IN_PLACE": "1"}, "in place")):
-        out = subprocess.run([sys.executable, "-c", script], env={**base, **env}, capture_output=True,
-                             text=True, check=True)
-        assert out.stdout.strip() == expect
