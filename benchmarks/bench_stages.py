@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from ltmg_core import Landmark, Params, SurfacePoint, prepare_mesh, read_mesh
+from ltmg_core import Landmark, Params, SurfacePoint, prepare_mesh, read_mesh, solve_helper
 from ltmg_core.evaluate import detect_cases, fps_landmarks
 from ltmg_core.geodesics import GeodesicSolver
 from ltmg_core.threads import one_blas_thread
@@ -91,6 +91,9 @@ def main(argv=None) -> int:
         print(f"| {name} | {src} | {n} | {t_prep:.2f} | {t_once:.2f} | {t_symmetry:.2f} |")
     totals = np.array([r[3]["total"] for r in rows])
     print(f"\nall-in per target: median {np.median(totals):.2f} s, max {totals.max():.2f} s ({len(rows)} targets)")
+    helper = solve_helper.shared_helper()
+    print("heat solves shared with the helper process (ltmg_core/solve_helper.py): "
+          + (f"{helper.solved_by_helper} solved there" if helper is not None else "none (not used here)"))
     if interactive is not None:
         case, source, Vs, Fs = interactive
         # Eight targets of the same kind as the first source (its pose family or TOSCA class).

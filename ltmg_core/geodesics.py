@@ -14,11 +14,27 @@ cost.
 
 from __future__ import annotations
 
+import itertools
+import os
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
 
 from .mesh import face_areas
+from .solve_helper import MIN_SHARED, heat_solver, shared_helper
+
+_solver_keys = itertools.count()
+# Meshes up to this size are factored by the solve helper as soon as they are made (the engine
+# works on at most 15k vertices, a proxy above that); larger ones only when they are first asked
+# for a batch of fields (a solver of a full 100k-vertex scan for a farthest-point sampling never is).
+EAGER_HELPER_VERTICES = 50_000
+
+
+def _cleaned(d: np.ndarray, v: int) -> np.ndarray:
+    """A raw heat-method field made exact at its source and non-negative (in place)."""
+    d[v] = 0.0
+    return np.maximum(d, 0.0, out=d)
 
 
 class GeodesicSolver:
@@ -31,12 +47,14 @@ class GeodesicSolver:
     """
 
     def __init__(self, V: np.ndarray, F: np.ndarray):
-        import potpourri3d as pp3d
-
         self.V = V
         self.F = F
-        self._solver = pp3d.MeshHeatMethodDistanceSolver(V, F, t_coef=1.0, use_robust=True)
         self.n_solves = 0
+        self._key = (os.getpid(), next(_solver_keys))  # names this mesh for the solve helper
+        helper = shared_helper() if len(V) <= EAGER_HELPER_VERTICES else None
+        if helper is not None:
+            helper.register(self._key, V, F)  # factored there while it is factored here
+        self._solver = heat_solver(V, F)
 
     def __getstate__(self):
         # The factorization is not picklable; it is remade (tens of ms) where the solver lands,
@@ -52,9 +70,7 @@ class GeodesicSolver:
         if not 0 <= int(v) < len(self.V):
             raise IndexError(f"vertex {v} does not exist (the mesh has {len(self.V)})")
         self.n_solves += 1
-        d = np.asarray(self._solver.compute_distance(int(v)), dtype=float)
-        d[int(v)] = 0.0
-        return np.maximum(d, 0.0)
+        return _cleaned(np.asarray(self._solver.compute_distance(int(v)), dtype=float), int(v))
 
     def from_vertices(self, sources) -> np.ndarray:
         """One distance field per source vertex.
@@ -68,9 +84,18 @@ class GeodesicSolver:
         (k, n) float
         """
         sources = np.asarray(sources, dtype=np.int64).reshape(-1)
+        if np.any((sources < 0) | (sources >= len(self.V))):
+            raise IndexError(f"a source vertex does not exist (the mesh has {len(self.V)})")
+        helper = shared_helper() if len(sources) >= MIN_SHARED else None
+        if helper is None:
+            raw = [self._solver.compute_distance(int(v)) for v in sources]
+        else:  # shared with the helper process (ltmg_core/solve_helper.py): the same fields
+            raw = helper.share(self._key, self.V, self.F, sources,
+                               lambda v: self._solver.compute_distance(v))
         out = np.empty((len(sources), len(self.V)))
-        for i, s in enumerate(sources):
-            out[i] = self.from_vertex(s)
+        for i, (v, d) in enumerate(zip(sources, raw, strict=True)):
+            out[i] = _cleaned(np.asarray(d, dtype=float), int(v))
+        self.n_solves += len(sources)
         return out
 
     def from_set(self, sources) -> np.ndarray:

@@ -12,7 +12,8 @@ one BLAS thread, 12.1-13.8 s with two).
 
 The engine is otherwise mostly one thread (those 8 targets used 1.06 s of CPU per second): the
 heat solves hold the interpreter lock. A step that releases it (sparse solves, BLAS, a nogil
-numba loop) runs in a :class:`Background` thread beside them, on the core they leave idle.
+numba loop) runs in a :class:`Background` thread beside them, on the core they leave idle; the
+batches of heat solves are shared with a helper process instead (:mod:`ltmg_core.solve_helper`).
 """
 
 from __future__ import annotations

@@ -1062,12 +1062,12 @@ class TargetSession:
 
     def _target_fields(self, vertices: np.ndarray) -> np.ndarray:
         """Target distance fields of some vertices; candidate maps share most probe images."""
+        missing = list(dict.fromkeys(int(v) for v in vertices if int(v) not in self._field_cache))
+        if missing:  # one batch: shared with the solve helper (ltmg_core/solve_helper.py)
+            self._field_cache.update(zip(missing, self.target.solver.from_vertices(missing), strict=True))
         out = np.empty((len(vertices), len(self.target.V)))
         for i, v in enumerate(vertices):
-            v = int(v)
-            if v not in self._field_cache:
-                self._field_cache[v] = self.target.solver.from_vertex(v)
-            out[i] = self._field_cache[v]
+            out[i] = self._field_cache[int(v)]
         return out
 
     def _probe_distortion(self, src: SourceAnchors, probes: np.ndarray, images: np.ndarray) -> float:
