@@ -15,7 +15,12 @@ The helper (``_heat_server.py``, a plain Python process: it imports no more than
 potpourri3d, and never the caller's main module) is started on first use, one per process. It is
 not used where it would only contend: in a process that shares the cores with others like it
 (``threads.IN_PLACE``, the ``ltmg transfer --jobs`` workers), on one core, or when
-``LTMG_SOLVE_HELPER=0``.
+``LTMG_SOLVE_HELPER=0``; nor off POSIX (it reads the pipe by ``select``) or in a frozen app.
+
+Measured (6 check pairs of TOSCA and Sumner, 100 landmarks, interleaved runs on one day): the
+helper solves 46% of the batched solves and saves 0.18-0.28 s per target, what those solves
+cost; 3-8% of that day's 4-6 s per target, on a machine that ran everything but the solves
+2-3x slower than on the days of the README's other figures.
 """
 
 from __future__ import annotations
@@ -56,8 +61,9 @@ _ONE_THREAD = {k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_
 def enabled() -> bool:
     """Whether this process shares its heat solves with a helper (see the module docstring)."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return (os.environ.get("LTMG_SOLVE_HELPER", "1") != "0" and not threads.IN_PLACE
-            and cores >= 2 and os.name == "posix")  # select() on pipes: POSIX
+    # A frozen app's sys.executable is the app itself, not a Python that could run the helper.
+    return (os.environ.get("LTMG_SOLVE_HELPER", "1") != "0" and not threads.IN_PLACE and cores >= 2
+            and os.name == "posix" and not getattr(sys, "frozen", False))  # select() on pipes: POSIX
 
 
 class SolveHelper:
