@@ -15,7 +15,6 @@ cost.
 from __future__ import annotations
 
 import itertools
-import os
 
 import numpy as np
 import scipy.sparse as sp
@@ -50,7 +49,8 @@ class GeodesicSolver:
         self.V = V
         self.F = F
         self.n_solves = 0
-        self._key = (os.getpid(), next(_solver_keys))  # names this mesh for the solve helper
+        # Names this mesh for the solve helper (a forked child starts a helper of its own).
+        self._key = next(_solver_keys)
         helper = shared_helper() if len(V) <= EAGER_HELPER_VERTICES else None
         if helper is not None:
             helper.register(self._key, V, F)  # factored there while it is factored here
