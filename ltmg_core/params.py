@@ -205,6 +205,10 @@ class Params:
         they do are torn apart by the map (:func:`ltmg_core.symmetry.torn_parts`).
     torn_min_share : float
         Smallest share of the samples in a torn part worth sending to the other side.
+    descriptor_tie_break : float
+        Of the maps whose distortion is within ``final_margin`` of the least, one whose wave
+        kernel disagreement is this share below that map's wins (0: never; see
+        :meth:`~ltmg_core.transfer.TargetSession._least_distortion`).
     symmetry_distortion : float
         The source has a left-right symmetry when its map to its mirror copy changes probe
         distances by at most this (TOSCA rest poses 0.007-0.008, posed shapes 0.01-0.1) ...
@@ -290,6 +294,7 @@ class Params:
     mirror_distortion_margin: float = 0.25
     torn_stretch: float = 3.0
     torn_min_share: float = 0.01
+    descriptor_tie_break: float = 0.2
     symmetry_distortion: float = 0.05
     symmetry_mirrored_share: float = 0.1
 

@@ -545,7 +545,7 @@ class TargetSession:
         if far_pose:
             finalists, src = self._finalists(candidates, tsamp_c), far_samples(s, p, probe_count(p))
         else:
-            finalists = [min(candidates, key=lambda c: c[0])]
+            finalists = [self._least_distortion(src, tsamp_c, candidates)]
         best = best_final = None
         for score, m, coarse in finalists:
             C, refined = self._final_map(src, Bt_c, tsamp, csub, coarse, k_coarse)
@@ -1032,6 +1032,36 @@ class TargetSession:
                 kept.append(cand)
         return kept
 
+    def _least_distortion(self, src: SourceAnchors, tsamp_c: np.ndarray, candidates: list) -> tuple:
+        """The candidate whose map distorts the probes least, or, among those within
+        ``Params.final_margin`` of it (a near tie), the one whose map keeps the wave kernel
+        signature best when it keeps it by ``Params.descriptor_tie_break`` (a share) better.
+
+        Near-tied maps can differ where it matters. On a target that is not an isometry of the
+        source (another individual: TOSCA cat1 -> cat2, whose true map changes the distances
+        between the landmarks by 14%, more than the chosen map does), the map that distorts
+        the probes least (0.1190) slid the body and sent a forepaw astray, and one at 0.1192
+        did not; the descriptor tells them apart (0.121 against 0.079,
+        :func:`descriptor_disagreement`). Measured (100 landmarks, exact errors): cat1 -> cat2
+        59 -> 72% within 0.05, max 0.685 -> 0.105 (pyFM's map: 80%, 0.21); dog1 -> dog5 87 ->
+        89%; the 34 other targets of the evaluation and of the 22 other TOSCA partners
+        unchanged (a far pose chooses among its finalists as before: :meth:`_finalists`).
+        """
+        best = min(candidates, key=lambda c: c[0])
+        s, t, p = self.source, self.target, self.params
+        if p.descriptor_tie_break <= 0 or s.wave_kernel is None or t.wave_kernel is None or not np.isfinite(best[0]):
+            return best
+        ws = s.wave_kernel[src.samples]
+        near = [c for c in candidates if c[0] <= best[0] * (1.0 + p.final_margin)]
+        kept = [descriptor_disagreement(ws, t.wave_kernel[tsamp_c[c[2]]]) for c in near]
+        i = int(np.argmin(kept))
+        best_kept = kept[next(j for j, c in enumerate(near) if c is best)]
+        if kept[i] < (1.0 - p.descriptor_tie_break) * best_kept:
+            log.debug("%s: near-tied maps; the one that keeps the wave kernel signature better (%.3f against %.3f) "
+                      "taken, its distortion %.4f against %.4f", t.name, kept[i], best_kept, near[i][0], best[0])
+            return near[i]
+        return best
+
     def _distortion(self, src: SourceAnchors, C: np.ndarray, n_probes: int | None = None) -> float:
         """Mean relative change of geodesic distances between probe anchors under the map C
         (the first ``n_probes`` anchors, ``Params.n_probes`` by default)."""
@@ -1236,6 +1266,14 @@ def candidate_matchings(matchings: list[Matching], screen, target_weights: np.nd
         if (values[i] if i in values else screen(m)) <= limit:
             chosen.append(m)
     return chosen
+
+
+def descriptor_disagreement(source_wks: np.ndarray, target_wks: np.ndarray) -> float:
+    """Mean relative L1 difference between the wave kernel signatures of points and of their
+    images under a map, ``(p, E)`` each: 0 when the map keeps the descriptor."""
+    diff = np.abs(source_wks - target_wks).sum(axis=1)
+    size = 0.5 * (np.abs(source_wks).sum(axis=1) + np.abs(target_wks).sum(axis=1))
+    return float(np.mean(diff / np.maximum(size, 1e-12)))
 
 
 def hypothesis_gap(a: Matching, b: Matching, target_weights: np.ndarray) -> float:

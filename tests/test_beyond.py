@@ -278,3 +278,39 @@ def test_the_finalists_are_the_best_scored_distinct_maps_within_the_margin():
         == ["a", "c", "d", "e"]
     single = SimpleNamespace(target=session.target, params=params.replace(final_candidates=1))
     assert [f[1] for f in TargetSession._finalists(single, [other, best], tsamp_c)] == ["a"]
+
+
+def test_a_near_tie_in_distortion_goes_to_the_map_that_keeps_the_wave_kernel_signature():
+    from types import SimpleNamespace
+
+    from ltmg_core.transfer import descriptor_disagreement
+
+    # The descriptor of four source samples; target samples 0-3 carry it exactly, 4-7 with a
+    # disagreement of 2/3 (|1 - 2| / 1.5), 8-11 of 2/11 (|1 - 1.2| / 1.1), 12-15 of 0.17/1.085.
+    ws = np.eye(4)
+    wt = np.vstack([np.eye(4), 2 * np.eye(4), 1.2 * np.eye(4), 1.17 * np.eye(4)])
+    assert descriptor_disagreement(ws, wt[:4]) == 0.0
+    assert descriptor_disagreement(ws, wt[4:8]) == pytest.approx(2 / 3)
+    assert descriptor_disagreement(ws, wt[8:12]) == pytest.approx(2 / 11)
+    assert descriptor_disagreement(ws, wt[12:]) == pytest.approx(0.17 / 1.085)
+
+    def choose(candidates, **changes):
+        params = Params().replace(final_margin=0.06, descriptor_tie_break=0.2).replace(**changes)
+        session = SimpleNamespace(source=SimpleNamespace(wave_kernel=ws), target=SimpleNamespace(wave_kernel=wt,
+                                  name="t"), params=params)
+        src = SimpleNamespace(samples=np.arange(4))
+        return TargetSession._least_distortion(session, src, np.arange(16), candidates)[1]
+
+    least = (0.100, "least", np.array([4, 5, 6, 7]))  # the least distortion, the descriptor changed
+    tied = (0.105, "tied", np.array([0, 1, 2, 3]))  # 5% more: a near tie, the descriptor kept
+    apart = (0.107, "apart", np.array([0, 1, 2, 3]))  # 7% more: not a tie
+    assert choose([least, tied]) == "tied"
+    assert choose([least, apart]) == "least"
+    assert choose([least, tied], descriptor_tie_break=0.0) == "least"
+    # A map that keeps the descriptor only a little better (14% here) does not overturn the
+    # distortion.
+    close = (0.100, "close", np.array([8, 9, 10, 11]))
+    assert choose([close, (0.105, "tied", np.array([12, 13, 14, 15]))]) == "close"
+    assert choose([close, (0.105, "tied", np.array([12, 13, 14, 15]))], descriptor_tie_break=0.1) == "tied"
+    # A map reversing the turning sense (inf until measured) is never taken.
+    assert choose([least, (np.inf, "mirror", np.array([0, 1, 2, 3]))]) == "least"
