@@ -890,6 +890,8 @@ class TargetSession:
         with a single start (k 20, weight 1) 85.8%, without the orientation term 29.0% (most
         maps mirrored). As one more candidate on every target it lost 0.4 points on the
         evaluation, and on the far poses (Sumner cat and lion 04-07) 2 points: a fallback only.
+        Measured again (2026-12-22, exact errors): TOSCA-5k 88.4% (cat0 -> cat1 31%, not
+        mirrored), Sumner 92.2%.
 
         Returns
         -------
