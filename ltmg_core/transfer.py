@@ -1054,13 +1054,12 @@ class TargetSession:
         if p.descriptor_tie_break <= 0 or s.wave_kernel is None or t.wave_kernel is None or not np.isfinite(best[0]):
             return best
         ws = s.wave_kernel[src.samples]
-        near = [c for c in candidates if c[0] <= best[0] * (1.0 + p.final_margin)]
+        near = [best] + [c for c in candidates if c is not best and c[0] <= best[0] * (1.0 + p.final_margin)]
         kept = [descriptor_disagreement(ws, t.wave_kernel[tsamp_c[c[2]]]) for c in near]
         i = int(np.argmin(kept))
-        best_kept = kept[next(j for j, c in enumerate(near) if c is best)]
-        if kept[i] < (1.0 - p.descriptor_tie_break) * best_kept:
+        if kept[i] < (1.0 - p.descriptor_tie_break) * kept[0]:
             log.debug("%s: near-tied maps; the one that keeps the wave kernel signature better (%.3f against %.3f) "
-                      "taken, its distortion %.4f against %.4f", t.name, kept[i], best_kept, near[i][0], best[0])
+                      "taken, its distortion %.4f against %.4f", t.name, kept[i], kept[0], near[i][0], best[0])
             return near[i]
         return best
 
