@@ -65,11 +65,23 @@ def candidate_faces(fields: np.ndarray, F: np.ndarray, coords: np.ndarray, inter
     """
     lo = interval[0] * coords - slack
     hi = interval[1] * coords + slack
-    ok = np.ones(len(F), dtype=bool)
-    for i in range(len(coords)):
-        inside = (fields[i] >= lo[i]) & (fields[i] <= hi[i])
-        ok &= inside[F[:, 0]] | inside[F[:, 1]] | inside[F[:, 2]]
-    return np.flatnonzero(ok)
+    return np.flatnonzero(_interval_kernel(fields, F, lo, hi))
+
+
+@njit(cache=True)
+def _interval_kernel(fields, F, lo, hi):
+    # Compiled, a face stops at its first failing node: the vectorized form gathered every
+    # node's test at every corner of every face (1 ms of a 5 ms landmark on a 5k mesh).
+    ok = np.zeros(F.shape[0], dtype=np.bool_)
+    for f in range(F.shape[0]):
+        passed = True
+        for i in range(lo.shape[0]):
+            a, b, c = fields[i, F[f, 0]], fields[i, F[f, 1]], fields[i, F[f, 2]]
+            if not ((lo[i] <= a <= hi[i]) or (lo[i] <= b <= hi[i]) or (lo[i] <= c <= hi[i])):
+                passed = False
+                break
+        ok[f] = passed
+    return ok
 
 
 def _face_fits(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, coords: np.ndarray,
@@ -95,24 +107,51 @@ def _face_fits(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, coords: np.
     cost : (d, c) float
         Weighted sum of squared residuals.
     """
-    A = np.ascontiguousarray(fields[:, F[np.asarray(faces, dtype=np.int64)]].transpose(1, 0, 2))  # (c, k, 3)
-    return _face_fits_kernel(A, np.asarray(coords, dtype=float), np.ascontiguousarray(weights, dtype=float))
+    return _face_fits_kernel(fields, F, np.asarray(faces, dtype=np.int64), np.asarray(coords, dtype=float),
+                             np.ascontiguousarray(weights, dtype=float))
 
 
 @njit(cache=True)
-def _face_fits_kernel(A, coords, weights):
-    c, k = A.shape[0], A.shape[1]
+def _face_corner_values(fields, F, faces):
+    """The nodes' values at the faces' corners, (u, k), and the row of each corner, (c, 3).
+
+    Gathered vertex by vertex, not face by face: a vertex is a corner of about six faces, and
+    each read of a long row of ``fields`` at a scattered vertex is a cache miss."""
+    k = fields.shape[0]
+    slot = np.full(fields.shape[1], -1, dtype=np.int64)
+    columns = np.empty((3 * faces.shape[0], k))
+    count = 0
+    for f in range(faces.shape[0]):
+        for j in range(3):
+            v = F[faces[f], j]
+            if slot[v] < 0:
+                slot[v] = count
+                for i in range(k):
+                    columns[count, i] = fields[i, v]
+                count += 1
+    corners = np.empty((faces.shape[0], 3), dtype=np.int64)
+    for f in range(faces.shape[0]):
+        for j in range(3):
+            corners[f, j] = slot[F[faces[f], j]]
+    return columns[:count], corners
+
+
+@njit(cache=True)
+def _face_fits_kernel(fields, F, faces, coords, weights):
+    c, k = faces.shape[0], fields.shape[0]
     d_count = weights.shape[0]
     bary = np.zeros((d_count, c, 3))
     cost = np.empty((d_count, c))
+    values, corners = _face_corner_values(fields, F, faces)
     for f in range(c):
+        a0, a1, a2 = values[corners[f, 0]], values[corners[f, 1]], values[corners[f, 2]]
         for d in range(d_count):
             s00 = s01 = s11 = s0e = s1e = see = 0.0
             for i in range(k):
                 w = weights[d, i]
-                m0 = A[f, i, 0] - A[f, i, 2]
-                m1 = A[f, i, 1] - A[f, i, 2]
-                e = A[f, i, 2] - coords[i]
+                m0 = a0[i] - a2[i]
+                m1 = a1[i] - a2[i]
+                e = a2[i] - coords[i]
                 s00 += w * m0 * m0
                 s01 += w * m0 * m1
                 s11 += w * m1 * m1
@@ -218,43 +257,23 @@ def direction_signature(fields: np.ndarray, F: np.ndarray, faces: np.ndarray,
         ``out[f, i, j] = n . (g_i x g_j)`` with g the unit gradients: its sign is the turning
         sense from node i's direction to node j's.
     """
-    faces = np.asarray(faces, dtype=np.int64)
-    A = np.ascontiguousarray(fields[:, F[faces]].transpose(1, 0, 2))  # (c, k, 3)
-    return _signature_kernel(A, np.ascontiguousarray(face_grad[faces]), np.ascontiguousarray(face_normal[faces]))
+    return _signature_kernel(fields, F, np.asarray(faces, dtype=np.int64), face_grad, face_normal)
 
 
-@njit(cache=True)
-def _signature_kernel(A, G, N):
-    c, k = A.shape[0], A.shape[1]
-    out = np.empty((c, k, k))
-    g = np.empty((k, 3))
-    turned = np.empty((k, 3))
-    for f in range(c):
-        for i in range(k):
-            for d in range(3):
-                g[i, d] = A[f, i, 0] * G[f, 0, d] + A[f, i, 1] * G[f, 1, d] + A[f, i, 2] * G[f, 2, d]
-            norm = max(np.sqrt(g[i, 0] ** 2 + g[i, 1] ** 2 + g[i, 2] ** 2), 1e-300)
-            for d in range(3):
-                g[i, d] /= norm
-            # n . (g_i x g_j) = (n x g_i) . g_j: one cross product per node instead of per pair.
-            turned[i, 0] = N[f, 1] * g[i, 2] - N[f, 2] * g[i, 1]
-            turned[i, 1] = N[f, 2] * g[i, 0] - N[f, 0] * g[i, 2]
-            turned[i, 2] = N[f, 0] * g[i, 1] - N[f, 1] * g[i, 0]
-        for i in range(k):
-            for j in range(k):
-                out[f, i, j] = turned[i, 0] * g[j, 0] + turned[i, 1] * g[j, 1] + turned[i, 2] * g[j, 2]
-    return out
+def turning_disagreement(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, face_grad: np.ndarray,
+                         face_normal: np.ndarray, sig_s: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Weighted share of node pairs whose turning sense on each face differs from the source's.
 
-
-def orientation_disagreement(sig_s: np.ndarray, sig_t: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Weighted share of node pairs whose turning sense differs, per candidate face.
+    The signs of :func:`direction_signature` on the faces compared with those at the landmark,
+    each pair weighted by ``|sig_s| sqrt(w_i w_j)`` (a pair whose directions are nearly
+    parallel on the source says little), without forming the (c, k, k) signatures.
 
     Parameters
     ----------
+    fields, F, faces, face_grad, face_normal
+        As for :func:`direction_signature`.
     sig_s : (k, k) float
         Source signature at the landmark.
-    sig_t : (c, k, k) float
-        Target signatures on the candidate faces.
     weights : (k,) float
 
     Returns
@@ -262,11 +281,62 @@ def orientation_disagreement(sig_s: np.ndarray, sig_t: np.ndarray, weights: np.n
     (c,) float in [0, 1]
     """
     w = np.abs(sig_s) * np.sqrt(weights[:, None] * weights[None, :])
+    faces = np.asarray(faces, dtype=np.int64)
     total = w.sum()
     if total <= 0:
-        return np.zeros(len(sig_t))
-    differ = np.sign(sig_t) != np.sign(sig_s)[None]
-    return (differ * w[None]).sum(axis=(1, 2)) / total
+        return np.zeros(len(faces))
+    return _disagreement_kernel(fields, F, faces, face_grad, face_normal, np.sign(sig_s), w) / total
+
+
+@njit(cache=True)
+def _unit_directions(a0, a1, a2, face, G, N, g, turned):
+    """Unit gradients g (k, 3) of the node fields on one face (their values a0, a1, a2 at its
+    corners), and n x g (turned)."""
+    for i in range(a0.shape[0]):
+        for d in range(3):
+            g[i, d] = a0[i] * G[face, 0, d] + a1[i] * G[face, 1, d] + a2[i] * G[face, 2, d]
+        norm = max(np.sqrt(g[i, 0] ** 2 + g[i, 1] ** 2 + g[i, 2] ** 2), 1e-300)
+        for d in range(3):
+            g[i, d] /= norm
+        # n . (g_i x g_j) = (n x g_i) . g_j: one cross product per node instead of per pair.
+        turned[i, 0] = N[face, 1] * g[i, 2] - N[face, 2] * g[i, 1]
+        turned[i, 1] = N[face, 2] * g[i, 0] - N[face, 0] * g[i, 2]
+        turned[i, 2] = N[face, 0] * g[i, 1] - N[face, 1] * g[i, 0]
+
+
+@njit(cache=True)
+def _signature_kernel(fields, F, faces, G, N):
+    c, k = faces.shape[0], fields.shape[0]
+    out = np.empty((c, k, k))
+    g = np.empty((k, 3))
+    turned = np.empty((k, 3))
+    values, corners = _face_corner_values(fields, F, faces)
+    for f in range(c):
+        _unit_directions(values[corners[f, 0]], values[corners[f, 1]], values[corners[f, 2]], faces[f], G, N, g, turned)
+        for i in range(k):
+            for j in range(k):
+                out[f, i, j] = turned[i, 0] * g[j, 0] + turned[i, 1] * g[j, 1] + turned[i, 2] * g[j, 2]
+    return out
+
+
+@njit(cache=True)
+def _disagreement_kernel(fields, F, faces, G, N, sign_s, w):
+    c, k = faces.shape[0], fields.shape[0]
+    out = np.zeros(c)
+    g = np.empty((k, 3))
+    turned = np.empty((k, 3))
+    values, corners = _face_corner_values(fields, F, faces)
+    for f in range(c):
+        _unit_directions(values[corners[f, 0]], values[corners[f, 1]], values[corners[f, 2]], faces[f], G, N, g, turned)
+        acc = 0.0
+        for i in range(k):
+            for j in range(k):
+                value = turned[i, 0] * g[j, 0] + turned[i, 1] * g[j, 1] + turned[i, 2] * g[j, 2]
+                sign = np.nan if value != value else (1.0 if value > 0 else (-1.0 if value < 0 else 0.0))
+                if sign != sign_s[i, j]:  # as np.sign(...) != np.sign(...): NaN always differs
+                    acc += w[i, j]
+        out[f] = acc
+    return out
 
 
 def localize(fields: np.ndarray, F: np.ndarray, coords: np.ndarray, interval=(0.5, 1.5),
@@ -311,9 +381,8 @@ def localize(fields: np.ndarray, F: np.ndarray, coords: np.ndarray, interval=(0.
     dis = np.zeros(len(faces))
     if orientation is not None and len(coords) >= 2:
         sig_s, face_grad, face_normal = orientation
-        sig_t = direction_signature(fields, F, faces, face_grad, face_normal)
         w = np.ones(len(coords)) if weights is None else weights
-        dis = orientation_disagreement(sig_s, sig_t, w)
+        dis = turning_disagreement(fields, F, faces, face_grad, face_normal, sig_s, w)
         keep = dis <= 0.5
         if np.any(keep):
             flipped = np.where(keep, np.inf, res)

@@ -20,6 +20,7 @@ Two methods (``Params.method``):
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from collections.abc import Iterator, Sequence
@@ -1077,7 +1078,7 @@ class TargetSession:
         than 0.01 sqrt(area) on the source (a matched tip that is also an anchor) are left out."""
         d_s = self.kappa * anchors.source_fields[np.ix_(nodes, anchors.source_vertices[nodes])]
         d_t = anchors.target_fields[np.ix_(nodes, anchors.target_vertices[nodes])]
-        iu = np.triu_indices(len(nodes), 1)
+        iu = upper_pairs(len(nodes))
         d_s, d_t = 0.5 * (d_s + d_s.T)[iu], 0.5 * (d_t + d_t.T)[iu]
         keep = d_s > 0.01 * self.target.scale
         if not np.any(keep):
@@ -1105,7 +1106,7 @@ class TargetSession:
         d_t = self._target_fields(images)[:, images]
         d_t = 0.5 * (d_t + d_t.T)
         d_s = self.kappa * src.fields[np.ix_(probes, src.vertices[probes])]
-        iu = np.triu_indices(len(probes), 1)
+        iu = upper_pairs(len(probes))
         return float(np.mean(np.abs(d_t[iu] - d_s[iu]) / np.maximum(d_s[iu], 1e-12)))
 
     def _screen(self, src: SourceAnchors, m: Matching) -> float:
@@ -1179,11 +1180,9 @@ class TargetSession:
         around = self._faces_around(here.xyz, 0.1 * t.scale)
         if len(around) == 0:
             around = np.arange(len(t.F))
-        rng = np.random.default_rng(lm.face)
         pool_coords = self.kappa * coords_all[pool]
         draws = np.zeros((p.bootstrap_draws, len(pool)))
-        for d in range(p.bootstrap_draws):
-            chosen = rng.choice(len(pool), size=min(len(pool), max(4, int(0.6 * len(pool)))), replace=False)
+        for d, chosen in enumerate(bootstrap_subsets(int(lm.face), len(pool), p.bootstrap_draws)):
             draws[d, chosen] = 1.0 / np.maximum(pool_coords[chosen], 0.02 * t.scale) ** 2
         boot = 0.0
         if p.bootstrap_draws and len(pool) >= 3:
@@ -1221,6 +1220,27 @@ class TargetSession:
                               s.full_vertices(anchors.source_vertices[nearest]),
                               t.full_vertices(anchors.target_vertices[nearest]),
                               tuple(alternatives), diag)
+
+
+@functools.lru_cache(maxsize=64)
+def upper_pairs(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.triu_indices(k, 1)``, made once per size (read-only)."""
+    iu = np.triu_indices(k, 1)
+    for a in iu:
+        a.flags.writeable = False
+    return iu
+
+
+@functools.lru_cache(maxsize=4096)
+def bootstrap_subsets(seed: int, n: int, draws: int) -> tuple[np.ndarray, ...]:
+    """The random node subsets of a landmark's bootstrap (60% of its ``n`` nodes, at least
+    four, in each of ``draws``), seeded by its face so that every target of a landmark draws
+    the same ones; made once per landmark (read-only)."""
+    rng = np.random.default_rng(seed)
+    out = tuple(rng.choice(n, size=min(n, max(4, int(0.6 * n))), replace=False) for _ in range(draws))
+    for a in out:
+        a.flags.writeable = False
+    return out
 
 
 def candidate_matchings(matchings: list[Matching], screen, target_weights: np.ndarray,

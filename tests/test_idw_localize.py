@@ -6,7 +6,14 @@ from shapes import grid, mirror_ambiguous_plane
 
 from ltmg_core.geodesics import GeodesicSolver
 from ltmg_core.idw import fit_idw, idw_fields, node_ratios, quantile_function, quantile_levels
-from ltmg_core.localize import direction_signature, fit_on_faces, localize, locate_many
+from ltmg_core.localize import (
+    candidate_faces,
+    direction_signature,
+    fit_on_faces,
+    localize,
+    locate_many,
+    turning_disagreement,
+)
 from ltmg_core.mesh import face_normals
 from ltmg_core.minimal_graph import is_enclosed, localization_error, minimal_graph
 from ltmg_core.orientation import face_gradient_basis
@@ -117,6 +124,38 @@ def test_direction_signature_is_the_signed_sine_between_gradients():
     np.testing.assert_allclose(sig[:, 0, 1], normal_z, atol=1e-12)
     np.testing.assert_allclose(sig[:, 1, 0], -normal_z, atol=1e-12)
     np.testing.assert_allclose(sig[:, 0, 0], 0.0, atol=1e-12)
+
+
+def test_candidate_faces_are_those_with_a_corner_inside_every_interval():
+    V, F = grid(9, size=1.0)
+    nodes = np.array([0, 8, 80])
+    fields = np.linalg.norm(V[None] - V[nodes][:, None], axis=2)
+    coords = np.array([0.5, 0.6, 0.7])
+    faces = candidate_faces(fields, F, coords, (0.5, 1.5), slack=0.01)
+    lo, hi = 0.5 * coords - 0.01, 1.5 * coords + 0.01
+    inside = (fields >= lo[:, None]) & (fields <= hi[:, None])          # (nodes, vertices)
+    expected = np.flatnonzero(inside[:, F].any(axis=2).all(axis=0))     # a corner per node
+    np.testing.assert_array_equal(faces, expected)
+    assert 0 < len(faces) < len(F)
+    assert len(candidate_faces(fields, F, np.array([5.0, 5.0, 5.0]), (0.5, 1.5), 0.0)) == 0
+
+
+def test_turning_disagreement_is_the_weighted_share_of_node_pairs_that_turn_the_other_way():
+    V, F = grid(7, size=1.0)
+    rng = np.random.default_rng(5)
+    nodes = rng.choice(len(V), 4, replace=False)
+    fields = np.linalg.norm(V[None] - V[nodes][:, None], axis=2) * (1 + 0.2 * rng.random((4, len(V))))
+    G, N = face_gradient_basis(V, F), face_normals(V, F)
+    faces = np.arange(len(F))
+    sig = direction_signature(fields, F, faces, G, N)
+    sig_s, weights = sig[10], rng.random(4) + 0.5
+    got = turning_disagreement(fields, F, faces, G, N, sig_s, weights)
+    w = np.abs(sig_s) * np.sqrt(np.outer(weights, weights))
+    expected = ((np.sign(sig) != np.sign(sig_s)) * w).sum(axis=(1, 2)) / w.sum()
+    np.testing.assert_allclose(got, expected, atol=1e-12)
+    assert got[10] == 0.0 and got.max() > 0.5                             # the face itself agrees
+    # A source that turns the other way everywhere (a mirror image): every pair disagrees.
+    np.testing.assert_allclose(turning_disagreement(fields, F, np.array([10]), G, N, -sig_s, weights), 1.0)
 
 
 def test_orientation_keeps_the_right_side_when_distances_are_mirror_ambiguous():
