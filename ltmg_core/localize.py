@@ -332,9 +332,10 @@ def _disagreement_kernel(fields, F, faces, G, N, sign_s, w):
         for i in range(k):
             for j in range(k):
                 value = turned[i, 0] * g[j, 0] + turned[i, 1] * g[j, 1] + turned[i, 2] * g[j, 2]
-                sign = np.nan if value != value else (1.0 if value > 0 else (-1.0 if value < 0 else 0.0))
-                if sign != sign_s[i, j]:  # as np.sign(...) != np.sign(...): NaN always differs
-                    acc += w[i, j]
+                # As np.sign(value) != sign_s (NaN always differs), without branches: the signs
+                # are nearly random across faces, and mispredicted branches cost a third.
+                differ = (((value > 0) * 1.0 - (value < 0) * 1.0) != sign_s[i, j]) | (value != value)
+                acc += w[i, j] * differ
         out[f] = acc
     return out
 
