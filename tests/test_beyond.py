@@ -15,7 +15,7 @@ from ltmg_core.geodesics import GeodesicSolver
 from ltmg_core.localize import localize
 from ltmg_core.mesh import subdivide_midpoint
 from ltmg_core.spectral import NearestRows
-from ltmg_core.transfer import LandmarkResult, TargetSession, plan_landmark, source_anchors
+from ltmg_core.transfer import LandmarkResult, TargetSession, bootstrap_subsets, plan_landmark, source_anchors
 
 
 def test_on_a_mirror_symmetric_shape_landmarks_land_on_their_own_side():
@@ -92,6 +92,16 @@ def test_confidence_orders_landmarks_by_their_real_error(prepared_sample):
     # How the map changes distances among the landmark's nearest anchors, alone: measured 0.26.
     local = np.array([r.diagnostics["local_distortion"] for r in results])
     assert np.corrcoef(rank(local), rank(err))[0, 1] > 0.15
+
+
+def test_the_bootstrap_draws_the_same_node_subsets_for_a_landmark_on_every_target():
+    first = bootstrap_subsets(1234, 16, 6)
+    assert bootstrap_subsets(1234, 16, 6) is first            # made once, shared
+    assert len(first) == 6 and all(len(c) == 9 and len(set(c)) == 9 for c in first)  # 60% of 16
+    assert all(c.min() >= 0 and c.max() < 16 and not c.flags.writeable for c in first)
+    assert len({tuple(c) for c in first}) > 1                 # different subsets in one landmark
+    assert [len(c) for c in bootstrap_subsets(7, 5, 3)] == [4, 4, 4]  # at least four nodes
+    assert any(not np.array_equal(a, b) for a, b in zip(first, bootstrap_subsets(1235, 16, 6), strict=True))
 
 
 def test_a_copy_of_the_source_gets_every_landmark_exactly_back(prepared_sample):
