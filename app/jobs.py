@@ -20,6 +20,7 @@ import numpy as np
 from ltmg_core import Params, Progress
 from ltmg_core.errors import LtmgError
 from ltmg_core.family import choose_routes, legs_to_measure, through
+from ltmg_core.localize import compile_kernels
 from ltmg_core.prepare import PreparedMesh, iter_prepare
 from ltmg_core.surface import SurfacePoint
 from ltmg_core.threads import one_blas_thread
@@ -120,11 +121,17 @@ class WorkerState:
         self.params = Params()
         # Work on the source for an idle moment (the user is placing landmarks): (mesh key, step)
         self.idle_work: deque[tuple[str, object]] = deque()
+        self.kernels_queued = False
 
     def warm_up(self, source_key: str) -> None:
         """Queue, for when no job is waiting, what the first transfers from this source would
         otherwise compute before their first answer: its anchors, fits and neighbours, then its
-        symmetry (0.4-0.9 s on a 5k source, needed by a target with a mirrored patch)."""
+        symmetry (0.4-0.9 s on a 5k source, needed by a target with a mirrored patch). The first
+        time, the localization's compiled kernels come first (after a fresh install, compiling
+        them made the first landmark wait several seconds)."""
+        if not self.kernels_queued:
+            self.idle_work.append(("", compile_kernels))
+            self.kernels_queued = True
         if self.params.method != "refined":
             return
         source, params = self.prepared[source_key], self.params
@@ -140,7 +147,7 @@ class WorkerState:
         try:
             step()
         except Exception:  # the same work is redone (and reported) by the transfer that needs it
-            log.warning("warming up the source failed:\n%s", traceback.format_exc())
+            log.warning("idle work (warming up) failed:\n%s", traceback.format_exc())
         return True
 
     def forget(self, key: str) -> None:

@@ -419,3 +419,22 @@ def _other_minima(V, F, faces, bary, res, dis, taken, count, separation):
             out.append((int(faces[c]), bary[c], float(res[c]), float(dis[c])))
             picked.append(xyz[c])
     return tuple(out)
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the kernels of :func:`localize` and
+    :func:`locate_many` for the array types of prepared meshes, on a two-triangle square.
+
+    The first landmark placed after a fresh install would otherwise wait for them (several
+    seconds); a worker runs this while it is idle."""
+    from .mesh import face_normals
+    from .orientation import face_gradient_basis
+
+    V = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]])
+    F = np.ascontiguousarray([[0, 1, 2], [0, 2, 3]], dtype=np.int64)
+    fields = np.ascontiguousarray(np.linalg.norm(V[None] - V[:, None], axis=2)[:3])  # from three corners
+    G, N = face_gradient_basis(V, F), face_normals(V, F)
+    coords = fields[:, 2].copy()
+    sig = direction_signature(fields, F, np.array([0]), G, N)[0]
+    localize(fields, F, coords, orientation=(sig, G, N), weights=np.ones(3), n_others=1, separation=0.1, V=V)
+    locate_many(fields, F, np.arange(2), coords, np.ones((2, 3)))

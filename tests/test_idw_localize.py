@@ -4,10 +4,12 @@ import numpy as np
 import pytest
 from shapes import grid, mirror_ambiguous_plane
 
+import ltmg_core.localize as localize_module
 from ltmg_core.geodesics import GeodesicSolver
 from ltmg_core.idw import fit_idw, idw_fields, node_ratios, quantile_function, quantile_levels
 from ltmg_core.localize import (
     candidate_faces,
+    compile_kernels,
     direction_signature,
     fit_on_faces,
     localize,
@@ -17,6 +19,8 @@ from ltmg_core.localize import (
 from ltmg_core.mesh import face_normals
 from ltmg_core.minimal_graph import is_enclosed, localization_error, minimal_graph
 from ltmg_core.orientation import face_gradient_basis
+from ltmg_core.surface import SurfacePoint
+from ltmg_core.transfer import Landmark, TargetSession, plan_landmark
 
 
 def test_weighted_quantiles_of_a_known_distribution():
@@ -207,3 +211,20 @@ def test_minimal_graph_grows_until_the_landmark_is_unique_and_enclosed():
     assert 3 <= len(g.nodes) <= 5
     assert g.localization_error < 0.1
     assert g.nodes[0] == int(np.argmin(fields[:, v]))   # grown from the nearest feature point
+
+
+def test_compiling_the_kernels_ahead_covers_the_array_types_of_a_real_transfer(prepared_sample):
+    # The app's worker compiles them while idle; a type it missed would compile (seconds) at
+    # the user's first landmark instead.
+    compile_kernels()
+    names = ("_interval_kernel", "_face_fits_kernel", "_signature_kernel", "_disagreement_kernel")  # (the
+    # helpers they call are compiled into them)
+    kernels = [getattr(localize_module, name) for name in names]
+    compiled = [len(k.signatures) for k in kernels]
+    assert min(compiled) >= 1
+    params, source, target = prepared_sample
+    session = TargetSession(source, target, params)
+    for v in (0, 1000, 2000):
+        point = SurfacePoint.at_vertex(source.V, source.F, v)
+        assert session.transfer(plan_landmark(source, Landmark(f"L{v}", point), params)).point is not None
+    assert [len(k.signatures) for k in kernels] == compiled
