@@ -53,7 +53,8 @@ def test_an_idle_worker_warms_the_source_up_so_its_first_session_needs_nothing_m
     meshes = {name: MeshData(name, name, *read_mesh(SAMPLE / f"{name}.off")[:2]) for name in ("cat0", "cat1")}
     state = WorkerState()
     list(PrepareJob(meshes["cat0"], params, None).run(state))  # the source
-    assert [key for key, _ in state.idle_work] == ["cat0", "cat0"]  # anchors and fits, then symmetry
+    # the localization's compiled kernels (once per worker), anchors and fits, then symmetry
+    assert [key for key, _ in state.idle_work] == ["", "cat0", "cat0"]
     source = state.prepared["cat0"]
     before = set(source.cache)
     while state.run_idle_step():
@@ -65,8 +66,9 @@ def test_an_idle_worker_warms_the_source_up_so_its_first_session_needs_nothing_m
     assert not state.idle_work
     state.session("cat0", "cat1")  # matched, refined and anchored
     assert source.solver.n_solves == solves and set(source.cache) == cached
-    # a source that is dropped takes its queued work with it
+    # a source that is dropped takes its queued work with it (the kernels are queued only once)
     state.warm_up("cat0")
+    assert [key for key, _ in state.idle_work] == ["cat0", "cat0"]
     state.forget("cat0")
     assert not state.idle_work and not state.run_idle_step()
 
