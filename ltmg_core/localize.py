@@ -22,6 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .mesh import face_normals
+from .orientation import face_gradient_basis
+
 
 @dataclass(frozen=True)
 class Localization:
@@ -85,7 +88,7 @@ def _interval_kernel(fields, F, lo, hi):
 
 
 def _face_fits(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, coords: np.ndarray,
-               weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+               weights: np.ndarray, gathered: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 6b on every face for every weighting: the best point with non-negative barycentric
     weights, the interior solution when it is inside the face, else the best point of its edges.
 
@@ -100,6 +103,8 @@ def _face_fits(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, coords: np.
     coords : (k,) float
     weights : (d, k) float
         Non-negative; a zero leaves a node out of that fit.
+    gathered : tuple, optional
+        ``_face_corner_values(fields, F, faces)``, when the caller has it already.
 
     Returns
     -------
@@ -107,16 +112,21 @@ def _face_fits(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, coords: np.
     cost : (d, c) float
         Weighted sum of squared residuals.
     """
-    return _face_fits_kernel(fields, F, np.asarray(faces, dtype=np.int64), np.asarray(coords, dtype=float),
-                             np.ascontiguousarray(weights, dtype=float))
+    values, corners = gathered if gathered is not None else _face_corner_values(fields, F, faces)
+    weights = np.ascontiguousarray(weights, dtype=float)
+    return _face_fits_kernel(values, corners, np.asarray(coords, dtype=float), weights)
+
+
+def _face_corner_values(fields: np.ndarray, F: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The nodes' values at the faces' corners, (u, k), and the row of each corner, (c, 3)
+    (:func:`_corner_kernel`): one gather for every kernel run on the same faces."""
+    return _corner_kernel(fields, F, np.asarray(faces, dtype=np.int64))
 
 
 @njit(cache=True)
-def _face_corner_values(fields, F, faces):
-    """The nodes' values at the faces' corners, (u, k), and the row of each corner, (c, 3).
-
-    Gathered vertex by vertex, not face by face: a vertex is a corner of about six faces, and
-    each read of a long row of ``fields`` at a scattered vertex is a cache miss."""
+def _corner_kernel(fields, F, faces):
+    # Vertex by vertex, not face by face: a vertex is a corner of about six faces, and each
+    # read of a long row of ``fields`` at a scattered vertex is a cache miss.
     k = fields.shape[0]
     slot = np.full(fields.shape[1], -1, dtype=np.int64)
     columns = np.empty((3 * faces.shape[0], k))
@@ -137,12 +147,11 @@ def _face_corner_values(fields, F, faces):
 
 
 @njit(cache=True)
-def _face_fits_kernel(fields, F, faces, coords, weights):
-    c, k = faces.shape[0], fields.shape[0]
+def _face_fits_kernel(values, corners, coords, weights):
+    c, k = corners.shape[0], values.shape[1]
     d_count = weights.shape[0]
     bary = np.zeros((d_count, c, 3))
     cost = np.empty((d_count, c))
-    values, corners = _face_corner_values(fields, F, faces)
     for f in range(c):
         a0, a1, a2 = values[corners[f, 0]], values[corners[f, 1]], values[corners[f, 2]]
         for d in range(d_count):
@@ -196,7 +205,7 @@ def _face_fits_kernel(fields, F, faces, coords, weights):
 
 
 def fit_on_faces(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, coords: np.ndarray,
-                 weights: np.ndarray | None = None):
+                 weights: np.ndarray | None = None, gathered: tuple | None = None):
     """Best point of each face for step (2) (Eq. 6b with non-negative weights).
 
     Parameters
@@ -207,6 +216,8 @@ def fit_on_faces(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, coords: n
     coords : (k,) float
     weights : (k,) float, optional
         Per-node weights of the least squares (default all one).
+    gathered : tuple, optional
+        As for :func:`_face_fits`.
 
     Returns
     -------
@@ -215,7 +226,7 @@ def fit_on_faces(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, coords: n
         Weighted RMS residual.
     """
     weights = np.ones(len(coords)) if weights is None else np.asarray(weights, dtype=float)
-    bary, cost = _face_fits(fields, F, faces, coords, weights[None])
+    bary, cost = _face_fits(fields, F, faces, coords, weights[None], gathered)
     return bary[0], np.sqrt(cost[0] / len(coords)) / np.sqrt(np.mean(weights))
 
 
@@ -257,11 +268,13 @@ def direction_signature(fields: np.ndarray, F: np.ndarray, faces: np.ndarray,
         ``out[f, i, j] = n . (g_i x g_j)`` with g the unit gradients: its sign is the turning
         sense from node i's direction to node j's.
     """
-    return _signature_kernel(fields, F, np.asarray(faces, dtype=np.int64), face_grad, face_normal)
+    faces = np.asarray(faces, dtype=np.int64)
+    return _signature_kernel(*_face_corner_values(fields, F, faces), faces, face_grad, face_normal)
 
 
 def turning_disagreement(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, face_grad: np.ndarray,
-                         face_normal: np.ndarray, sig_s: np.ndarray, weights: np.ndarray) -> np.ndarray:
+                         face_normal: np.ndarray, sig_s: np.ndarray, weights: np.ndarray,
+                         gathered: tuple | None = None) -> np.ndarray:
     """Weighted share of node pairs whose turning sense on each face differs from the source's.
 
     The signs of :func:`direction_signature` on the faces compared with those at the landmark,
@@ -275,6 +288,8 @@ def turning_disagreement(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, f
     sig_s : (k, k) float
         Source signature at the landmark.
     weights : (k,) float
+    gathered : tuple, optional
+        As for :func:`_face_fits`.
 
     Returns
     -------
@@ -285,7 +300,8 @@ def turning_disagreement(fields: np.ndarray, F: np.ndarray, faces: np.ndarray, f
     total = w.sum()
     if total <= 0:
         return np.zeros(len(faces))
-    return _disagreement_kernel(fields, F, faces, face_grad, face_normal, np.sign(sig_s), w) / total
+    values, corners = gathered if gathered is not None else _face_corner_values(fields, F, faces)
+    return _disagreement_kernel(values, corners, faces, face_grad, face_normal, np.sign(sig_s), w) / total
 
 
 @njit(cache=True)
@@ -305,12 +321,11 @@ def _unit_directions(a0, a1, a2, face, G, N, g, turned):
 
 
 @njit(cache=True)
-def _signature_kernel(fields, F, faces, G, N):
-    c, k = faces.shape[0], fields.shape[0]
+def _signature_kernel(values, corners, faces, G, N):
+    c, k = faces.shape[0], values.shape[1]
     out = np.empty((c, k, k))
     g = np.empty((k, 3))
     turned = np.empty((k, 3))
-    values, corners = _face_corner_values(fields, F, faces)
     for f in range(c):
         _unit_directions(values[corners[f, 0]], values[corners[f, 1]], values[corners[f, 2]], faces[f], G, N, g, turned)
         for i in range(k):
@@ -320,12 +335,11 @@ def _signature_kernel(fields, F, faces, G, N):
 
 
 @njit(cache=True)
-def _disagreement_kernel(fields, F, faces, G, N, sign_s, w):
-    c, k = faces.shape[0], fields.shape[0]
+def _disagreement_kernel(values, corners, faces, G, N, sign_s, w):
+    c, k = faces.shape[0], values.shape[1]
     out = np.zeros(c)
     g = np.empty((k, 3))
     turned = np.empty((k, 3))
-    values, corners = _face_corner_values(fields, F, faces)
     for f in range(c):
         _unit_directions(values[corners[f, 0]], values[corners[f, 1]], values[corners[f, 2]], faces[f], G, N, g, turned)
         acc = 0.0
@@ -377,13 +391,14 @@ def localize(fields: np.ndarray, F: np.ndarray, coords: np.ndarray, interval=(0.
     n_cand = len(faces)
     if n_cand == 0:
         faces = np.arange(len(F))
-    bary, res = fit_on_faces(fields, F, faces, coords, weights)
+    gathered = _face_corner_values(fields, F, faces)  # shared by the fits and the turning sense
+    bary, res = fit_on_faces(fields, F, faces, coords, weights, gathered)
     mirror = None
     dis = np.zeros(len(faces))
     if orientation is not None and len(coords) >= 2:
         sig_s, face_grad, face_normal = orientation
         w = np.ones(len(coords)) if weights is None else weights
-        dis = turning_disagreement(fields, F, faces, face_grad, face_normal, sig_s, w)
+        dis = turning_disagreement(fields, F, faces, face_grad, face_normal, sig_s, w, gathered)
         keep = dis <= 0.5
         if np.any(keep):
             flipped = np.where(keep, np.inf, res)
@@ -427,9 +442,6 @@ def compile_kernels() -> None:
 
     The first landmark placed after a fresh install would otherwise wait for them (several
     seconds); a worker runs this while it is idle."""
-    from .mesh import face_normals
-    from .orientation import face_gradient_basis
-
     V = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]])
     F = np.ascontiguousarray([[0, 1, 2], [0, 2, 3]], dtype=np.int64)
     fields = np.ascontiguousarray(np.linalg.norm(V[None] - V[:, None], axis=2)[:3])  # from three corners

@@ -217,8 +217,8 @@ def test_compiling_the_kernels_ahead_covers_the_array_types_of_a_real_transfer(p
     # The app's worker compiles them while idle; a type it missed would compile (seconds) at
     # the user's first landmark instead.
     compile_kernels()
-    names = ("_interval_kernel", "_face_fits_kernel", "_signature_kernel", "_disagreement_kernel")  # (the
-    # helpers they call are compiled into them)
+    names = ("_interval_kernel", "_corner_kernel", "_face_fits_kernel", "_signature_kernel",
+             "_disagreement_kernel")  # (the helper they call is compiled into them)
     kernels = [getattr(localize_module, name) for name in names]
     compiled = [len(k.signatures) for k in kernels]
     assert min(compiled) >= 1
