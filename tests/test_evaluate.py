@@ -2,10 +2,11 @@
 
 import numpy as np
 from conftest import SAMPLE
-from shapes import grid
+from scipy.spatial import cKDTree
+from shapes import creature, grid, write_obj
 
 from ltmg_core import clean_mesh, read_mesh
-from ltmg_core.evaluate import ExactDistances
+from ltmg_core.evaluate import ExactDistances, family_mirror, reflection_map
 
 
 def test_on_a_plane_the_exact_distance_to_any_point_is_the_straight_line():
@@ -75,3 +76,36 @@ def test_evaluate_writes_one_row_per_landmark_with_its_errors_and_confidence(tmp
     assert all(float(r["local_distortion"]) >= 0 and r["residual"] != "" for r in rows)
     # Most of the cat's landmarks land close (measured: 11 of 12 within 0.05, the worst 0.070).
     assert np.mean(strict <= 0.05) >= 0.75
+
+
+def _mirror_partners(V):
+    """The partner of each vertex of a shape symmetric across y = 0 (by construction)."""
+    return cKDTree(V).query(V * np.array([1.0, -1.0, 1.0]))[1]
+
+
+def test_the_reflection_map_finds_a_tilted_mirror_plane_exactly():
+    V, _ = creature(3)
+    expected = _mirror_partners(V)
+    assert np.mean(expected != np.arange(len(V))) > 0.9  # most vertices have a partner elsewhere
+    angle = 0.4  # the plane y = 0 turned about the x axis, and the shape moved
+    R = np.array([[1, 0, 0], [0, np.cos(angle), -np.sin(angle)], [0, np.sin(angle), np.cos(angle)]])
+    mirror, residual = reflection_map(V @ R.T + [0.3, -2.0, 5.0])
+    np.testing.assert_array_equal(mirror, expected)
+    assert residual < 1e-6
+
+
+def test_the_family_mirror_comes_from_its_most_symmetric_pose_through_the_screen(tmp_path):
+    V, F = creature(3)
+    paths = []
+    for i, amount in enumerate([0.25, 0.15, 0.0, 0.2, 0.3]):  # pose 2 is the symmetric one
+        # One side pushed up: the poses lose their mirror symmetry by this much.
+        W = V + amount * np.clip(V[:, 1:2], 0, None) * np.array([0.0, 0.0, 1.0])
+        paths.append(tmp_path / f"{i:02d}.obj")
+        write_obj(paths[-1], W, F)
+    mirror, residual = family_mirror([str(p) for p in paths], screen_vertices=200, finalists=2)
+    np.testing.assert_array_equal(mirror, _mirror_partners(V))
+    assert residual < 1e-6
+    # Screened or not, the same answer.
+    full, full_residual = family_mirror([str(p) for p in paths], finalists=len(paths))
+    np.testing.assert_array_equal(full, mirror)
+    assert full_residual == residual
