@@ -5,7 +5,14 @@ import pytest
 from shapes import grid, tetrahedron, write_obj, write_off
 
 from ltmg_core import MeshError, clean_mesh, read_mesh
-from ltmg_core.mesh import face_normals, mesh_area, orient_faces, subdivide_midpoint
+from ltmg_core.mesh import (
+    _drop_duplicate_faces,
+    _face_components,
+    face_normals,
+    mesh_area,
+    orient_faces,
+    subdivide_midpoint,
+)
 
 
 def signed_volume(V, F):
@@ -116,6 +123,30 @@ def test_degenerate_and_duplicate_faces_are_dropped():
     F = np.vstack([F, [[0, 0, 1]], F[:1]])
     _, F2, rep = clean_mesh(V, F)
     assert len(F2) == 4 and rep.n_degenerate_faces == 1
+
+
+@pytest.mark.parametrize("n_vertices", [1000, 3_000_000])  # one key per face; rows beyond 2M vertices
+def test_duplicate_faces_are_the_repeats_of_three_corners_in_any_order(n_vertices):
+    rng = np.random.default_rng(1)
+    F = rng.integers(0, n_vertices, size=(3000, 3))
+    repeats = rng.choice(3000, 500)
+    F = np.vstack([F, F[repeats][:, [1, 2, 0]], F[repeats[:100]][:, ::-1], [[0, 1, 2], [2, 1, 0]]])
+    kept = _drop_duplicate_faces(F)
+    # Brute force: each face kept unless the same corner set came before it.
+    seen, expected = set(), []
+    for f in F:
+        key = tuple(sorted(f))
+        if key not in seen:
+            seen.add(key)
+            expected.append(f)
+    np.testing.assert_array_equal(kept, np.array(expected))
+
+
+def test_components_are_joined_through_a_shared_vertex_not_only_an_edge():
+    # Two triangles touching at vertex 2, and a third apart: two components.
+    F = np.array([[0, 1, 2], [2, 3, 4], [5, 6, 7]])
+    labels = _face_components(F, 8)
+    assert labels[0] == labels[1] != labels[2]
 
 
 def test_orient_faces_on_a_large_grid_is_consistent():
