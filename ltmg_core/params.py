@@ -205,6 +205,10 @@ class Params:
         they do are torn apart by the map (:func:`ltmg_core.symmetry.torn_parts`).
     torn_min_share : float
         Smallest share of the samples in a torn part worth sending to the other side.
+    torn_mirror_ratio : float
+        A torn part is not sent to the other side when its geodesic distances to the body fit
+        where it is this many times better than they fit its mirror (on a source with a
+        left-right symmetry; see :meth:`~ltmg_core.transfer.TargetSession._repair_torn`).
     descriptor_tie_break : float
         Of the maps whose distortion is within ``final_margin`` of the least, one whose wave
         kernel disagreement is this share below that map's wins (0: never; see
@@ -294,6 +298,7 @@ class Params:
     mirror_distortion_margin: float = 0.25
     torn_stretch: float = 3.0
     torn_min_share: float = 0.01
+    torn_mirror_ratio: float = 1.5
     descriptor_tie_break: float = 0.2
     symmetry_distortion: float = 0.05
     symmetry_mirrored_share: float = 0.1

@@ -748,6 +748,18 @@ class TargetSession:
         0.05 69.62 -> 71.75%, within 0.10 90.62 -> 91.75%, max 0.88 -> 0.63 (cat 06 68 -> 77%,
         its max 0.42 -> 0.08; lion 05, its tail and a leg exchanged, 47 -> 55%, max 0.88 ->
         0.25).
+
+        A part is not sent to the other side when it already sits where its distances to the
+        body say, not where its mirror's do (:meth:`_fits_where_it_is`): a part that only looks
+        torn because it lay near the body in space on the source (a centaur's hand by its
+        flank). The mirror start costs the target's own symmetry (1.4-2.7 s on a 5k target).
+        Measured at every torn repair of the evaluation cases, the 22 other partners of their
+        TOSCA sources, 78 TOSCA pairs from other sources and the Sumner poses 04-10 (heat
+        solves, the refined maps only): the mirror start is skipped on the 8 targets whose part
+        fits where it is 1.7-3.5 times better than its mirror (TOSCA centaur1-5 from centaur0 or
+        centaur1, horse6 and horse7 from horse5), where it never held the part to the body;
+        the repairs kept elsewhere came at ratios 1.0-1.3 (dog6 from dog1 by the mirror start,
+        cat6, Sumner lion 05 and 06 from the body). Same answers.
         """
         s, t, p = self.source, self.target, self.params
         if not p.mirror_repair:
@@ -761,9 +773,13 @@ class TargetSession:
         # The target's symmetry first: a leg sent onto the other one that was mapped right
         # (both on one side) is sent back by it, not by the source's, whose image of the mirror
         # leg is that same side.
+        # The body's probes and their fields, found once for the check and the body start.
+        body_probes = functools.cache(lambda: self._body_probes(src, C, parts == 0))
         starts = (("sent to the other side",
                    lambda: self._mirror_start(src, tsamp, C, refined, flip, target_first=True)),
-                  ("placed from the body", lambda: self._body_start(src, tsamp, C, refined, flip, parts == 0)))
+                  ("placed from the body", lambda: self._body_start(src, tsamp, refined, flip, body_probes())))
+        if self._fits_where_it_is(src, tsamp, refined, flip, body_probes):
+            starts = starts[1:]
         for how, make_start in starts:
             start = make_start()
             if start is None:
@@ -781,24 +797,56 @@ class TargetSession:
                 return C2, refined2
         return C, refined
 
-    def _body_start(self, src: SourceAnchors, tsamp: np.ndarray, C: np.ndarray, refined: np.ndarray,
-                    which: np.ndarray, body: np.ndarray) -> np.ndarray | None:
-        """The map's images of the samples with those of ``which`` (bool) placed by their geodesic
-        coordinates to the probe anchors on the body (of the first ``Params.n_final_probes``
-        anchors, those whose nearest sample is one of ``body``, bool): each goes to the target
-        sample whose distances to those anchors' images match its own best; None when fewer than
-        four anchors are on the body."""
+    def _body_probes(self, src: SourceAnchors, C: np.ndarray, body: np.ndarray) -> tuple | None:
+        """The probe anchors on the body (of the first ``Params.n_final_probes`` anchors, those
+        whose nearest sample is one of ``body``, bool) and the target distance fields of their
+        images under C, (b,) and (b, n); None when fewer than four are on the body."""
         s, t, p = self.source, self.target, self.params
         probes = np.arange(min(p.n_final_probes, len(src.vertices)))
         on_body = body[cKDTree(s.V[src.samples]).query(s.V[src.vertices[probes]])[1]]
         probes = probes[on_body]
         if len(probes) < 4:
             return None
-        images = map_points(s.basis[src.vertices[probes]], t.basis, C)
-        coords_t = self._target_fields(images)[:, tsamp]
+        return probes, self._target_fields(map_points(s.basis[src.vertices[probes]], t.basis, C))
+
+    def _fits_where_it_is(self, src: SourceAnchors, tsamp: np.ndarray, refined: np.ndarray,
+                          which: np.ndarray, body_probes) -> bool:
+        """Whether the samples of ``which`` (bool) sit where their geodesic distances to the body
+        probes say, ``Params.torn_mirror_ratio`` times better than the distances of their mirror
+        points (the source's symmetry) do: the median over the samples of the mean difference
+        between the target distances from their images and the source distances, relative to
+        the mean source distance. ``body_probes()`` gives :meth:`_body_probes` (asked only when
+        the source has a symmetry). False when it has none or the body too few probes."""
+        s, p = self.source, self.params
+        symmetry = source_symmetry(s, p)
+        found = body_probes() if symmetry is not None else None
+        if found is None:
+            return False
+        probes, fields = found
+        d_t = fields[:, tsamp[refined[which]]]
+        x = src.samples[which]
+        d_s = self.kappa * src.fields[np.ix_(probes, x)]
+        d_m = self.kappa * src.fields[np.ix_(probes, np.asarray(symmetry[x]))]
+        scale = np.maximum(d_s.mean(axis=0), 1e-12)
+        here = float(np.median(np.abs(d_t - d_s).mean(axis=0) / scale))
+        mirrored = float(np.median(np.abs(d_t - d_m).mean(axis=0) / scale))
+        fits = mirrored >= p.torn_mirror_ratio * here
+        log.debug("%s: torn parts fit where they are %.3f, their mirror %.3f%s", self.target.name, here, mirrored,
+                  ": not sent to the other side" if fits else "")
+        return fits
+
+    def _body_start(self, src: SourceAnchors, tsamp: np.ndarray, refined: np.ndarray,
+                    which: np.ndarray, found: tuple | None) -> np.ndarray | None:
+        """The map's images of the samples with those of ``which`` (bool) placed by their geodesic
+        coordinates to the probe anchors on the body (``found``, from :meth:`_body_probes`): each
+        goes to the target sample whose distances to those anchors' images match its own best;
+        None when fewer than four anchors are on the body (``found`` None)."""
+        if found is None:
+            return None
+        probes, fields = found
         coords_s = self.kappa * src.fields[np.ix_(probes, src.samples[which])]
         start = refined.copy()
-        start[which] = cKDTree(coords_t.T).query(coords_s.T)[1]
+        start[which] = cKDTree(fields[:, tsamp].T).query(coords_s.T)[1]
         return start
 
     def _reverse_map(self, src: SourceAnchors, images: np.ndarray, k: int) -> NearestRows:

@@ -151,20 +151,28 @@ def test_torn_parts_are_the_blocks_a_map_sends_away_from_their_neighbours():
     assert np.all(torn_parts(P, P * 1.5) == 0)  # a uniform stretch by less than 3 tears nothing
 
 
-def test_a_leg_sent_to_the_other_leg_is_sent_back(creatures):
-    params, source, target, mirror = creatures
+def _left_front_leg(creatures):
+    """A session on the creatures, its anchors, target samples, basis size, fits, and the
+    samples on the left front leg."""
+    params, source, target, _ = creatures
     # The creature's front legs are only 2.5-4 sample spacings apart at their roots (a dog's,
     # 10 and more), so a tear is a stretch of 2 here.
     params = params.replace(torn_stretch=2.0)
     session = TargetSession(source, target, params)
     src = source_anchors(source, params)
-    assert np.all(torn_parts(source.V[src.samples], target.V[src.samples], stretch=2.0) == 0)  # the right map
     tsamp = refinement_samples(target, params.zoomout_target_samples)
     k = params.spectral_k
-    fits = sample_fits(source, src.samples, k)
-    P = source.V[src.samples]
     axis = np.array([0.5, 0.6, -0.6]) / np.linalg.norm([0.5, 0.6, -0.6])
-    leg = P @ axis > 1.15  # the left front leg
+    leg = source.V[src.samples] @ axis > 1.15
+    return session, src, tsamp, k, sample_fits(source, src.samples, k), leg
+
+
+def test_a_leg_sent_to_the_other_leg_is_sent_back(creatures):
+    _, source, target, mirror = creatures
+    session, src, tsamp, k, fits, leg = _left_front_leg(creatures)
+    params = session.params
+    assert np.all(torn_parts(source.V[src.samples], target.V[src.samples], stretch=2.0) == 0)  # the right map
+    P = source.V[src.samples]
     assert 0.015 < leg.mean() < 0.05
     wrong = np.where(leg, mirror[src.samples], src.samples)  # on the right front leg, torn from the body
     assert np.all(torn_parts(P, target.V[tsamp[wrong]], stretch=params.torn_stretch)[leg] > 0)
@@ -269,3 +277,27 @@ def test_mirror_maps_are_scored_only_when_they_could_win():
     only_mirrored = [(np.inf, "m0", "coarse0")]
     TargetSession._score_mirrored(session, None, only_mirrored, {0: "C1"})
     assert only_mirrored[0][0] == 1.2
+
+
+def test_a_part_that_sits_where_its_distances_say_is_not_sent_to_the_other_side(creatures):
+    """A part the tear test flags although the map is right there (a centaur's hand that lay by
+    its flank on the source) is not restarted at its mirror, which costs the target's own
+    symmetry; a leg sent onto the other leg is."""
+    _, _, target, mirror = creatures
+    session, src, tsamp, k, fits, leg = _left_front_leg(creatures)
+    right = src.samples  # the same triangulation: a source vertex is its own image
+    def body_probes(images):
+        return lambda: session._body_probes(src, fits.fit(k, target.basis[images, :k]), ~leg)
+
+    assert session._fits_where_it_is(src, tsamp, right, leg, body_probes(right))
+    swapped = np.where(leg, mirror[src.samples], src.samples)
+    assert not session._fits_where_it_is(src, tsamp, swapped, leg, body_probes(swapped))
+
+    # In the repair of a torn part: the other side is tried first unless the part fits where it is.
+    for fits_here, expected in ((False, ["mirror", "body"]), (True, ["body"])):
+        tried = []
+        session._fits_where_it_is = lambda *a, answer=fits_here, **kw: answer
+        session._mirror_start = lambda *a, log=tried, **kw: log.append("mirror")
+        session._body_start = lambda *a, log=tried, **kw: log.append("body")
+        session._repair_torn(src, tsamp, fits.fit(k, target.basis[swapped, :k]), swapped)
+        assert tried == expected
