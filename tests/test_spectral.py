@@ -35,6 +35,20 @@ def test_the_basis_is_orthonormal_for_the_unit_area_mass_and_starts_with_a_const
     assert abs(axial) > 0.95
 
 
+def test_the_eigenpairs_solve_the_generalized_problem_to_a_tight_residual():
+    """The eigensolver stops at tol 1e-12, not machine precision: the pairs still solve
+    L phi = lambda M phi (M the unit-area mass) to far better than any later step needs."""
+    import robust_laplacian
+
+    V, F = capsule(n_around=16, n_along=24)
+    evals, evecs = laplacian_eigenbasis(V, F, 40)
+    L, M = robust_laplacian.mesh_laplacian(V, F)
+    mass = M.diagonal() / M.diagonal().sum()
+    residual = L @ evecs - mass[:, None] * evecs * evals[None, :]
+    scale = np.abs(evals).max() * np.abs(mass[:, None] * evecs).max()
+    assert np.abs(residual).max() < 1e-12 * scale  # measured 4e-14 (tol 1e-6 would give 8e-11)
+
+
 def test_the_wave_kernel_signature_depends_only_on_the_intrinsic_position():
     """On a capsule (a surface of revolution, symmetric end to end) the signature of a vertex
     depends only on its distance from the middle, not on the units; it tells the tips from the
