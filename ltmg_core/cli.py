@@ -33,7 +33,7 @@ from .mesh import read_mesh
 from .params import Params
 from .prepare import PreparedMesh, Progress, iter_prepare, prepare_mesh
 from .shared_mesh import same_triangulation
-from .threads import one_blas_thread
+from .threads import one_blas_thread, usable_cores
 from .transfer import (
     TargetResult,
     TargetSession,
@@ -294,7 +294,7 @@ def auto_jobs(n_targets: int, cores: int | None = None) -> int:
     landmarks, one process against two): 2 targets 4.8 / 4.6 s, 3 targets 6.0 / 5.5 s,
     4 targets 7.7 / 6.4 s, 8 targets 13.3-14.0 / 9.9-10.5 s."""
     if cores is None:
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        cores = usable_cores()
     if n_targets < 3 or cores < 2:
         return 1
     return min(cores, 8, n_targets)

@@ -60,7 +60,7 @@ _ONE_THREAD = {k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_
 
 def enabled() -> bool:
     """Whether this process shares its heat solves with a helper (see the module docstring)."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    cores = threads.usable_cores()
     # A frozen app's sys.executable is the app itself, not a Python that could run the helper.
     return (os.environ.get("LTMG_SOLVE_HELPER", "1") != "0" and not threads.IN_PLACE and cores >= 2
             and os.name == "posix" and not getattr(sys, "frozen", False))  # select() on pipes: POSIX

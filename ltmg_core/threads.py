@@ -30,6 +30,11 @@ def one_blas_thread() -> threadpool_limits:
     return threadpool_limits(limits=1, user_api="blas")
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity where the system tells it)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
 # A process that shares the cores with others like it (an ``ltmg transfer --jobs`` worker) runs
 # these steps in place: the processes already keep every core busy, and threads would only
 # contend with them.
