@@ -156,10 +156,7 @@ def clean_mesh(V, F, weld: bool = False) -> tuple[np.ndarray, np.ndarray, CleanR
 
     n_welded = 0
     if weld:
-        uniq, inverse = np.unique(V, axis=0, return_inverse=True)
-        n_welded = len(V) - len(uniq)
-        if n_welded:
-            V, F = uniq, inverse.reshape(-1)[F]
+        V, F, n_welded = _weld(V, F)
 
     degenerate = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])
     n_degenerate = int(degenerate.sum())
@@ -212,6 +209,21 @@ def clean_mesh(V, F, weld: bool = False) -> tuple[np.ndarray, np.ndarray, CleanR
         warnings=tuple(warnings),
     )
     return np.ascontiguousarray(V), np.ascontiguousarray(F, dtype=np.int64), report
+
+
+def _weld(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Vertices with exactly equal positions merged into the first of them, the others keeping
+    the file's order (not the sorted order of ``np.unique``): vertex indices then still mean
+    what they meant in the file, and two frames of one template with duplicated seam vertices
+    keep one vertex order, so that they are still seen to share a triangulation."""
+    _, first, inverse = np.unique(V, axis=0, return_index=True, return_inverse=True)
+    n_welded = len(V) - len(first)
+    if not n_welded:
+        return V, F, 0
+    order = np.argsort(first, kind="stable")
+    rank = np.empty(len(first), dtype=np.int64)
+    rank[order] = np.arange(len(first))
+    return V[first[order]], rank[inverse.reshape(-1)][F], n_welded
 
 
 def _drop_duplicate_faces(F: np.ndarray) -> np.ndarray:

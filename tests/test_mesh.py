@@ -216,3 +216,43 @@ def test_orientation_is_kept_across_an_edge_where_two_closed_parts_touch():
     out, n_flipped, orientable = orient_faces(V, F)
     assert n_flipped == 0 and orientable
     np.testing.assert_array_equal(out, F)
+
+
+def _seamed_frames():
+    """Two frames of one template, its vertices in no sorted order, with a seam: the vertices of
+    the grid's middle column duplicated for the faces on one side of it (as a UV seam is stored)."""
+    V, F = grid(7)
+    perm = np.random.default_rng(3).permutation(len(V))
+    V, F = V[perm], np.argsort(perm)[F]
+    seam = np.flatnonzero(np.isclose(V[:, 0], 0.5))
+    copies = {int(v): len(V) + k for k, v in enumerate(seam)}
+    right = V[F].mean(axis=1)[:, 0] > 0.5
+    F_seamed = F.copy()
+    F_seamed[right] = np.vectorize(lambda i: copies.get(int(i), int(i)))(F[right])
+    V_seamed = np.vstack([V, V[seam]])
+    return V, F, V_seamed, _bend(V_seamed), F_seamed
+
+
+def _bend(V):
+    """The grid bent and turned: another frame, whose sorted vertex order is not the first's."""
+    c, s = np.cos(0.5), np.sin(0.5)
+    x, y = c * V[:, 0] - s * V[:, 1], s * V[:, 0] + c * V[:, 1]
+    return np.stack([x, y, np.sin(2.0 * V[:, 0])], axis=1)
+
+
+def test_welding_keeps_the_file_vertex_order():
+    V, F, V_seamed, _, F_seamed = _seamed_frames()
+    V2, F2, rep = clean_mesh(V_seamed, F_seamed, weld=True)
+    assert rep.n_welded_vertices == 7
+    np.testing.assert_array_equal(V2, V)  # the first occurrences, in the file's order
+    assert {tuple(sorted(f)) for f in F2.tolist()} == {tuple(sorted(f)) for f in F.tolist()}
+
+
+def test_frames_with_duplicated_seam_vertices_still_share_their_triangulation():
+    from ltmg_core.shared_mesh import same_triangulation
+
+    _, _, V_seamed, bent, F_seamed = _seamed_frames()
+    Va, Fa, _ = clean_mesh(V_seamed, F_seamed, weld=True)
+    Vb, Fb, _ = clean_mesh(bent, F_seamed, weld=True)
+    assert same_triangulation(Va, Fa, Vb, Fb)
+    np.testing.assert_allclose(Vb, _bend(Va))  # the same vertex in both frames
