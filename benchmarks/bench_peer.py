@@ -115,7 +115,7 @@ def method_main(method: str, cases: list, n: int, out_path: str) -> None:
                 Vt, Ft, points, secs = run_ours(case, target_path, lm, Vs, Fs, source)
             else:
                 Vt, Ft, points, secs = run_peer(case, target_path, lm)
-            strict, forgiven = landmark_errors(Vt, Ft, points, truth, mirror)
+            strict, forgiven = landmark_errors(Vt, Ft, points, truth, mirror, os.path.basename(target_path))
             rows.append({"set": case.set_name, "target": os.path.basename(target_path), "seconds": secs,
                          "strict": strict.tolist(), "forgiven": forgiven.tolist()})
             print(f"{method:5s} {case.set_name:12s} {os.path.basename(target_path):14s} "

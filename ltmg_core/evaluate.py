@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import glob
 import json
+import logging
 import os
 import time
 from dataclasses import dataclass, field
@@ -33,11 +34,13 @@ from scipy.spatial import cKDTree
 from .errors import LtmgError
 from .family import reroute
 from .geodesics import GeodesicSolver, sqrt_area
-from .mesh import read_mesh
+from .mesh import non_manifold_edges, read_mesh
 from .params import Params
 from .prepare import prepare_mesh
 from .surface import SurfacePoint
 from .transfer import REVIEW_SHARE, Landmark, TargetSession, plan_landmark, review_count
+
+log = logging.getLogger(__name__)
 
 THRESHOLDS = (0.025, 0.05, 0.10)
 
@@ -220,6 +223,16 @@ class ExactDistances:
         return out
 
 
+class _HeatDistances:
+    """The heat method's distances (``GeodesicSolver``) where MMP cannot run, as ``ExactDistances``."""
+
+    def __init__(self, V: np.ndarray, F: np.ndarray):
+        self._solver = GeodesicSolver(V, F)
+
+    def from_vertices_to_point(self, vertices, face: int, bary) -> np.ndarray:
+        return self._solver.from_point(face, bary)[np.asarray(vertices, dtype=np.int64)]
+
+
 def fps_landmarks(solver: GeodesicSolver, candidates: np.ndarray, k: int) -> np.ndarray:
     """k vertices spread by geodesic farthest-point sampling among ``candidates``."""
     candidates = np.asarray(candidates)
@@ -267,10 +280,21 @@ def case_landmarks(case: Case, Vs: np.ndarray, Fs: np.ndarray, n: int,
 
 
 def landmark_errors(Vt: np.ndarray, Ft: np.ndarray, points, truth: np.ndarray,
-                    mirror: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+                    mirror: np.ndarray | None, name: str = "the target") -> tuple[np.ndarray, np.ndarray]:
     """Strict and flip-forgiven exact geodesic errors / sqrt(area) of (face, bary) points
-    (None for a landmark that failed: error inf)."""
-    exact = ExactDistances(Vt, Ft)
+    (None for a landmark that failed: error inf).
+
+    On a target with non-manifold edges the errors are the heat method's, with a warning: MMP
+    (pygeodesic) crashes the process there (measured: a remeshed humanoid with two edges of three
+    faces, a segmentation fault before the first distance).
+    """
+    bad = non_manifold_edges(Ft)
+    if bad:
+        log.warning("%s: %d edges are shared by three or more faces: its errors are measured with the heat "
+                    "method, not exactly", name, bad)
+        exact = _HeatDistances(Vt, Ft)
+    else:
+        exact = ExactDistances(Vt, Ft)
     scale = sqrt_area(Vt, Ft)
     strict, forgiven = [], []
     for k, p in enumerate(points):
@@ -354,7 +378,7 @@ def evaluate_case(case: Case, params: Params, n_landmarks: int = 100, report=Non
     for target_path, (Vt, Ft), _, results, _, timings in done:
         truth, mirror = target_truth(case, target_path, rows)
         points = [None if r.point is None else (r.point.face, r.point.bary) for r in results]
-        strict, forgiven = landmark_errors(Vt, Ft, points, truth, mirror)
+        strict, forgiven = landmark_errors(Vt, Ft, points, truth, mirror, os.path.basename(target_path))
         conf = np.array([r.confidence if r.point is not None else 0.0 for r in results])
         ev = TargetEvaluation(case.set_name, case.source, target_path, strict, forgiven, conf,
                               [r.label for r in results], lm_vertices, [r.diagnostics for r in results], timings)

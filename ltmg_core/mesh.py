@@ -326,6 +326,22 @@ def edges(F: np.ndarray) -> np.ndarray:
     return np.stack([key // n, key % n], axis=1)
 
 
+def non_manifold_edges(F: np.ndarray) -> int:
+    """How many edges three or more faces share (a surface's edges have one face or two).
+
+    Parameters
+    ----------
+    F : (m, 3) int
+
+    Returns
+    -------
+    int
+    """
+    key, _ = undirected_keys(np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]))
+    _, count = np.unique(key, return_counts=True)
+    return int(np.count_nonzero(count > 2))
+
+
 def undirected_keys(pairs: np.ndarray) -> tuple[np.ndarray, int]:
     """One int64 per vertex pair, the same for (a, b) and (b, a), ordered as the sorted pairs
     (lexicographically), and the base n with key = min * n + max."""

@@ -109,3 +109,23 @@ def test_the_family_mirror_comes_from_its_most_symmetric_pose_through_the_screen
     full, full_residual = family_mirror([str(p) for p in paths], finalists=len(paths))
     np.testing.assert_array_equal(full, mirror)
     assert full_residual == residual
+
+
+def test_a_target_with_an_edge_of_three_faces_is_measured_by_the_heat_method(caplog):
+    # MMP (pygeodesic) crashed the process on such a target: a remeshed humanoid with two of them.
+    from ltmg_core.evaluate import landmark_errors
+    from ltmg_core.geodesics import sqrt_area
+
+    V, F = grid(21, size=2.0)
+    i, j = F[205, 0], F[205, 1]  # an inner edge: two faces already
+    V = np.vstack([V, (V[i] + V[j]) / 2 + [0.0, 0.0, 0.3]])  # a fin standing on the edge (i, j)
+    F = np.vstack([F, [i, j, len(V) - 1]])
+    face, bary = 150, np.array([0.2, 0.3, 0.5])
+    truth, mirror = 160, 220  # inner vertices (the heat method is least accurate at corners)
+    with caplog.at_level("WARNING"):
+        strict, forgiven = landmark_errors(V, F, [(face, bary)], np.array([truth]), np.array([mirror]), "fin.obj")
+    assert "fin.obj: 1 edges are shared by three or more faces" in caplog.text
+    p = bary @ V[F[face]]
+    straight = np.linalg.norm(V[[truth, mirror]] - p, axis=1) / sqrt_area(V, F)
+    np.testing.assert_allclose(strict, straight[0], rtol=0.05)  # the heat method on a plane: within 5%
+    np.testing.assert_allclose(forgiven, straight.min(), rtol=0.05)

@@ -256,3 +256,11 @@ def test_frames_with_duplicated_seam_vertices_still_share_their_triangulation():
     Vb, Fb, _ = clean_mesh(bent, F_seamed, weld=True)
     assert same_triangulation(Va, Fa, Vb, Fb)
     np.testing.assert_allclose(Vb, _bend(Va))  # the same vertex in both frames
+
+
+def test_non_manifold_edges_are_counted():
+    from ltmg_core.mesh import non_manifold_edges
+
+    V, F = grid(5)
+    assert non_manifold_edges(F) == 0
+    assert non_manifold_edges(np.vstack([F, [F[5, 0], F[5, 1], len(V)]])) == 1  # a fin on an inner edge
