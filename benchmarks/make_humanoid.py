@@ -14,13 +14,16 @@ a ten-bone skeleton. Two layouts, as in ``../shared/data``:
   swap: the nearest vertex to each of 5000 points of the dense posed body and to its mirror
   point) and ``test_pairs.txt``, as TOSCA-5k.
 
+``--far`` writes two poses far from the first instead (a crouch, a high kick), as the Sumner
+families' poses 04-07 are.
+
 ``--symmetric`` leaves the front/back cues out (no nose, chest, buttocks or thumbs, feet as long
 behind as in front): then a
 half turn about the vertical axis is an isometry that keeps the turning sense, which neither
 orientation nor intrinsic distances can tell from the identity (the engine swaps the limbs).
 
     pip install pyacvd   # the remeshing; a benchmark-only dependency, as pyfmaps
-    python benchmarks/make_humanoid.py OUT [--vertices 5000] [--symmetric]
+    python benchmarks/make_humanoid.py OUT [--vertices 5000] [--symmetric] [--far]
     ltmg evaluate OUT/poses OUT/remeshed
     python benchmarks/bench_peer.py OUT/poses OUT/remeshed
 """
@@ -62,6 +65,18 @@ POSES = {
     "04": {"uarm_l": ((0, 1, 0), 80), "uarm_r": ((0, 1, 0), -80), "thigh_l": ((1, 0, 0), -20),
            "thigh_r": ((1, 0, 0), 20), "shin_l": ((1, 0, 0), -30), "shin_r": ((1, 0, 0), -30),
            "neck": ((1, 0, 0), 20)},
+}
+
+# Far poses (--far): folded into a crouch, leaning back, the arms bent in front; a high kick
+# with the arms overhead.
+FAR_POSES = {
+    "01": {},
+    "02": {"spine": ((1, 0, 0), 35), "thigh_l": ((1, 0, 0), 95), "thigh_r": ((1, 0, 0), 95),
+           "shin_l": ((1, 0, 0), -130), "shin_r": ((1, 0, 0), -130), "uarm_l": ((0, 1, 0), 75),
+           "uarm_r": ((0, 1, 0), -75), "farm_l": ((0, 0, 1), 80), "farm_r": ((0, 0, 1), -80),
+           "neck": ((1, 0, 0), 25)},
+    "03": {"thigh_l": ((1, 0, 0), 90), "uarm_l": ((0, 1, 0), -70), "uarm_r": ((0, 1, 0), 70),
+           "farm_l": ((0, 1, 0), -30), "farm_r": ((0, 1, 0), 30), "spine": ((0, 0, 1), 30)},
 }
 
 
@@ -183,17 +198,19 @@ def main(argv=None) -> int:
     ap.add_argument("out")
     ap.add_argument("--vertices", type=int, default=5000, help="vertices of each remeshed body")
     ap.add_argument("--symmetric", action="store_true", help="no front/back cues")
+    ap.add_argument("--far", action="store_true", help="two poses far from the first instead of three near ones")
     ap.add_argument("--truth-points", type=int, default=5000)
     args = ap.parse_args(argv)
+    poses = FAR_POSES if args.far else POSES
     V, F = dense_body(args.symmetric)
     W = skinning_weights(V)
-    posed = {name: pose(V, W, angles) for name, angles in POSES.items()}
+    posed = {name: pose(V, W, angles) for name, angles in poses.items()}
 
     # One triangulation, posed (the skinning weights of the remeshed body's own vertices).
     fam = os.path.join(args.out, "poses", "humanoid")
     os.makedirs(fam, exist_ok=True)
     Vs, Fs = remesh(V, F, args.vertices)
-    for name, angles in POSES.items():
+    for name, angles in poses.items():
         _write_obj(os.path.join(fam, name + ".obj"), pose(Vs, skinning_weights(Vs), angles), Fs)
 
     # Each pose remeshed on its own; truth through points of the dense body.
@@ -203,7 +220,7 @@ def main(argv=None) -> int:
     rows = rng.choice(len(V), size=min(args.truth_points, len(V)), replace=False)
     mirror_rows = cKDTree(V).query(V[rows] * np.array([-1.0, 1.0, 1.0]))[1]  # the body is symmetric in x
     names = []
-    for i, name in enumerate(POSES):
+    for i, name in enumerate(poses):
         Vp, Fp = remesh(posed[name], F, args.vertices)
         mesh = f"humanoid{i}"
         names.append(mesh)
@@ -213,7 +230,7 @@ def main(argv=None) -> int:
             np.savetxt(os.path.join(rem, "corres", mesh + suffix), tree.query(posed[name][r])[1] + 1, fmt="%d")
     with open(os.path.join(rem, "test_pairs.txt"), "w") as fh:
         fh.writelines(f"{names[0]}\t{m}\n" for m in names[1:])
-    print(f"{len(POSES)} poses: {fam} ({len(Vs)} vertices), {rem}", file=sys.stderr)
+    print(f"{len(poses)} poses: {fam} ({len(Vs)} vertices), {rem}", file=sys.stderr)
     return 0
 
 
