@@ -209,6 +209,10 @@ class Params:
         A torn part is not sent to the other side when its geodesic distances to the body fit
         where it is this many times better than they fit its mirror (on a source with a
         left-right symmetry; see :meth:`~ltmg_core.transfer.TargetSession._repair_torn`).
+    body_repair_gain : float
+        A mirrored patch placed again from its distances to the body is kept only when they then
+        misfit by at least this share less than before (see
+        :meth:`~ltmg_core.transfer.TargetSession._repair_mirrored`).
     descriptor_tie_break : float
         Of the maps whose distortion is within ``final_margin`` of the least, one whose wave
         kernel disagreement is this share below that map's wins (0: never; see
@@ -299,6 +303,7 @@ class Params:
     torn_stretch: float = 3.0
     torn_min_share: float = 0.01
     torn_mirror_ratio: float = 1.5
+    body_repair_gain: float = 0.05
     descriptor_tie_break: float = 0.2
     symmetry_distortion: float = 0.05
     symmetry_mirrored_share: float = 0.1

@@ -660,6 +660,17 @@ class TargetSession:
         0.10 99.2 -> 99.9%; the evaluation cases, Sumner cat and lion poses 04-07 and horse poses
         04-09 unchanged (no repair kept; the Sumner horse has no clean symmetry).
 
+        A patch the symmetry cannot turn back (a head mirrored front to back: the left-right
+        symmetry makes that a half turn) is also restarted where its geodesic distances to the
+        probe anchors on the body put it (:meth:`_body_start`), under the same tests, and kept
+        only if those distances then misfit by ``Params.body_repair_gain`` less than before
+        (Sumner lion 02's 16% patch: 0.0449 -> 0.0446, not kept). When both restarts pass, the
+        one whose patch fits the body better wins. Measured (100 landmarks, exact errors): the
+        far poses of ``benchmarks/make_humanoid.py --far``, whose head was mirrored front to back,
+        89.0 -> 95.3% within 0.05, max 0.22 -> 0.085; the evaluation cases, the 42 TOSCA pairs
+        beyond them (where the body start never passed) and the Sumner poses 04-10 the same (it
+        passed on cat 07 only: 84% within 0.05 either way).
+
         Parameters
         ----------
         src : SourceAnchors
@@ -680,24 +691,44 @@ class TargetSession:
         patch, turning = mirrored_patch(s, t, src.samples, tsamp[refined], p)
         if patch.mean() < p.mirror_min_share or patch.all():
             return C, refined
-        start = self._mirror_start(src, tsamp, C, refined, patch)
-        if start is None:
-            log.debug("%s: mirrored patch of %.0f%% of the samples, but neither mesh has a clean symmetry",
-                      t.name, 100 * patch.mean())
+        body_probes = functools.cache(lambda: self._body_probes(src, C, ~patch))
+        starts = (("turned back by the symmetry", lambda: self._mirror_start(src, tsamp, C, refined, patch)),
+                  ("placed from the body", lambda: self._body_start(src, tsamp, refined, patch, body_probes())))
+        repairs = []  # (how, C, refined) of the repairs that pass
+        for how, make_start in starts:
+            start = make_start()
+            if start is None:
+                log.debug("%s: mirrored patch of %.0f%% of the samples, not %s (no clean symmetry, or too few "
+                          "probes on the body)", t.name, 100 * patch.mean(), how)
+                continue
+            C2, refined2 = self._refine_full(src, tsamp, start)  # as the refinement it repairs
+            _, turning2 = mirrored_patch(s, t, src.samples, tsamp[refined2], p)
+            turns_back = turning2[patch].mean() >= turning[~patch].mean() - p.mirror_margin
+            if how == "placed from the body" and turns_back:  # it must fit the body better than the map did
+                was, now = (self._body_misfit(src, tsamp, r, patch, body_probes()) for r in (refined, refined2))
+                turns_back = now <= (1.0 - p.body_repair_gain) * was
+                log.debug("%s: the patch's distances to the body misfit by %.4f, placed from the body %.4f", t.name,
+                          was, now)
+            # The distortion (heat solves) only where the turning does not refuse the repair already.
+            before, after, bounded = self._repair_distortion(src, C, C2) if turns_back else (np.nan, np.nan, False)
+            kept = bool(turns_back and bounded)
+            log.debug("%s: mirrored patch of %.0f%% of the samples; %s it keeps %.2f of its turning "
+                      "(the rest %.2f), distortion %.3f -> %.3f: %s", t.name, 100 * patch.mean(), how,
+                      turning2[patch].mean(), turning[~patch].mean(), before, after, "passes" if kept else "not kept")
+            if kept:
+                repairs.append((how, C2, refined2))
+        if not repairs:
             return C, refined
-        C2, refined2 = self._refine_full(src, tsamp, start)  # as the refinement it repairs
-        _, turning2 = mirrored_patch(s, t, src.samples, tsamp[refined2], p)
-        turns_back = turning2[patch].mean() >= turning[~patch].mean() - p.mirror_margin
-        # The distortion (heat solves) only where the turning does not refuse the repair already.
-        before, after, bounded = self._repair_distortion(src, C, C2) if turns_back else (np.nan, np.nan, False)
-        kept = bool(turns_back and bounded)
-        log.debug("%s: mirrored patch of %.0f%% of the samples; turned back it keeps %.2f of its turning "
-                  "(the rest %.2f), distortion %.3f -> %.3f: %s", t.name, 100 * patch.mean(),
-                  turning2[patch].mean(), turning[~patch].mean(), before, after, "kept" if kept else "not kept")
-        if kept:
-            self.repaired_share = float(patch.mean())
-            return C2, refined2
-        return C, refined
+        if len(repairs) > 1:
+            # Both turn the patch back; a half turn does too (a head mirrored front to back, then
+            # turned left to right by the symmetry). The patch's distances to the body tell.
+            found = body_probes()
+            misfit = [self._body_misfit(src, tsamp, r, patch, found) for _, _, r in repairs]
+            log.debug("%s: the patch's distances to the body misfit by %s", t.name,
+                      ", ".join(f"{m:.3f} {how}" for m, (how, _, _) in zip(misfit, repairs, strict=True)))
+            repairs = [repairs[int(np.argmin(misfit))]]
+        self.repaired_share = float(patch.mean())
+        return repairs[0][1], repairs[0][2]
 
     def _repair_distortion(self, src: SourceAnchors, C: np.ndarray, C2: np.ndarray) -> tuple[float, float, bool]:
         """Probe distortion of a map and of its repair, and whether the repair grows it by less
@@ -822,18 +853,27 @@ class TargetSession:
         found = body_probes() if symmetry is not None else None
         if found is None:
             return False
-        probes, fields = found
-        d_t = fields[:, tsamp[refined[which]]]
-        x = src.samples[which]
-        d_s = self.kappa * src.fields[np.ix_(probes, x)]
-        d_m = self.kappa * src.fields[np.ix_(probes, np.asarray(symmetry[x]))]
-        scale = np.maximum(d_s.mean(axis=0), 1e-12)
-        here = float(np.median(np.abs(d_t - d_s).mean(axis=0) / scale))
-        mirrored = float(np.median(np.abs(d_t - d_m).mean(axis=0) / scale))
+        here = self._body_misfit(src, tsamp, refined, which, found)
+        mirrored = self._body_misfit(src, tsamp, refined, which, found, symmetry)
         fits = mirrored >= p.torn_mirror_ratio * here
         log.debug("%s: torn parts fit where they are %.3f, their mirror %.3f%s", self.target.name, here, mirrored,
                   ": not sent to the other side" if fits else "")
         return fits
+
+    def _body_misfit(self, src: SourceAnchors, tsamp: np.ndarray, refined: np.ndarray, which: np.ndarray,
+                     found: tuple, symmetry: np.ndarray | None = None) -> float:
+        """How far the images of the samples of ``which`` (bool) are from where their geodesic
+        distances to the body probes (``found``, from :meth:`_body_probes`) put them: the median
+        over the samples of the mean difference between the target and source distances,
+        relative to the mean source distance; with ``symmetry``, the source distances of the
+        samples' mirror points instead."""
+        probes, fields = found
+        d_t = fields[:, tsamp[refined[which]]]
+        x = src.samples[which]
+        d_s = self.kappa * src.fields[np.ix_(probes, x)]
+        d_x = d_s if symmetry is None else self.kappa * src.fields[np.ix_(probes, np.asarray(symmetry[x]))]
+        scale = np.maximum(d_s.mean(axis=0), 1e-12)
+        return float(np.median(np.abs(d_t - d_x).mean(axis=0) / scale))
 
     def _body_start(self, src: SourceAnchors, tsamp: np.ndarray, refined: np.ndarray,
                     which: np.ndarray, found: tuple | None) -> np.ndarray | None:

@@ -2,6 +2,7 @@
 (or the target's)."""
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -301,3 +302,34 @@ def test_a_part_that_sits_where_its_distances_say_is_not_sent_to_the_other_side(
         session._body_start = lambda *a, log=tried, **kw: log.append("body")
         session._repair_torn(src, tsamp, fits.fit(k, target.basis[swapped, :k]), swapped)
         assert tried == expected
+
+
+def _humanoid_head_errors(params):
+    """A synthetic humanoid (benchmarks/make_humanoid.py --far: its rest pose and the high kick,
+    one triangulation) and the Euclidean errors / sqrt(area) of its head vertices."""
+    from ltmg_core import Landmark, SurfacePoint
+    from ltmg_core.geodesics import sqrt_area
+    from ltmg_core.transfer import plan_landmark
+
+    data = np.load(Path(__file__).parent / "data" / "humanoid_kick.npz")
+    F = data["faces"].astype(np.int64)
+    rest, kick = data["rest"], data["kick"]
+    source = prepare_mesh(rest, F, params, "rest")
+    target = prepare_mesh(kick, F, params, "kick")
+    session = TargetSession(source, target, params)
+    head = np.flatnonzero(rest[:, 2] > 1.6)[::40]
+    points = [session.transfer(plan_landmark(source, Landmark(f"h{i}", SurfacePoint.at_vertex(rest, F, v)), params))
+              for i, v in enumerate(head)]
+    scale = sqrt_area(kick, F)
+    return np.array([np.linalg.norm(r.point.xyz - kick[v]) / scale for r, v in zip(points, head, strict=True)]), session
+
+
+def test_a_head_mirrored_front_to_back_is_placed_again_from_the_body():
+    # The map mirrors the head front to back (an ellipsoid with a small nose); the source's
+    # left-right symmetry turns it into a half turn, which the turning test refuses; placed
+    # again from its distances to the body it comes right.
+    errors, session = _humanoid_head_errors(Params())
+    assert session.repaired_share > 0.05
+    assert np.all(errors < 0.05), np.round(errors, 3)
+    without, _ = _humanoid_head_errors(Params(body_repair_gain=1.0))  # the body start never kept
+    assert np.mean(without > 0.1) > 0.3, np.round(without, 3)
