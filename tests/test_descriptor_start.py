@@ -101,9 +101,13 @@ def test_a_smooth_organ_transfers_to_its_own_side_without_feature_points_to_matc
 def test_without_the_orientation_term_the_organ_comes_out_partly_mirrored(organs):
     params, source, target, _ = organs
     landmarks = fps_landmarks(source.solver, np.arange(len(source.V)), 40)
-    _, results = transfer_all(params.replace(orientation_weights=(0.0,)), source, target, landmarks)
+    no_orientation = params.replace(orientation_weights=(0.0,))
+    # Without the mirror repair's restart from the body, which would turn that part back.
+    _, results = transfer_all(no_orientation.replace(body_repair_gain=1.0), source, target, landmarks)
     share, _ = own_side(source, results, landmarks)
     assert share < 0.8  # 67%: the descriptors alone cannot tell the sides apart
+    _, results = transfer_all(no_orientation, source, target, landmarks)
+    assert own_side(source, results, landmarks)[0] == 1.0  # the mirrored part placed again from the body
 
 
 def test_a_shape_without_any_feature_point_is_still_refused(organs):
