@@ -669,7 +669,9 @@ class TargetSession:
         far poses of ``benchmarks/make_humanoid.py --far``, whose head was mirrored front to back,
         89.0 -> 95.3% within 0.05, max 0.22 -> 0.085; the evaluation cases, the 42 TOSCA pairs
         beyond them (where the body start never passed) and the Sumner poses 04-10 the same (it
-        passed on cat 07 only: 84% within 0.05 either way).
+        passed on cat 07 only: 84% within 0.05 either way); the smooth organ of
+        ``tests/test_descriptor_start.py`` mapped without the orientation term, 67 -> 100% of
+        its lateral landmarks on their own side.
 
         Parameters
         ----------
