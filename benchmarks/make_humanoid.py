@@ -210,8 +210,9 @@ def main(argv=None) -> int:
     fam = os.path.join(args.out, "poses", "humanoid")
     os.makedirs(fam, exist_ok=True)
     Vs, Fs = remesh(V, F, args.vertices)
+    Ws = skinning_weights(Vs)
     for name, angles in poses.items():
-        _write_obj(os.path.join(fam, name + ".obj"), pose(Vs, skinning_weights(Vs), angles), Fs)
+        _write_obj(os.path.join(fam, name + ".obj"), pose(Vs, Ws, angles), Fs)
 
     # Each pose remeshed on its own; truth through points of the dense body.
     rem = os.path.join(args.out, "remeshed")

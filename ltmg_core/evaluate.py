@@ -154,16 +154,16 @@ def family_mirror(poses: list[str], screen_vertices: int = 1000, finalists: int 
     search's stop at a fixed point and its parallel queries, their three cases are found in 58 s
     instead of 152 s.
     """
+    vertices = [read_mesh(path)[0] for path in poses]
     if len(poses) > finalists:
         screened = []
-        for path in poses:
-            V = read_mesh(path)[0]
+        for V in vertices:
             subset = np.random.default_rng(0).choice(len(V), min(screen_vertices, len(V)), replace=False)
             screened.append(reflection_map(V[subset])[1])
-        poses = [poses[i] for i in np.argsort(screened, kind="stable")[:finalists]]
+        vertices = [vertices[i] for i in np.argsort(screened, kind="stable")[:finalists]]
     best = None
-    for path in poses:
-        m, r = reflection_map(read_mesh(path)[0])
+    for V in vertices:
+        m, r = reflection_map(V)
         if best is None or r < best[1]:
             best = (m, r)
     return best

@@ -694,10 +694,11 @@ class TargetSession:
         if patch.mean() < p.mirror_min_share or patch.all():
             return C, refined
         body_probes = functools.cache(lambda: self._body_probes(src, C, ~patch))
-        starts = (("turned back by the symmetry", lambda: self._mirror_start(src, tsamp, C, refined, patch)),
-                  ("placed from the body", lambda: self._body_start(src, tsamp, refined, patch, body_probes())))
-        repairs = []  # (how, C, refined) of the repairs that pass
-        for how, make_start in starts:
+        starts = (("turned back by the symmetry", False, lambda: self._mirror_start(src, tsamp, C, refined, patch)),
+                  ("placed from the body", True,
+                   lambda: self._body_start(src, tsamp, refined, patch, body_probes())))
+        repairs = []  # (how, C, refined, its body misfit or None) of the repairs that pass
+        for how, from_body, make_start in starts:
             start = make_start()
             if start is None:
                 log.debug("%s: mirrored patch of %.0f%% of the samples, not %s (no clean symmetry, or too few "
@@ -706,11 +707,12 @@ class TargetSession:
             C2, refined2 = self._refine_full(src, tsamp, start)  # as the refinement it repairs
             _, turning2 = mirrored_patch(s, t, src.samples, tsamp[refined2], p)
             turns_back = turning2[patch].mean() >= turning[~patch].mean() - p.mirror_margin
-            if how == "placed from the body" and turns_back:  # it must fit the body better than the map did
-                was, now = (self._body_misfit(src, tsamp, r, patch, body_probes()) for r in (refined, refined2))
-                turns_back = now <= (1.0 - p.body_repair_gain) * was
+            misfit = None
+            if from_body and turns_back:  # it must fit the body better than the map did
+                was, misfit = (self._body_misfit(src, tsamp, r, patch, body_probes()) for r in (refined, refined2))
+                turns_back = misfit <= (1.0 - p.body_repair_gain) * was
                 log.debug("%s: the patch's distances to the body misfit by %.4f, placed from the body %.4f", t.name,
-                          was, now)
+                          was, misfit)
             # The distortion (heat solves) only where the turning does not refuse the repair already.
             before, after, bounded = self._repair_distortion(src, C, C2) if turns_back else (np.nan, np.nan, False)
             kept = bool(turns_back and bounded)
@@ -718,16 +720,16 @@ class TargetSession:
                       "(the rest %.2f), distortion %.3f -> %.3f: %s", t.name, 100 * patch.mean(), how,
                       turning2[patch].mean(), turning[~patch].mean(), before, after, "passes" if kept else "not kept")
             if kept:
-                repairs.append((how, C2, refined2))
+                repairs.append((how, C2, refined2, misfit))
         if not repairs:
             return C, refined
         if len(repairs) > 1:
             # Both turn the patch back; a half turn does too (a head mirrored front to back, then
             # turned left to right by the symmetry). The patch's distances to the body tell.
-            found = body_probes()
-            misfit = [self._body_misfit(src, tsamp, r, patch, found) for _, _, r in repairs]
+            misfit = [m if m is not None else self._body_misfit(src, tsamp, r, patch, body_probes())
+                      for _, _, r, m in repairs]
             log.debug("%s: the patch's distances to the body misfit by %s", t.name,
-                      ", ".join(f"{m:.3f} {how}" for m, (how, _, _) in zip(misfit, repairs, strict=True)))
+                      ", ".join(f"{m:.3f} {how}" for m, (how, *_) in zip(misfit, repairs, strict=True)))
             repairs = [repairs[int(np.argmin(misfit))]]
         self.repaired_share = float(patch.mean())
         return repairs[0][1], repairs[0][2]
