@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
 
-from .mesh import face_areas
+from .mesh import face_areas, half_edges
 from .solve_helper import MIN_SHARED, heat_solver, shared_helper
 
 _solver_keys = itertools.count()
@@ -158,7 +158,7 @@ def augmented_edge_graph(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
     (n, n) sparse float
     """
     n = len(V)
-    he = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    he = half_edges(F)
     opp = np.concatenate([F[:, 2], F[:, 0], F[:, 1]])
     key = np.sort(he, axis=1)
     order = np.lexsort((key[:, 1], key[:, 0]))

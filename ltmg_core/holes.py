@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .mesh import undirected_keys
+from .mesh import half_edges, undirected_keys
 
 
 def boundary_loops(F: np.ndarray) -> list[np.ndarray]:
@@ -34,7 +34,7 @@ def boundary_loops(F: np.ndarray) -> list[np.ndarray]:
         are left out.
     """
     F = np.asarray(F, dtype=np.int64)
-    half = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    half = half_edges(F)
     key, _ = undirected_keys(half)
     _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     boundary = half[counts[inverse] == 1]

@@ -308,6 +308,21 @@ def vertex_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return np.bincount(F.ravel(), weights=np.repeat(a, 3), minlength=len(V))
 
 
+def half_edges(F: np.ndarray) -> np.ndarray:
+    """The directed edges of every face in its cyclic order: all faces' (0, 1), then (1, 2),
+    then (2, 0), so row ``j * m + f`` is edge ``j`` of face ``f``.
+
+    Parameters
+    ----------
+    F : (m, 3) int
+
+    Returns
+    -------
+    (3m, 2) int
+    """
+    return np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+
+
 def edges(F: np.ndarray) -> np.ndarray:
     """Unique undirected edges.
 
@@ -320,7 +335,7 @@ def edges(F: np.ndarray) -> np.ndarray:
     (e, 2) int
         Each row sorted, rows unique.
     """
-    E = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    E = half_edges(F)
     key, n = undirected_keys(E)
     key = np.unique(key)  # a 1-D unique is ~10x faster than one with axis=0
     return np.stack([key // n, key % n], axis=1)
@@ -337,7 +352,7 @@ def non_manifold_edges(F: np.ndarray) -> int:
     -------
     int
     """
-    key, _ = undirected_keys(np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]))
+    key, _ = undirected_keys(half_edges(F))
     _, count = np.unique(key, return_counts=True)
     return int(np.count_nonzero(count > 2))
 
@@ -377,7 +392,7 @@ def _face_adjacency_pairs(F: np.ndarray):
     artefact) says nothing about which side is out, so it links no faces here.
     """
     m = len(F)
-    he = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    he = half_edges(F)
     face_of = np.tile(np.arange(m), 3)
     key, _ = undirected_keys(he)
     order = np.argsort(key, kind="stable")  # the order of a lexsort by (lo, hi)
@@ -479,7 +494,7 @@ def subdivide_midpoint(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.nda
     V : (n + e, 3) float
     F : (4m, 3) int
     """
-    E = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    E = half_edges(F)
     key = np.sort(E, axis=1)
     uniq, inv = np.unique(key, axis=0, return_inverse=True)
     inv = inv.reshape(-1)

@@ -264,3 +264,12 @@ def test_non_manifold_edges_are_counted():
     V, F = grid(5)
     assert non_manifold_edges(F) == 0
     assert non_manifold_edges(np.vstack([F, [F[5, 0], F[5, 1], len(V)]])) == 1  # a fin on an inner edge
+
+
+def test_half_edges_follow_each_face_in_its_cyclic_order():
+    from ltmg_core.mesh import edges, half_edges
+
+    F = np.array([[0, 1, 2], [2, 1, 3]])
+    np.testing.assert_array_equal(half_edges(F), [[0, 1], [2, 1], [1, 2], [1, 3], [2, 0], [3, 2]])
+    # the edge 1-2 that both faces share is traversed once each way, and counted once
+    np.testing.assert_array_equal(edges(F), [[0, 1], [0, 2], [1, 2], [1, 3], [2, 3]])
