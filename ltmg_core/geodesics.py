@@ -1,9 +1,13 @@
 """Geodesic distances (paper section 4.1).
 
-The paper uses exact MMP geodesics; we use the heat method (Crane et al. 2013) through potpourri3d's
-``MeshHeatMethodDistanceSolver`` in robust mode (intrinsic Delaunay + mollification): one
-factorization per mesh, then ~1 ms per source on 5k vertices. Never an n x n matrix: callers ask
-for the k fields they need, (k, n).
+The paper uses exact MMP geodesics; we use the heat method (Crane et al. 2013) in the robust form
+of potpourri3d's ``MeshHeatMethodDistanceSolver`` (tufted cover, intrinsic mollification and
+Delaunay flips): one factorization per mesh. Meshes of up to ``BATCH_VERTICES`` vertices whose
+edges have at most two faces use :mod:`ltmg_core.heat`, the same fields (to 1e-13) solved for a
+whole batch of sources at once (5k vertices: 0.15 ms per source in a batch of 40, 0.6 ms alone,
+against 1.6 ms with potpourri3d); the others potpourri3d, one source at a time, its batches
+shared with the solve helper process. Never an n x n matrix: callers ask for the k fields they
+need, (k, n).
 
 Stages that only need a neighbourhood (the descriptor of 4.2) use a Dijkstra search limited to a
 radius (:func:`truncated_distances`; the descriptor runs its own compiled copy fused with the
@@ -20,6 +24,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
 
+from .heat import batch_solver
 from .mesh import face_areas, half_edges
 from .solve_helper import MIN_SHARED, heat_solver, shared_helper
 
@@ -28,6 +33,12 @@ _solver_keys = itertools.count()
 # works on at most 15k vertices, a proxy above that); larger ones only when they are first asked
 # for a batch of fields (a solver of a full 100k-vertex scan for a farthest-point sampling never is).
 EAGER_HELPER_VERTICES = 50_000
+# Meshes up to this size solve their batches of sources at once (ltmg_core/heat.py), in chunks
+# of at most this many field values (16 MB each of the solve's arrays). Above it the LU factors
+# grow faster than potpourri3d's Cholesky (80k vertices: 445 against 202 MB, factored in 2.1
+# against 1.7 s, though 9 against 107 ms per source; 320k: 2.3 GB and 40 s).
+BATCH_VERTICES = 50_000
+BATCH_ENTRIES = 2_000_000
 
 
 def _cleaned(d: np.ndarray, v: int) -> np.ndarray:
@@ -49,12 +60,16 @@ class GeodesicSolver:
         self.V = V
         self.F = F
         self.n_solves = 0
-        # Names this mesh for the solve helper (a forked child starts a helper of its own).
-        self._key = next(_solver_keys)
-        helper = shared_helper() if len(V) <= EAGER_HELPER_VERTICES else None
-        if helper is not None:
-            helper.register(self._key, V, F)  # factored there while it is factored here
-        self._solver = heat_solver(V, F)
+        self._batch = self._solver = None
+        if len(V) <= BATCH_VERTICES:
+            self._batch = batch_solver(V, F)
+        if self._batch is None:  # potpourri3d, one source at a time (batches shared with the helper)
+            # Names this mesh for the solve helper (a forked child starts a helper of its own).
+            self._key = next(_solver_keys)
+            helper = shared_helper() if len(V) <= EAGER_HELPER_VERTICES else None
+            if helper is not None:
+                helper.register(self._key, V, F)  # factored there while it is factored here
+            self._solver = heat_solver(V, F)
 
     def __getstate__(self):
         # The factorization is not picklable; it is remade (tens of ms) where the solver lands,
@@ -69,6 +84,8 @@ class GeodesicSolver:
         """Distance from one vertex to every vertex, (n,) float."""
         if not 0 <= int(v) < len(self.V):
             raise IndexError(f"vertex {v} does not exist (the mesh has {len(self.V)})")
+        if self._batch is not None:
+            return self.from_vertices([v])[0]
         self.n_solves += 1
         return _cleaned(np.asarray(self._solver.compute_distance(int(v)), dtype=float), int(v))
 
@@ -86,6 +103,8 @@ class GeodesicSolver:
         sources = np.asarray(sources, dtype=np.int64).reshape(-1)
         if np.any((sources < 0) | (sources >= len(self.V))):
             raise IndexError(f"a source vertex does not exist (the mesh has {len(self.V)})")
+        if self._batch is not None:
+            return self._batched(sources)
         helper = shared_helper() if len(sources) >= MIN_SHARED else None
         if helper is None:
             raw = [self._solver.compute_distance(int(v)) for v in sources]
@@ -98,10 +117,24 @@ class GeodesicSolver:
         self.n_solves += len(sources)
         return out
 
+    def _batched(self, sources: np.ndarray) -> np.ndarray:
+        out = np.empty((len(sources), len(self.V)))
+        step = max(1, BATCH_ENTRIES // max(len(self.V), 1))
+        for start in range(0, len(sources), step):
+            chunk = sources[start:start + step]
+            out[start:start + len(chunk)] = self._batch.from_vertices(chunk)
+        for i, v in enumerate(sources):
+            _cleaned(out[i], int(v))
+        self.n_solves += len(sources)
+        return out
+
     def from_set(self, sources) -> np.ndarray:
         """Distance to the nearest of several source vertices, (n,) float."""
         self.n_solves += 1
-        d = np.asarray(self._solver.compute_distance_multisource(list(map(int, sources))), dtype=float)
+        if self._batch is not None:
+            d = self._batch.from_set(sources)
+        else:
+            d = np.asarray(self._solver.compute_distance_multisource(list(map(int, sources))), dtype=float)
         d[np.asarray(sources, dtype=np.int64)] = 0.0
         return np.maximum(d, 0.0)
 

@@ -1,7 +1,10 @@
-"""A helper process for heat solves: the one part of the engine that threads cannot share.
+"""A helper process for potpourri3d's heat solves, which threads cannot share.
 
-potpourri3d holds the interpreter lock while it solves (2 x 100 solves in two threads take as
-long as 200 in one), and the solves are about half of a target's time. A batch of them
+Most meshes no longer come here: :mod:`ltmg_core.heat` solves a batch of sources at once, 3-10x
+faster per source than potpourri3d. The meshes it does not take (more than
+``geodesics.BATCH_VERTICES`` vertices, an edge of three faces) are solved by potpourri3d, which
+holds the interpreter lock while it solves (2 x 100 solves in two threads take as long as 200 in
+one). For those, a batch of solves
 (:meth:`ltmg_core.geodesics.GeodesicSolver.from_vertices`) is therefore shared with a second
 process that holds its own factorization of the same mesh: the caller solves the sources from
 the front, the helper from the back, and they stop where they meet. The caller never waits for
@@ -17,10 +20,9 @@ not used where it would only contend: in a process that shares the cores with ot
 (``threads.IN_PLACE``, the ``ltmg transfer --jobs`` workers), on one core, or when
 ``LTMG_SOLVE_HELPER=0``; nor off POSIX (it reads the pipe by ``select``) or in a frozen app.
 
-Measured (6 check pairs of TOSCA and Sumner, 100 landmarks, interleaved runs on one day): the
-helper solves 46% of the batched solves and saves 0.18-0.28 s per target, what those solves
-cost; 3-8% of that day's 4-6 s per target, on a machine that ran everything but the solves
-2-3x slower than on the days of the README's other figures.
+Measured when every mesh was solved by potpourri3d (6 check pairs of TOSCA and Sumner, 100
+landmarks, interleaved runs on one day): the helper solved 46% of the batched solves and saved
+0.18-0.28 s per target, what those solves cost.
 """
 
 from __future__ import annotations

@@ -10,10 +10,11 @@ moved by up to 0.04 sqrt(area). With one thread everywhere the rows are the same
 slower: the engine's matrices are small (8 TOSCA-5k targets, three runs each: 12.3-13.2 s with
 one BLAS thread, 12.1-13.8 s with two).
 
-The engine is otherwise mostly one thread (those 8 targets used 1.06 s of CPU per second): the
-heat solves hold the interpreter lock. A step that releases it (sparse solves, BLAS, a nogil
-numba loop) runs in a :class:`Background` thread beside them, on the core they leave idle; the
-batches of heat solves are shared with a helper process instead (:mod:`ltmg_core.solve_helper`).
+The engine is otherwise mostly one thread (those 8 targets used 1.06 s of CPU per second). A step
+that releases the interpreter lock (sparse solves, BLAS, a nogil numba loop such as the batched
+heat solves of :mod:`ltmg_core.heat`) runs in a :class:`Background` thread beside the others, on
+the core they leave idle; potpourri3d's heat solves, which hold the lock, have their batches
+shared with a helper process instead (:mod:`ltmg_core.solve_helper`).
 """
 
 from __future__ import annotations

@@ -615,7 +615,7 @@ class TargetSession:
         self._pulled = NearestRows(t.basis[:, :k] @ C.T)  # kept for each landmark's map gap
         target_vertices = self._pulled(s.basis[src.vertices, :k])  # as map_points
         # The reverse map (BLAS and a numba loop, the interpreter lock mostly released) is refined
-        # in a thread while the heat solves of the anchors' images hold that lock here.
+        # in a thread while the heat solves of the anchors' images run here.
         pushed = Background(self._reverse_map, replace(src, samples=refined_map.source_samples), tsamp[refined], k)
         # Cycle check: an anchor whose image maps back far from it sits where the map is unsure.
         back = nearest_rows(t.basis[target_vertices, :k], s.basis[:, :k] @ C)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from shapes import icosphere
 
-from ltmg_core import solve_helper
+from ltmg_core import geodesics, solve_helper
 from ltmg_core.geodesics import GeodesicSolver
 from ltmg_core.solve_helper import SolveHelper, heat_solver
 
@@ -74,7 +74,9 @@ def test_a_dead_helper_leaves_every_field_to_this_process(sphere, helper):
 
 def test_geodesic_solver_batches_equal_single_solves(sphere, monkeypatch):
     V, F = sphere
+    monkeypatch.setattr(geodesics, "BATCH_VERTICES", 0)  # potpourri3d, batches shared with the helper
     solver = GeodesicSolver(V, F)
+    assert solver._batch is None
     sources = np.arange(0, 2562, 41)  # 63 sources: shared with the process's helper
     batch = solver.from_vertices(sources)
     assert solver.n_solves == len(sources)
@@ -94,8 +96,9 @@ def test_the_helper_does_not_run_the_callers_script(tmp_path):
         sys.path.insert(0, {os.path.dirname(os.path.dirname(os.path.abspath(__file__)))!r})
         sys.path.insert(0, {os.path.dirname(os.path.abspath(__file__))!r})
         from shapes import icosphere
+        from ltmg_core import geodesics, solve_helper
         from ltmg_core.geodesics import GeodesicSolver
-        from ltmg_core import solve_helper
+        geodesics.BATCH_VERTICES = 0  # potpourri3d's solver, whose batches the helper shares
         V, F = icosphere(3)
         d = GeodesicSolver(V, F).from_vertices(range(40))
         print("ran", d.shape, solve_helper._helper is not None and solve_helper._helper.alive(), flush=True)

@@ -1,0 +1,438 @@
+"""Heat-method distances from many sources at once (Crane et al. 2013), on the mollified
+intrinsic Delaunay triangulation of the mesh's tufted cover (Sharp and Crane 2020).
+
+This is the robust heat method of potpourri3d's ``MeshHeatMethodDistanceSolver(use_robust=True)``
+(geometry-central), rebuilt on arrays so that one call solves a batch of sources: the two
+sparse solves of a batch run as matrix solves, the gradients and divergences as sparse
+products, where potpourri3d walks the mesh once per source. The fields agree with potpourri3d's
+to rounding (tests/test_geodesics.py), at a fraction of the time per source on a batch.
+
+The construction, as geometry-central's:
+
+1. The tufted cover: every face twice, once per side. An edge of two faces glues their front
+   sides together and their back sides together; a boundary edge glues a face's front to its
+   own back. A closed surface is so two copies of itself (handled here as one copy with the
+   Poisson shift halved, which gives the same fields); a surface with boundary is doubled
+   into a closed one.
+2. Intrinsic mollification: every edge length grows by the least amount that makes each
+   triangle inequality hold with a margin of 1e-5 of the mean edge length.
+3. Intrinsic Delaunay flips: an edge whose opposite angles sum past pi is replaced by the
+   other diagonal of its two triangles, its length from their layout in the plane.
+4. On that triangulation: the lumped mass matrix M, the cotan Laplacian L, the heat step
+   (M + t L) u = delta with t the squared mean edge length, the unit gradient of u on each
+   face, its divergence, and the Poisson step (L + 1e-6 I) phi = div, shifted to zero at the
+   sources.
+
+Meshes it does not cover (an edge of three faces, faces that disagree on their orientation)
+make :func:`intrinsic_heat_operators` return None; the caller then uses potpourri3d.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as sla
+
+from .mesh import half_edges, undirected_keys
+
+MOLLIFY_FACTOR = 1e-5  # geometry-central's, relative to the mean edge length
+DELAUNAY_TOLERANCE = 1e-6  # an edge is flipped when its cotan weight is below minus this
+POISSON_SHIFT = 1e-6  # of the tufted cover's Laplacian (semi-definite: shifted to factor it)
+_SYMMETRIC_LU = {"permc_spec": "MMD_AT_PLUS_A", "diag_pivot_thresh": 0.0, "options": {"SymmetricMode": True}}
+
+
+def _cover(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool] | None:
+    """Faces and half-edge twins of the tufted cover (one sheet when the surface is closed).
+
+    Half-edge ``3 f + j`` goes from ``faces[f, j]`` to ``faces[f, (j + 1) % 3]``.
+
+    Returns
+    -------
+    faces : (m', 3) int
+    twin : (3 m',) int
+    closed : bool
+        True when one sheet stands for the two.
+    None when an edge has three faces or two faces traverse an edge the same way.
+    """
+    m = len(F)
+    he = half_edges(F)  # row j * m + f: edge j of face f
+    key, _ = undirected_keys(he)
+    order = np.argsort(key, kind="stable")
+    key_s = key[order]
+    starts = np.flatnonzero(np.r_[True, key_s[1:] != key_s[:-1]])
+    counts = np.diff(np.r_[starts, len(key_s)])
+    if np.any(counts > 2):
+        return None
+    pair = starts[counts == 2]
+    a, b = order[pair], order[pair + 1]
+    if np.any(he[a, 0] == he[b, 0]):  # the same direction: not consistently oriented
+        return None
+    # Rows (j * m + f) to half-edge ids (3 f + j).
+    hid = (np.arange(3 * m) % m) * 3 + np.arange(3 * m) // m
+    twin = np.full(3 * m, -1, dtype=np.int64)
+    twin[hid[a]], twin[hid[b]] = hid[b], hid[a]
+    faces = np.array(F, dtype=np.int64)  # a copy: the flips rewrite it
+    if np.all(twin >= 0):
+        return faces, twin, True
+    # The back sheet: face (a, c, b), whose half-edge j is the reverse of the front's 2 - j.
+    back = faces[:, [0, 2, 1]]
+    front_of = (np.arange(3 * m) // 3) * 3 + (2 - np.arange(3 * m) % 3)  # back id -> its front half-edge
+    twin_back = np.empty(3 * m, dtype=np.int64)
+    t = twin[front_of]
+    inner = t >= 0
+    twin_back[inner] = 3 * m + (t[inner] // 3) * 3 + (2 - t[inner] % 3)
+    twin_back[~inner] = front_of[~inner]  # a boundary edge: glued to the front's own half-edge
+    boundary_front = np.flatnonzero(twin < 0)
+    twin[boundary_front] = 3 * m + (boundary_front // 3) * 3 + (2 - boundary_front % 3)
+    return np.vstack([faces, back]), np.concatenate([twin, twin_back]), False
+
+
+@nb.njit(cache=True)
+def _area(a, b, c):
+    # Heron's formula in the stable ordering (Kahan); 0 for a degenerate triangle.
+    x, y, z = a, b, c
+    if x < y:
+        x, y = y, x
+    if y < z:
+        y, z = z, y
+    if x < y:
+        x, y = y, x
+    s = (x + (y + z)) * (z - (x - y)) * (z + (x - y)) * (x + (y - z))
+    return 0.25 * np.sqrt(max(s, 0.0))
+
+
+@nb.njit(cache=True)
+def _half_cotan(length, h):
+    """Half the cotangent of the angle opposite half-edge h in its face."""
+    f3 = (h // 3) * 3
+    lh, ln, lp = length[h], length[f3 + (h - f3 + 1) % 3], length[f3 + (h - f3 + 2) % 3]
+    area = _area(lh, ln, lp)
+    if area <= 0.0:
+        return 0.0
+    return (-lh * lh + ln * ln + lp * lp) / (8.0 * area)
+
+
+@nb.njit(cache=True)
+def _flip_to_delaunay(faces, twin, length, tolerance):
+    """Flip edges until every one is intrinsic Delaunay (in place); the number of flips."""
+    n_half = twin.shape[0]
+    queue = np.empty(n_half + 1, dtype=np.int64)
+    queued = np.ones(n_half, dtype=np.bool_)
+    for h in range(n_half):
+        queue[h] = h
+    head, size, cap = 0, n_half, n_half + 1
+    flips = 0
+    while size > 0:
+        h = queue[head]
+        head = (head + 1) % cap
+        size -= 1
+        queued[h] = False
+        t = twin[h]
+        if t < 0 or _half_cotan(length, h) + _half_cotan(length, t) >= -tolerance:
+            continue
+        f1, a = h // 3, h % 3
+        f2, b = t // 3, t % 3
+        if f1 == f2:
+            continue
+        i, j, k = faces[f1, a], faces[f1, (a + 1) % 3], faces[f1, (a + 2) % 3]
+        l_v = faces[f2, (b + 2) % 3]
+        hn, hp = 3 * f1 + (a + 1) % 3, 3 * f1 + (a + 2) % 3  # j -> k, k -> i
+        tn, tp = 3 * f2 + (b + 1) % 3, 3 * f2 + (b + 2) % 3  # i -> l, l -> j
+        o_hn, o_hp, o_tn, o_tp = twin[hn], twin[hp], twin[tn], twin[tp]
+        skip = False
+        for o in (o_hn, o_hp, o_tn, o_tp):
+            if o < 0 or o // 3 == f1 or o // 3 == f2:  # the two faces share another edge
+                skip = True
+        if skip:
+            continue
+        d, l_ik, l_jk, l_il, l_jl = length[h], length[hp], length[hn], length[tn], length[tp]
+        # Lay the two triangles out in the plane, i at the origin and j on the x axis.
+        xk = (d * d + l_ik * l_ik - l_jk * l_jk) / (2.0 * d)
+        yk = np.sqrt(max(l_ik * l_ik - xk * xk, 0.0))
+        xl = (d * d + l_il * l_il - l_jl * l_jl) / (2.0 * d)
+        yl = -np.sqrt(max(l_il * l_il - xl * xl, 0.0))
+        new = np.sqrt((xk - xl) ** 2 + (yk - yl) ** 2)
+        if not np.isfinite(new):
+            continue
+        # The faces (i, l, k) and (l, j, k), counter-clockwise as (i, j, k) and (j, i, l) were.
+        faces[f1, 0], faces[f1, 1], faces[f1, 2] = i, l_v, k
+        faces[f2, 0], faces[f2, 1], faces[f2, 2] = l_v, j, k
+        a0, a1, a2 = 3 * f1, 3 * f1 + 1, 3 * f1 + 2
+        b0, b1, b2 = 3 * f2, 3 * f2 + 1, 3 * f2 + 2
+        length[a0], length[a1], length[a2] = l_il, new, l_ik
+        length[b0], length[b1], length[b2] = l_jl, l_jk, new
+        twin[a0], twin[o_tn] = o_tn, a0
+        twin[a2], twin[o_hp] = o_hp, a2
+        twin[b0], twin[o_tp] = o_tp, b0
+        twin[b1], twin[o_hn] = o_hn, b1
+        twin[a1], twin[b2] = b2, a1
+        flips += 1
+        for e in (a0, a2, b0, b1):
+            if not queued[e]:
+                queued[e] = True
+                queue[(head + size) % cap] = e
+                size += 1
+    return flips
+
+
+@nb.njit(cache=True, nogil=True)
+def _unit_gradient_divergence(u, faces, ex, ey, w, out):
+    """Add to ``out`` the divergence of the unit gradient of each column of ``u`` (in place).
+
+    On each face: the gradient direction, the sum over its corners of the opposite half-edge
+    turned a quarter turn times u there; made unit (a zero one stays zero); then each half-edge
+    h gives its half-cotan times <e_h, X> to its tail and takes it from its tip.
+    """
+    k = u.shape[1]
+    for f in range(faces.shape[0]):
+        v0, v1, v2 = faces[f, 0], faces[f, 1], faces[f, 2]
+        for c in range(k):
+            gx = -ey[f, 1] * u[v0, c] - ey[f, 2] * u[v1, c] - ey[f, 0] * u[v2, c]
+            gy = ex[f, 1] * u[v0, c] + ex[f, 2] * u[v1, c] + ex[f, 0] * u[v2, c]
+            norm = np.sqrt(gx * gx + gy * gy)
+            if norm > 0.0:
+                r = 1.0 / norm
+                gx *= r
+                gy *= r
+            a = w[f, 0] * (ex[f, 0] * gx + ey[f, 0] * gy)
+            b = w[f, 1] * (ex[f, 1] * gx + ey[f, 1] * gy)
+            d = w[f, 2] * (ex[f, 2] * gx + ey[f, 2] * gy)
+            out[v0, c] += a - d
+            out[v1, c] += b - a
+            out[v2, c] += d - b
+
+
+@nb.njit(cache=True, nogil=True)
+def _lu_solve(l_ptr, l_idx, l_val, u_ptr, u_idx, u_val, u_diag, perm_r, perm_c, b, out):
+    """x with P_r A P_c = L U for each column of b (into ``out``): y = P_r b, then L (unit
+    lower, strictly lower part by columns) and U (strictly upper part by columns, and its
+    diagonal) solved in place, x = P_c y. The columns are the inner loop, so a batch is read row
+    by row; each column gets the operations of :func:`_lu_solve_one` in the same order, so its
+    answer does not depend on the batch it is in."""
+    n, k = b.shape
+    y = np.empty_like(b)
+    for i in range(n):
+        r = perm_r[i]
+        for c in range(k):
+            y[r, c] = b[i, c]
+    for j in range(n):
+        for p in range(l_ptr[j], l_ptr[j + 1]):
+            i, v = l_idx[p], l_val[p]
+            for c in range(k):
+                y[i, c] -= v * y[j, c]
+    for j in range(n - 1, -1, -1):
+        d = u_diag[j]
+        for c in range(k):
+            y[j, c] /= d
+        for p in range(u_ptr[j], u_ptr[j + 1]):
+            i, v = u_idx[p], u_val[p]
+            for c in range(k):
+                y[i, c] -= v * y[j, c]
+    for i in range(n):
+        r = perm_c[i]
+        for c in range(k):
+            out[i, c] = y[r, c]
+
+
+@nb.njit(cache=True, nogil=True)
+def _lu_solve_one(l_ptr, l_idx, l_val, u_ptr, u_idx, u_val, u_diag, perm_r, perm_c, b, out):
+    """:func:`_lu_solve` for one right-hand side, (n,)."""
+    n = b.shape[0]
+    y = np.empty_like(b)
+    for i in range(n):
+        y[perm_r[i]] = b[i]
+    for j in range(n):
+        yj = y[j]
+        for p in range(l_ptr[j], l_ptr[j + 1]):
+            y[l_idx[p]] -= l_val[p] * yj
+    for j in range(n - 1, -1, -1):
+        yj = y[j] / u_diag[j]
+        y[j] = yj
+        for p in range(u_ptr[j], u_ptr[j + 1]):
+            y[u_idx[p]] -= u_val[p] * yj
+    for i in range(n):
+        out[i] = y[perm_c[i]]
+
+
+def _strictly(T: sp.csc_matrix, lower: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """indptr, indices and data of the strictly lower (or upper) part of a CSC matrix."""
+    col = np.repeat(np.arange(T.shape[1]), np.diff(T.indptr))
+    keep = T.indices > col if lower else T.indices < col
+    indptr = np.zeros(T.shape[1] + 1, dtype=np.int64)
+    np.cumsum(np.bincount(col[keep], minlength=T.shape[1]), out=indptr[1:])
+    return indptr, T.indices[keep].astype(np.int64), T.data[keep]
+
+
+class _Factor:
+    """A sparse LU factorization (SuperLU, symmetric mode) solved by :func:`_lu_solve`, 2-6x
+    faster than SuperLU's own solve on a batch of right-hand sides."""
+
+    def __init__(self, A: sp.spmatrix):
+        lu = sla.splu(A.tocsc(), **_SYMMETRIC_LU)
+        U = lu.U.tocsc()
+        self._args = (*_strictly(lu.L.tocsc(), lower=True), *_strictly(U, lower=False), U.diagonal().copy(),
+                      lu.perm_r.astype(np.int64), lu.perm_c.astype(np.int64))
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        b = np.ascontiguousarray(b, dtype=float)
+        out = np.empty_like(b)
+        if b.shape[1] < 4:  # the batched kernel's inner loop costs more than it saves
+            for c in range(b.shape[1]):
+                column = np.empty(len(b))
+                _lu_solve_one(*self._args, np.ascontiguousarray(b[:, c]), column)
+                out[:, c] = column
+        else:
+            _lu_solve(*self._args, b, out)
+        return out
+
+
+class HeatOperators:
+    """The factored heat method of one mesh (see the module docstring).
+
+    Attributes
+    ----------
+    n : int
+        Vertices.
+    n_flips : int
+        Edges flipped to make the triangulation intrinsic Delaunay.
+    laplacian : (n, n) sparse float
+        Its cotan Laplacian (positive semi-definite), of the surface (one sheet of the cover).
+    mass : (n,) float
+        Its lumped vertex areas, of the surface.
+    """
+
+    def __init__(self, n, faces, length, closed):
+        self.n = n
+        m = len(faces)
+        l0, l1, l2 = length[0::3], length[1::3], length[2::3]  # v0 -> v1, v1 -> v2, v2 -> v0
+        # Each face laid out in the plane: v0 at the origin, v1 on the x axis.
+        x2 = (l0 * l0 + l2 * l2 - l1 * l1) / (2.0 * l0)
+        y2 = np.sqrt(np.maximum(l2 * l2 - x2 * x2, 0.0))
+        ex = np.stack([l0, x2 - l0, -x2], axis=1)  # half-edge vectors in the face, (m, 3)
+        ey = np.stack([np.zeros(m), y2, -y2], axis=1)
+        lengths = np.stack([l0, l1, l2], axis=1)
+        area = _areas(lengths)
+        nxt, prv = [1, 2, 0], [2, 0, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = (-(lengths**2) + lengths[:, nxt] ** 2 + lengths[:, prv] ** 2) / (8.0 * area[:, None])
+        w = np.where(area[:, None] > 0, w, 0.0)  # half-cotan of each half-edge
+        tail, tip = faces, faces[:, nxt]
+        self._faces, self._ex, self._ey, self._w = faces, ex, ey, w
+        ii = np.concatenate([tail.ravel(), tip.ravel(), tail.ravel(), tip.ravel()])
+        jj = np.concatenate([tip.ravel(), tail.ravel(), tail.ravel(), tip.ravel()])
+        vals = np.concatenate([-w.ravel(), -w.ravel(), w.ravel(), w.ravel()])
+        L = sp.csc_matrix((vals, (ii, jj)), shape=(n, n))
+        mass = np.bincount(faces.ravel(), weights=np.repeat(area / 3.0, 3), minlength=n)
+        short_time = float(np.mean(length)) ** 2  # t = h^2, h the mean (intrinsic) edge length
+        shift = POISSON_SHIFT * (0.5 if closed else 1.0)  # one sheet is half the cover's Laplacian
+        eye = sp.identity(n, format="csc")
+        self._heat = _Factor(sp.diags(mass) + short_time * L)
+        self._poisson = _Factor(L + shift * eye)
+        sheets = 1.0 if closed else 2.0
+        self.laplacian, self.mass = L / sheets, mass / sheets  # of the surface, one sheet
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        """Unshifted distance potentials of heat sources, one column each.
+
+        Parameters
+        ----------
+        rhs : (n, k) float
+            Initial heat at the vertices.
+
+        Returns
+        -------
+        (n, k) float
+        """
+        u = self._heat.solve(rhs)
+        div = np.zeros_like(u)
+        _unit_gradient_divergence(u, self._faces, self._ex, self._ey, self._w, div)
+        return self._poisson.solve(div)
+
+
+def _areas(lengths: np.ndarray) -> np.ndarray:
+    s = np.sort(lengths, axis=1)[:, ::-1]  # x >= y >= z, Kahan's stable Heron
+    x, y, z = s[:, 0], s[:, 1], s[:, 2]
+    p = (x + (y + z)) * (z - (x - y)) * (z + (x - y)) * (x + (y - z))
+    return 0.25 * np.sqrt(np.maximum(p, 0.0))
+
+
+def intrinsic_heat_operators(V: np.ndarray, F: np.ndarray) -> HeatOperators | None:
+    """Build and factor the heat method of a mesh, or None where it does not apply (see the
+    module docstring).
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+
+    Returns
+    -------
+    HeatOperators or None
+    """
+    made = _cover(np.asarray(F, dtype=np.int64))
+    if made is None:
+        return None
+    faces, twin, closed = made
+    V = np.asarray(V, dtype=float)
+    tail, tip = faces.ravel(), faces[:, [1, 2, 0]].ravel()
+    length = np.linalg.norm(V[tip] - V[tail], axis=1)  # per half-edge (twins equal)
+    # Mollification: every triangle inequality holds by at least delta.
+    delta = MOLLIFY_FACTOR * float(np.mean(length))
+    f3 = (np.arange(len(length)) // 3) * 3
+    nxt, prv = f3 + (np.arange(len(length)) + 1) % 3, f3 + (np.arange(len(length)) + 2) % 3
+    eps = max(0.0, float(np.max(length[prv] - length - length[nxt] + delta)))
+    length = length + eps
+    n_flips = _flip_to_delaunay(faces, twin, length, DELAUNAY_TOLERANCE)
+    ops = HeatOperators(len(V), faces, length, closed)
+    ops.n_flips = int(n_flips)
+    return ops
+
+
+class BatchHeatSolver:
+    """Heat-method distances from vertices, many at once (the robust heat method, see the
+    module docstring), prefactored once.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+
+    Raises
+    ------
+    ValueError
+        When the mesh is not one the construction covers (an edge of three faces, faces that
+        disagree on their orientation).
+    """
+
+    def __init__(self, V: np.ndarray, F: np.ndarray):
+        ops = intrinsic_heat_operators(V, F)
+        if ops is None:
+            raise ValueError("the intrinsic heat method needs edges of at most two faces, consistently oriented")
+        self._ops = ops
+        self.n = ops.n
+
+    def from_vertices(self, sources) -> np.ndarray:
+        """Distance fields, one per source vertex, zero at their source, (k, n) float."""
+        sources = np.asarray(sources, dtype=np.int64).reshape(-1)
+        rhs = np.zeros((self.n, len(sources)))
+        rhs[sources, np.arange(len(sources))] = 1.0
+        phi = self._ops.solve(rhs)
+        return (phi - phi[sources, np.arange(len(sources))]).T
+
+    def from_set(self, sources) -> np.ndarray:
+        """Distance to the nearest of several source vertices, (n,) float: shifted so that it
+        averages zero over them, as the heat method places one field from several sources."""
+        sources = np.asarray(sources, dtype=np.int64).reshape(-1)
+        rhs = np.zeros((self.n, 1))
+        np.add.at(rhs[:, 0], sources, 1.0)
+        phi = self._ops.solve(rhs)[:, 0]
+        return phi - phi[sources].mean()
+
+
+def batch_solver(V: np.ndarray, F: np.ndarray) -> BatchHeatSolver | None:
+    """A :class:`BatchHeatSolver` of the mesh, or None where the construction does not apply."""
+    try:
+        return BatchHeatSolver(V, F)
+    except ValueError:
+        return None

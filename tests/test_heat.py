@@ -1,0 +1,96 @@
+"""The batched robust heat method (ltmg_core/heat.py) against potpourri3d's, which it replaces."""
+
+import os
+
+import numpy as np
+import potpourri3d as pp3d
+import pytest
+import robust_laplacian
+import scipy.sparse as sp
+from shapes import grid, icosphere
+
+from ltmg_core import read_mesh
+from ltmg_core.geodesics import GeodesicSolver
+from ltmg_core.heat import BatchHeatSolver, batch_solver, intrinsic_heat_operators
+
+SAMPLE = os.path.join(os.path.dirname(__file__), "..", "resources", "sample")
+
+
+def _pp3d_fields(V, F, sources):
+    solver = pp3d.MeshHeatMethodDistanceSolver(V, F, t_coef=1.0, use_robust=True)
+    return np.array([solver.compute_distance(int(v)) for v in sources])
+
+
+def _two_spheres():
+    V1, F1 = icosphere(2)
+    V2, F2 = icosphere(3, radius=0.5)
+    return np.vstack([V1, V2 + np.array([3.0, 0.0, 0.0])]), np.vstack([F1, F2 + len(V1)])
+
+
+def _sliver_grid():
+    # A grid whose rows are squeezed every other time: long thin triangles that are not Delaunay,
+    # where the intrinsic flips matter.
+    V, F = grid(15)
+    V[:, 1] = np.where(np.arange(len(V)) // 15 % 2 == 1, V[:, 1] - 0.06, V[:, 1])
+    return V, F
+
+
+@pytest.mark.parametrize("shape", ["closed sphere", "grid with boundary", "slivers", "two components", "cat"])
+def test_fields_equal_potpourri3d_robust_heat_method(shape):
+    if shape == "cat":
+        V, F, _ = read_mesh(os.path.join(SAMPLE, "cat0.off"))  # closed, 5000 vertices
+    else:
+        V, F = {"closed sphere": lambda: icosphere(3), "grid with boundary": lambda: grid(21),
+                "slivers": _sliver_grid, "two components": _two_spheres}[shape]()
+    sources = np.unique(np.linspace(0, len(V) - 1, 12).astype(int))
+    expected = _pp3d_fields(V, F, sources)
+    got = BatchHeatSolver(V, F).from_vertices(sources)
+    scale = np.abs(expected[np.isfinite(expected)]).max()
+    # The same construction, factored and summed in another order: equal to rounding (and to the
+    # choice between the diagonals of cocircular quads, which the grid's right triangles have).
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-8 * scale)
+
+
+def test_sliver_grid_needs_flips_and_gets_robust_laplacians_operator():
+    V, F = _sliver_grid()
+    ops = intrinsic_heat_operators(V, F)
+    assert ops.n_flips > 0
+    L, M = robust_laplacian.mesh_laplacian(V, F)  # the same tufted intrinsic Delaunay Laplacian
+    assert abs(ops.laplacian - L).max() <= 1e-12 * abs(L).max()
+    np.testing.assert_allclose(ops.mass, M.diagonal(), rtol=1e-12)
+    off = ops.laplacian - sp.diags(ops.laplacian.diagonal())
+    assert off.max() <= 1e-6  # Delaunay: no negative edge weight left (up to the flip tolerance)
+
+
+def test_a_batch_gives_each_source_the_field_it_gets_alone():
+    V, F = icosphere(3)
+    solver = BatchHeatSolver(V, F)
+    sources = np.arange(0, len(V), 17)
+    batch = solver.from_vertices(sources)
+    assert np.array_equal(batch, np.vstack([solver.from_vertices([v]) for v in sources]))
+    assert np.all(batch[np.arange(len(sources)), sources] == 0.0)
+
+
+def test_the_mesh_given_is_not_changed():
+    V, F = _sliver_grid()
+    F_before = F.copy()
+    BatchHeatSolver(V, F)
+    assert np.array_equal(F, F_before)  # the flips work on a copy
+
+
+def test_distance_to_a_set_equals_potpourri3d():
+    V, F = grid(21)
+    sources = [0, 220, 440]
+    solver = pp3d.MeshHeatMethodDistanceSolver(V, F, t_coef=1.0, use_robust=True)
+    expected = solver.compute_distance_multisource(sources)
+    np.testing.assert_allclose(BatchHeatSolver(V, F).from_set(sources), expected, atol=1e-10)
+
+
+def test_an_edge_of_three_faces_falls_back_to_potpourri3d():
+    V, F = grid(5)
+    V = np.vstack([V, [[0.3, 0.3, 1.0]]])
+    F = np.vstack([F, [F[5, 0], F[5, 1], len(V) - 1]])  # a fin on an inner edge
+    assert batch_solver(V, F) is None
+    solver = GeodesicSolver(V, F)
+    assert solver._batch is None
+    np.testing.assert_allclose(solver.from_vertices([0])[0], np.maximum(_pp3d_fields(V, F, [0])[0], 0.0), atol=1e-12)
