@@ -88,7 +88,7 @@ def _cover(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool] | None:
     return np.vstack([faces, back]), np.concatenate([twin, twin_back]), False
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _area(a, b, c):
     # Heron's formula in the stable ordering (Kahan); 0 for a degenerate triangle.
     x, y, z = a, b, c
@@ -102,7 +102,7 @@ def _area(a, b, c):
     return 0.25 * np.sqrt(max(s, 0.0))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _half_cotan(length, h):
     """Half the cotangent of the angle opposite half-edge h in its face."""
     f3 = (h // 3) * 3
@@ -113,7 +113,7 @@ def _half_cotan(length, h):
     return (-lh * lh + ln * ln + lp * lp) / (8.0 * area)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _flip_to_delaunay(faces, twin, length, tolerance):
     """Flip edges until every one is intrinsic Delaunay (in place); the number of flips."""
     n_half = twin.shape[0]
@@ -264,9 +264,15 @@ def _strictly(T: sp.csc_matrix, lower: bool) -> tuple[np.ndarray, np.ndarray, np
     return indptr, T.indices[keep].astype(np.int64), T.data[keep]
 
 
-class _Factor:
-    """A sparse LU factorization (SuperLU, symmetric mode) solved by :func:`_lu_solve`, 2-6x
-    faster than SuperLU's own solve on a batch of right-hand sides."""
+class SparseFactor:
+    """A sparse LU factorization (SuperLU, symmetric mode: a symmetric matrix factored without
+    pivoting) solved by :func:`_lu_solve`: 1.5x faster than SuperLU's own solve for one
+    right-hand side, 5-10x on a batch, and without the interpreter lock.
+
+    Parameters
+    ----------
+    A : (n, n) sparse float
+    """
 
     def __init__(self, A: sp.spmatrix):
         lu = sla.splu(A.tocsc(), **_SYMMETRIC_LU)
@@ -275,6 +281,9 @@ class _Factor:
                       lu.perm_r.astype(np.int64), lu.perm_c.astype(np.int64))
 
     def solve(self, b: np.ndarray) -> np.ndarray:
+        """A^-1 b for b of shape (n,) or (n, k)."""
+        if np.ndim(b) == 1:
+            return self.solve(np.asarray(b, dtype=float)[:, None])[:, 0]
         b = np.ascontiguousarray(b, dtype=float)
         out = np.empty_like(b)
         if b.shape[1] < 4:  # the batched kernel's inner loop costs more than it saves
@@ -327,8 +336,8 @@ class HeatOperators:
         short_time = float(np.mean(length)) ** 2  # t = h^2, h the mean (intrinsic) edge length
         shift = POISSON_SHIFT * (0.5 if closed else 1.0)  # one sheet is half the cover's Laplacian
         eye = sp.identity(n, format="csc")
-        self._heat = _Factor(sp.diags(mass) + short_time * L)
-        self._poisson = _Factor(L + shift * eye)
+        self._heat = SparseFactor(sp.diags(mass) + short_time * L)
+        self._poisson = SparseFactor(L + shift * eye)
         sheets = 1.0 if closed else 2.0
         self.laplacian, self.mass = L / sheets, mass / sheets  # of the surface, one sheet
 

@@ -18,6 +18,8 @@ import scipy.sparse.linalg as sla
 from numba import njit
 from scipy.linalg import solve_triangular
 
+from .heat import SparseFactor
+
 
 def laplacian_eigenbasis(V: np.ndarray, F: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """The k lowest eigenpairs of the intrinsic-Delaunay cotan Laplacian, L phi = lambda M phi.
@@ -56,8 +58,9 @@ def laplacian_eigenbasis(V: np.ndarray, F: np.ndarray, k: int) -> tuple[np.ndarr
     A = (sp.diags(scale) @ L @ sp.diags(scale)).tocsc()
     # Shift-invert around a small negative value: L is only positive semi-definite.
     sigma = -1e-6 * float(L.diagonal().mean() / area.mean())
-    lu = sla.splu((A - sigma * sp.identity(n, format="csc")).tocsc(), permc_spec="MMD_AT_PLUS_A",
-                  diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    # Its solves by ltmg_core.heat's substitution: faster than SuperLU's, and without the
+    # interpreter lock, which the eigensolver's thread would otherwise take from the others.
+    lu = SparseFactor(A - sigma * sp.identity(n, format="csc"))
     shifted_inverse = sla.LinearOperator((n, n), matvec=lu.solve, dtype=float)
     rng = np.random.default_rng(0)
     v0 = rng.standard_normal(n)
