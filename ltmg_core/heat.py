@@ -3,9 +3,11 @@ intrinsic Delaunay triangulation of the mesh's tufted cover (Sharp and Crane 202
 
 This is the robust heat method of potpourri3d's ``MeshHeatMethodDistanceSolver(use_robust=True)``
 (geometry-central), rebuilt on arrays so that one call solves a batch of sources: the two
-sparse solves of a batch run as matrix solves, the gradients and divergences as sparse
-products, where potpourri3d walks the mesh once per source. The fields agree with potpourri3d's
-to rounding (tests/test_geodesics.py), at a fraction of the time per source on a batch.
+sparse solves of a batch run as one substitution over all its columns, the unit gradients and
+their divergence as one loop over the faces, where potpourri3d walks the mesh once per source.
+The fields agree with potpourri3d's to rounding (tests/test_heat.py: 1e-13 of the largest
+distance on the TOSCA and Sumner meshes and on a cat with holes cut out), at a fraction of the
+time per source.
 
 The construction, as geometry-central's:
 
@@ -17,14 +19,19 @@ The construction, as geometry-central's:
 2. Intrinsic mollification: every edge length grows by the least amount that makes each
    triangle inequality hold with a margin of 1e-5 of the mean edge length.
 3. Intrinsic Delaunay flips: an edge whose opposite angles sum past pi is replaced by the
-   other diagonal of its two triangles, its length from their layout in the plane.
+   other diagonal of its two triangles, its length from their layout in the plane. Two
+   triangles may share a second edge (around a vertex of degree two, or an ear of a boundary
+   and its back in the cover); the flip then joins a vertex to itself, which an intrinsic
+   triangulation allows, as geometry-central's does. Leaving those edges unflipped changed
+   the Laplacian by up to 47% of its largest entry on the sample cat with holes cut out.
 4. On that triangulation: the lumped mass matrix M, the cotan Laplacian L, the heat step
    (M + t L) u = delta with t the squared mean edge length, the unit gradient of u on each
    face, its divergence, and the Poisson step (L + 1e-6 I) phi = div, shifted to zero at the
    sources.
 
-Meshes it does not cover (an edge of three faces, faces that disagree on their orientation)
-make :func:`intrinsic_heat_operators` return None; the caller then uses potpourri3d.
+Meshes it does not cover (an edge of three faces, faces that disagree on their orientation, a
+vertex on no face, a flip to a length that is not finite) make
+:func:`intrinsic_heat_operators` return None; the caller then uses potpourri3d.
 """
 
 from __future__ import annotations
@@ -115,7 +122,8 @@ def _half_cotan(length, h):
 
 @nb.njit(cache=True, nogil=True)
 def _flip_to_delaunay(faces, twin, length, tolerance):
-    """Flip edges until every one is intrinsic Delaunay (in place); the number of flips."""
+    """Flip edges until every one is intrinsic Delaunay (in place); the number of flips, or -1
+    when an edge that should be flipped could not be."""
     n_half = twin.shape[0]
     queue = np.empty(n_half + 1, dtype=np.int64)
     queued = np.ones(n_half, dtype=np.bool_)
@@ -139,13 +147,6 @@ def _flip_to_delaunay(faces, twin, length, tolerance):
         l_v = faces[f2, (b + 2) % 3]
         hn, hp = 3 * f1 + (a + 1) % 3, 3 * f1 + (a + 2) % 3  # j -> k, k -> i
         tn, tp = 3 * f2 + (b + 1) % 3, 3 * f2 + (b + 2) % 3  # i -> l, l -> j
-        o_hn, o_hp, o_tn, o_tp = twin[hn], twin[hp], twin[tn], twin[tp]
-        skip = False
-        for o in (o_hn, o_hp, o_tn, o_tp):
-            if o < 0 or o // 3 == f1 or o // 3 == f2:  # the two faces share another edge
-                skip = True
-        if skip:
-            continue
         d, l_ik, l_jk, l_il, l_jl = length[h], length[hp], length[hn], length[tn], length[tp]
         # Lay the two triangles out in the plane, i at the origin and j on the x axis.
         xk = (d * d + l_ik * l_ik - l_jk * l_jk) / (2.0 * d)
@@ -155,24 +156,44 @@ def _flip_to_delaunay(faces, twin, length, tolerance):
         new = np.sqrt((xk - xl) ** 2 + (yk - yl) ** 2)
         if not np.isfinite(new):
             continue
-        # The faces (i, l, k) and (l, j, k), counter-clockwise as (i, j, k) and (j, i, l) were.
-        faces[f1, 0], faces[f1, 1], faces[f1, 2] = i, l_v, k
-        faces[f2, 0], faces[f2, 1], faces[f2, 2] = l_v, j, k
+        # The faces (i, l, k) and (l, j, k), counter-clockwise as (i, j, k) and (j, i, l) were:
+        # tn, hp, tp, hn become their half-edges 0 and 2, 0 and 1. An outer edge may be one of
+        # the two faces' own (the faces share two edges: a vertex of degree two, or an ear of a
+        # boundary and its back); its twin is then renamed with it, and the flip can join a
+        # vertex to itself, which an intrinsic triangulation allows (as geometry-central does).
         a0, a1, a2 = 3 * f1, 3 * f1 + 1, 3 * f1 + 2
         b0, b1, b2 = 3 * f2, 3 * f2 + 1, 3 * f2 + 2
+        olds = (tn, hp, tp, hn)
+        news = (a0, a2, b0, b1)
+        outer = (twin[tn], twin[hp], twin[tp], twin[hn])
+        faces[f1, 0], faces[f1, 1], faces[f1, 2] = i, l_v, k
+        faces[f2, 0], faces[f2, 1], faces[f2, 2] = l_v, j, k
         length[a0], length[a1], length[a2] = l_il, new, l_ik
         length[b0], length[b1], length[b2] = l_jl, l_jk, new
-        twin[a0], twin[o_tn] = o_tn, a0
-        twin[a2], twin[o_hp] = o_hp, a2
-        twin[b0], twin[o_tp] = o_tp, b0
-        twin[b1], twin[o_hn] = o_hn, b1
+        for q in range(4):
+            o = outer[q]
+            for r in range(4):
+                if o == olds[r]:
+                    o = news[r]
+                    break
+            twin[news[q]] = o
+            if o >= 0:
+                twin[o] = news[q]
         twin[a1], twin[b2] = b2, a1
         flips += 1
+        if flips > 100 * n_half:  # the flips always end; this only guards against a bad input
+            return -1
         for e in (a0, a2, b0, b1):
             if not queued[e]:
                 queued[e] = True
                 queue[(head + size) % cap] = e
                 size += 1
+    # Every edge between two faces is Delaunay now, unless a flip gave a non-finite length
+    # (geometry-central does not flip it either): then -1, and the caller keeps potpourri3d.
+    for h in range(n_half):
+        t = twin[h]
+        if t > h and t // 3 != h // 3 and _half_cotan(length, h) + _half_cotan(length, t) < -tolerance:
+            return -1
     return flips
 
 
@@ -379,7 +400,10 @@ def intrinsic_heat_operators(V: np.ndarray, F: np.ndarray) -> HeatOperators | No
     -------
     HeatOperators or None
     """
-    made = _cover(np.asarray(F, dtype=np.int64))
+    F = np.asarray(F, dtype=np.int64)
+    if len(F) == 0 or np.bincount(F.ravel(), minlength=len(V)).min() == 0:
+        return None  # a vertex on no face would make both systems singular
+    made = _cover(F)
     if made is None:
         return None
     faces, twin, closed = made
@@ -393,6 +417,8 @@ def intrinsic_heat_operators(V: np.ndarray, F: np.ndarray) -> HeatOperators | No
     eps = max(0.0, float(np.max(length[prv] - length - length[nxt] + delta)))
     length = length + eps
     n_flips = _flip_to_delaunay(faces, twin, length, DELAUNAY_TOLERANCE)
+    if n_flips < 0:
+        return None
     ops = HeatOperators(len(V), faces, length, closed)
     ops.n_flips = int(n_flips)
     return ops
@@ -410,8 +436,7 @@ class BatchHeatSolver:
     Raises
     ------
     ValueError
-        When the mesh is not one the construction covers (an edge of three faces, faces that
-        disagree on their orientation).
+        When the mesh is not one the construction covers (see the module docstring).
     """
 
     def __init__(self, V: np.ndarray, F: np.ndarray):

@@ -9,8 +9,8 @@ import robust_laplacian
 import scipy.sparse as sp
 from shapes import grid, icosphere
 
-from ltmg_core import read_mesh
-from ltmg_core.geodesics import GeodesicSolver
+from ltmg_core import clean_mesh, read_mesh
+from ltmg_core.geodesics import GeodesicSolver, sqrt_area
 from ltmg_core.heat import BatchHeatSolver, batch_solver, intrinsic_heat_operators
 
 SAMPLE = os.path.join(os.path.dirname(__file__), "..", "resources", "sample")
@@ -94,3 +94,39 @@ def test_an_edge_of_three_faces_falls_back_to_potpourri3d():
     solver = GeodesicSolver(V, F)
     assert solver._batch is None
     np.testing.assert_allclose(solver.from_vertices([0])[0], np.maximum(_pp3d_fields(V, F, [0])[0], 0.0), atol=1e-12)
+
+
+def test_a_vertex_on_no_face_or_faces_of_both_orientations_are_left_to_potpourri3d():
+    V, F = grid(5)
+    assert batch_solver(np.vstack([V, [[5.0, 5.0, 5.0]]]), F) is None  # a vertex on no face
+    flipped = F.copy()
+    flipped[0] = flipped[0, ::-1]  # one face against its neighbours
+    assert batch_solver(V, flipped) is None
+    assert batch_solver(V, F) is not None
+
+
+def _holed_cat():
+    # The sample cat with five disks cut out: jagged rims, whose ears (triangles with two
+    # boundary edges) share two edges with their back in the tufted cover; their flips join a
+    # vertex to itself, as geometry-central's do.
+    V, F, _ = read_mesh(os.path.join(SAMPLE, "cat0.off"))
+    rng = np.random.default_rng(7)
+    centroids = V[F].mean(axis=1)
+    scale = sqrt_area(V, F)
+    cut = np.zeros(len(F), dtype=bool)
+    for c in rng.choice(len(V), 5, replace=False):
+        cut |= np.linalg.norm(centroids - V[c], axis=1) < 0.04 * scale
+    V, F, _ = clean_mesh(V, F[~cut])
+    return V, F
+
+
+def test_rims_of_holes_give_potpourri3d_fields_and_robust_laplacians_operator():
+    V, F = _holed_cat()
+    ops = intrinsic_heat_operators(V, F)
+    assert ops is not None
+    L, M = robust_laplacian.mesh_laplacian(V, F)
+    assert abs(ops.laplacian - L).max() <= 1e-12 * abs(L).max()
+    np.testing.assert_allclose(ops.mass, M.diagonal(), rtol=1e-10)
+    sources = np.arange(0, len(V), 499)
+    expected = _pp3d_fields(V, F, sources)
+    np.testing.assert_allclose(BatchHeatSolver(V, F).from_vertices(sources), expected, atol=1e-10 * expected.max())
