@@ -290,12 +290,14 @@ def _one_thread_each():
 
 def auto_jobs(n_targets: int, cores: int | None = None) -> int:
     """Processes for ``--jobs`` when it is not given: one per core (at most 8: each holds a
-    prepared target) from 3 targets on. Measured on this 2-core machine (TOSCA cats, 100
-    landmarks, one process against two): 2 targets 4.8 / 4.6 s, 3 targets 6.0 / 5.5 s,
-    4 targets 7.7 / 6.4 s, 8 targets 13.3-14.0 / 9.9-10.5 s."""
+    prepared target) from 4 targets on. Measured on this 2-core machine (TOSCA cats, 100
+    landmarks, one process against two, with the batched heat solves of ltmg_core/heat.py):
+    2 targets 4.4 / 4.9 s, 3 targets 5.2 / 5.8-5.9 s, 4 targets 6.4 / 5.9-6.1 s, 8 targets
+    10.7 / 9.0 s, 10 targets 13.1 / 10.7 s. (With potpourri3d's slower solves,
+    two processes paid from 3 targets on: 6.0 / 5.5 s.)"""
     if cores is None:
         cores = usable_cores()
-    if n_targets < 3 or cores < 2:
+    if n_targets < 4 or cores < 2:
         return 1
     return min(cores, 8, n_targets)
 
@@ -531,7 +533,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="transfer geometrically even to targets with the source's triangulation (by default "
                    "their landmarks stay on the same faces at the same barycentric coordinates)")
     t.add_argument("--jobs", type=int, default=None, metavar="N",
-                   help="prepare targets in N processes (default: one per core, up to 8, for 3 targets or more)")
+                   help="prepare targets in N processes (default: one per core, up to 8, for 4 targets or more)")
     t.set_defaults(func=cmd_transfer)
 
     from .evaluate import add_evaluate_parser

@@ -5,9 +5,9 @@ This is the robust heat method of potpourri3d's ``MeshHeatMethodDistanceSolver(u
 (geometry-central), rebuilt on arrays so that one call solves a batch of sources: the two
 sparse solves of a batch run as one substitution over all its columns, the unit gradients and
 their divergence as one loop over the faces, where potpourri3d walks the mesh once per source.
-The fields agree with potpourri3d's to rounding (tests/test_heat.py: 1e-13 of the largest
-distance on the TOSCA and Sumner meshes and on a cat with holes cut out), at a fraction of the
-time per source.
+The fields agree with potpourri3d's to rounding (of the largest distance: 1e-13 on the sample
+cat, with and without holes cut out, in tests/test_heat.py; 2e-11 at worst on the 62 TOSCA-5k
+and Sumner meshes), at a fraction of the time per source.
 
 The construction, as geometry-central's:
 
@@ -442,7 +442,7 @@ class BatchHeatSolver:
     def __init__(self, V: np.ndarray, F: np.ndarray):
         ops = intrinsic_heat_operators(V, F)
         if ops is None:
-            raise ValueError("the intrinsic heat method needs edges of at most two faces, consistently oriented")
+            raise ValueError("the batched heat method does not apply to this mesh (see ltmg_core.heat)")
         self._ops = ops
         self.n = ops.n
 

@@ -121,8 +121,9 @@ def test_a_command_runs_on_one_blas_thread_as_the_workers_do(tmp_path, monkeypat
 def test_transfer_runs_in_parallel_by_default_only_where_it_pays():
     from ltmg_core.cli import auto_jobs
 
-    assert [auto_jobs(n, cores=2) for n in (1, 2, 3, 4, 9)] == [1, 1, 2, 2, 2]
-    assert auto_jobs(6, cores=4) == 4 and auto_jobs(30, cores=32) == 8 and auto_jobs(3, cores=16) == 3
+    assert [auto_jobs(n, cores=2) for n in (1, 2, 3, 4, 9)] == [1, 1, 1, 2, 2]
+    assert auto_jobs(6, cores=4) == 4 and auto_jobs(30, cores=32) == 8
+    assert auto_jobs(4, cores=16) == 4 and auto_jobs(3, cores=16) == 1
     assert auto_jobs(12, cores=1) == 1
 
 
