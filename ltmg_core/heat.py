@@ -121,6 +121,20 @@ def _half_cotan(length, h):
 
 
 @nb.njit(cache=True, nogil=True)
+def _face_quantities(length):
+    """Each face's area and each half-edge's half-cotangent (as the flips measure them), (m,)
+    and (m, 3)."""
+    m = length.shape[0] // 3
+    area = np.empty(m)
+    w = np.empty((m, 3))
+    for f in range(m):
+        area[f] = _area(length[3 * f], length[3 * f + 1], length[3 * f + 2])
+        for j in range(3):
+            w[f, j] = _half_cotan(length, 3 * f + j)
+    return area, w
+
+
+@nb.njit(cache=True, nogil=True)
 def _flip_to_delaunay(faces, twin, length, tolerance):
     """Flip edges until every one is intrinsic Delaunay (in place); the number of flips, or -1
     when an edge that should be flipped could not be."""
@@ -332,8 +346,8 @@ class HeatOperators:
         Its lumped vertex areas, of the surface.
     """
 
-    def __init__(self, n, faces, length, closed):
-        self.n = n
+    def __init__(self, n, faces, length, closed, n_flips):
+        self.n, self.n_flips = n, n_flips
         m = len(faces)
         l0, l1, l2 = length[0::3], length[1::3], length[2::3]  # v0 -> v1, v1 -> v2, v2 -> v0
         # Each face laid out in the plane: v0 at the origin, v1 on the x axis.
@@ -341,13 +355,8 @@ class HeatOperators:
         y2 = np.sqrt(np.maximum(l2 * l2 - x2 * x2, 0.0))
         ex = np.stack([l0, x2 - l0, -x2], axis=1)  # half-edge vectors in the face, (m, 3)
         ey = np.stack([np.zeros(m), y2, -y2], axis=1)
-        lengths = np.stack([l0, l1, l2], axis=1)
-        area = _areas(lengths)
-        nxt, prv = [1, 2, 0], [2, 0, 1]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            w = (-(lengths**2) + lengths[:, nxt] ** 2 + lengths[:, prv] ** 2) / (8.0 * area[:, None])
-        w = np.where(area[:, None] > 0, w, 0.0)  # half-cotan of each half-edge
-        tail, tip = faces, faces[:, nxt]
+        area, w = _face_quantities(length)  # w: the half-cotan of each half-edge, 0 on a degenerate face
+        tail, tip = faces, faces[:, [1, 2, 0]]
         self._faces, self._ex, self._ey, self._w = faces, ex, ey, w
         ii = np.concatenate([tail.ravel(), tip.ravel(), tail.ravel(), tip.ravel()])
         jj = np.concatenate([tip.ravel(), tail.ravel(), tail.ravel(), tip.ravel()])
@@ -380,13 +389,6 @@ class HeatOperators:
         return self._poisson.solve(div)
 
 
-def _areas(lengths: np.ndarray) -> np.ndarray:
-    s = np.sort(lengths, axis=1)[:, ::-1]  # x >= y >= z, Kahan's stable Heron
-    x, y, z = s[:, 0], s[:, 1], s[:, 2]
-    p = (x + (y + z)) * (z - (x - y)) * (z + (x - y)) * (x + (y - z))
-    return 0.25 * np.sqrt(np.maximum(p, 0.0))
-
-
 def intrinsic_heat_operators(V: np.ndarray, F: np.ndarray) -> HeatOperators | None:
     """Build and factor the heat method of a mesh, or None where it does not apply (see the
     module docstring).
@@ -412,16 +414,14 @@ def intrinsic_heat_operators(V: np.ndarray, F: np.ndarray) -> HeatOperators | No
     length = np.linalg.norm(V[tip] - V[tail], axis=1)  # per half-edge (twins equal)
     # Mollification: every triangle inequality holds by at least delta.
     delta = MOLLIFY_FACTOR * float(np.mean(length))
-    f3 = (np.arange(len(length)) // 3) * 3
-    nxt, prv = f3 + (np.arange(len(length)) + 1) % 3, f3 + (np.arange(len(length)) + 2) % 3
+    h = np.arange(len(length))
+    nxt, prv = (h // 3) * 3 + (h + 1) % 3, (h // 3) * 3 + (h + 2) % 3
     eps = max(0.0, float(np.max(length[prv] - length - length[nxt] + delta)))
     length = length + eps
     n_flips = _flip_to_delaunay(faces, twin, length, DELAUNAY_TOLERANCE)
     if n_flips < 0:
         return None
-    ops = HeatOperators(len(V), faces, length, closed)
-    ops.n_flips = int(n_flips)
-    return ops
+    return HeatOperators(len(V), faces, length, closed, int(n_flips))
 
 
 class BatchHeatSolver:
