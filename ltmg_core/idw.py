@@ -38,11 +38,32 @@ def quantile_function(values: np.ndarray, weights: np.ndarray, levels: np.ndarra
     (k, q) float
     """
     values = np.atleast_2d(values)
-    order = np.argsort(values, axis=1)
+    order = _sort_order(values)
     sorted_vals = np.take_along_axis(values, order, axis=1)
-    cw = np.cumsum(weights[order], axis=1)
-    cw = (cw - 0.5 * weights[order]) / cw[:, -1:]
+    w = weights[order]
+    cw = np.cumsum(w, axis=1)
+    cw = (cw - 0.5 * w) / cw[:, -1:]
     return np.stack([np.interp(levels, cw[r], sorted_vals[r]) for r in range(len(values))])
+
+
+def _sort_order(values: np.ndarray) -> np.ndarray:
+    """Each row's ascending order, (k, n) int.
+
+    Non-negative floats sort as their bit patterns do as integers, and numpy sorts integers
+    (values only) 2.5x faster than it argsorts floats; so the column index is packed into the low
+    bits of each pattern and the packed keys are sorted. Values that agree in all but those low
+    bits (to 2^-39 relative for 5k columns) keep their column order: the order is then not
+    exactly ascending there, which moves a quantile by as much. (The power fits of
+    :func:`fit_idw`, eight sorts per matching screened, spent a third of their time in argsort.)
+    """
+    n = values.shape[1]
+    if n == 0 or not np.all(values >= 0):  # also refuses NaN
+        return np.argsort(values, axis=1)
+    low = np.int64((1 << int(n - 1).bit_length()) - 1)
+    keys = np.ascontiguousarray(values, dtype=np.float64).view(np.int64) & ~low
+    keys |= np.arange(n, dtype=np.int64)
+    keys.sort(axis=1)
+    return keys & low
 
 
 def quantile_levels(n_quantiles: int) -> np.ndarray:

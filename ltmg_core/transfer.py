@@ -1207,8 +1207,10 @@ class TargetSession:
         corrected = self.corrected_fields(s_nodes, t_nodes)
         probes = np.arange(min(self.params.n_screen_probes, len(src.vertices)))
         coords = self.kappa * s_nodes_fields(self.source, s_nodes, src.vertices[probes])
-        _, images = cKDTree(corrected.T).query(coords.T)
-        return self._probe_distortion(src, probes, np.asarray(images))
+        # For a dozen probes one product (|x|^2 - 2 x.c per vertex) is 3-7x cheaper than a k-d tree.
+        sq_norms = np.einsum("kn,kn->n", corrected, corrected)
+        images = np.argmin(sq_norms[:, None] - 2.0 * (corrected.T @ coords), axis=0)
+        return self._probe_distortion(src, probes, images)
 
     def transfer(self, plan: LandmarkPlan) -> LandmarkResult:
         """One landmark on this target."""

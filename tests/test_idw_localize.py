@@ -6,7 +6,7 @@ from shapes import grid, mirror_ambiguous_plane
 
 import ltmg_core.localize as localize_module
 from ltmg_core.geodesics import GeodesicSolver
-from ltmg_core.idw import fit_idw, idw_fields, node_ratios, quantile_function, quantile_levels
+from ltmg_core.idw import _sort_order, fit_idw, idw_fields, node_ratios, quantile_function, quantile_levels
 from ltmg_core.localize import (
     candidate_faces,
     compile_kernels,
@@ -29,6 +29,24 @@ def test_weighted_quantiles_of_a_known_distribution():
     np.testing.assert_allclose(q[0], [0, 1, 2, 3])
     heavy = quantile_function(values, np.array([1.0, 1, 1, 97]), np.array([0.5]))
     assert heavy[0, 0] == pytest.approx(3.0, abs=0.05)  # midpoint CDF, linearly interpolated
+
+
+def test_sort_order_is_ascending_with_ties_and_zeros_and_falls_back_on_negative_values():
+    rng = np.random.default_rng(3)
+    values = rng.random((5, 3000)) * 4.0
+    values[:, ::7] = 1.5  # ties
+    values[:, ::11] = 0.0
+    values[2, 5] = -0.0
+    order = _sort_order(values)
+    sorted_vals = np.take_along_axis(values, order, axis=1)
+    np.testing.assert_array_equal(sorted_vals, np.sort(values, axis=1))
+    np.testing.assert_array_equal(np.sort(order, axis=1), np.tile(np.arange(3000), (5, 1)))  # a permutation
+    # With 4096 columns, values equal in all but their lowest 12 bits keep their column order.
+    near = np.full((1, 4096), 2.0)
+    near[0, :2] = 1.0 + 2.0**-45, 1.0
+    np.testing.assert_array_equal(_sort_order(near)[0, :2], [0, 1])
+    signed = np.array([[0.5, -1.0, 2.0, np.nan, 0.0]])
+    np.testing.assert_array_equal(_sort_order(signed), np.argsort(signed, axis=1))
 
 
 def test_idw_makes_node_to_node_distances_equal_to_the_source():
