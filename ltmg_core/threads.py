@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import threading
+from concurrent.futures import ThreadPoolExecutor
 
 from threadpoolctl import threadpool_limits
 
@@ -94,3 +95,14 @@ class InOrder:
     def __exit__(self, *exc) -> None:
         if self._last is not None:
             self._last.wait()
+
+
+def map_beside(fn, items) -> list:
+    """``[fn(x) for x in items]``, shared with a thread beside the caller (in place when
+    :data:`IN_PLACE`, or with one core). For functions of immutable inputs whose work is mostly
+    numpy that releases the interpreter lock (sorts, exponentials, products)."""
+    items = list(items)
+    if IN_PLACE or len(items) < 2 or usable_cores() < 2:
+        return [fn(x) for x in items]
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        return list(pool.map(fn, items))

@@ -53,7 +53,7 @@ from .spectral import (
 )
 from .surface import SurfacePoint
 from .symmetry import ORIENTATION_RANKS, map_orientation, mirrored, mirrored_samples, sample_turning, torn_parts
-from .threads import Background, InOrder
+from .threads import Background, InOrder, map_beside
 
 log = logging.getLogger(__name__)
 
@@ -454,19 +454,35 @@ class TargetSession:
     def corrected_fields(self, s_nodes: np.ndarray, t_nodes: np.ndarray) -> np.ndarray:
         """IDW-corrected target fields of the matched nodes (6.3, Eqs. 5 and 6a), (k, n)."""
         key = (tuple(map(int, s_nodes)), tuple(map(int, t_nodes)))
-        if key in self._idw:
-            return self._idw[key]
+        if key not in self._idw:
+            t0 = time.perf_counter()
+            self._idw[key] = self._fit_idw(s_nodes, t_nodes)
+            self.timings["idw"] += time.perf_counter() - t0
+        return self._idw[key]
+
+    def _prefetch_corrected(self, matchings: Sequence[Matching]) -> None:
+        """:meth:`corrected_fields` of several matchings at once, shared with a thread beside
+        this one (their power fits are mostly numpy sorts and exponentials, which release the
+        interpreter lock); the same fields as one by one."""
+        pending = {}
+        for m in matchings:
+            s_nodes, t_nodes = m.pairs()
+            pending.setdefault((tuple(map(int, s_nodes)), tuple(map(int, t_nodes))), (s_nodes, t_nodes))
+        pending = {key: nodes for key, nodes in pending.items() if key not in self._idw}
         t0 = time.perf_counter()
+        fitted = map_beside(lambda nodes: self._fit_idw(*nodes), pending.values())
+        self._idw.update(zip(pending, fitted, strict=True))
+        self.timings["idw"] += time.perf_counter() - t0
+
+    def _fit_idw(self, s_nodes: np.ndarray, t_nodes: np.ndarray) -> np.ndarray:
         s, t, p = self.source, self.target, self.params
-        fields_t = t.feature_fields[t_nodes]
         k = self.kappa
         corrected, _ = fit_idw(
-            fields_t, t.vertex_area, k * s.weights[np.ix_(s_nodes, s_nodes)], t.weights[np.ix_(t_nodes, t_nodes)],
-            k * s.quantiles[s_nodes], p.idw_powers, quantile_levels(p.n_quantiles), floor=1e-3 * t.scale,
+            t.feature_fields[t_nodes], t.vertex_area, k * s.weights[np.ix_(s_nodes, s_nodes)],
+            t.weights[np.ix_(t_nodes, t_nodes)], k * s.quantiles[s_nodes], p.idw_powers,
+            quantile_levels(p.n_quantiles), floor=1e-3 * t.scale,
             fit_vertices=refinement_samples(t, p.idw_fit_samples),
         )
-        self._idw[key] = corrected
-        self.timings["idw"] += time.perf_counter() - t0
         return corrected
 
     def refined_map(self, accept_below: float | None = None) -> RefinedMap | None:
@@ -513,6 +529,7 @@ class TargetSession:
             # Too few feature points to match (a smooth organ has its two ends): the map
             # starts from the wave kernel signature alone, made to keep the turning sense.
             candidates.append(self._descriptor_start(src, Bt_c, tsamp_c, k_coarse, fits, nearest))
+        self._prefetch_corrected(matchings)  # every one is screened or started from
         matchings = candidate_matchings(matchings, lambda m: self._screen(src, m), t.weights / t.scale, p, further)
         # A far pose (its best map so far distorts the probes more than the evaluation poses'
         # ever do) gets a third start per matching, aided by the wave kernel signature.

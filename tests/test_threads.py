@@ -5,6 +5,8 @@ import subprocess
 import sys
 import textwrap
 
+from ltmg_core.threads import usable_cores
+
 
 def test_steps_beside_the_others_run_in_order_and_in_place_in_a_process_of_several():
     """InOrder runs its functions one after another (each starts when the one before has ended),
@@ -32,3 +34,25 @@ def test_steps_beside_the_others_run_in_order_and_in_place_in_a_process_of_sever
         out = subprocess.run([sys.executable, "-c", script], env={**base, **env}, capture_output=True,
                              text=True, check=True)
         assert out.stdout.strip() == expect
+
+
+def test_map_beside_keeps_the_order_of_its_items_and_runs_in_place_in_a_process_of_several():
+    script = textwrap.dedent("""
+        import threading, time
+        from ltmg_core.threads import IN_PLACE, map_beside, usable_cores
+        threads = set()
+        def square(x):
+            threads.add(threading.get_ident())
+            time.sleep(0.02 * (x % 3))  # later items may end first
+            return x * x
+        assert map_beside(square, range(9)) == [x * x for x in range(9)]
+        assert map_beside(square, []) == []
+        beside = usable_cores() > 1 and not IN_PLACE
+        assert (threads != {threading.get_ident()}) == beside, threads
+        print("beside" if beside else "in place")
+    """)
+    base = {k: v for k, v in os.environ.items() if k != "LTMG_STEPS_IN_PLACE"}
+    for env in ({}, {"LTMG_STEPS_IN_PLACE": "1"}):
+        out = subprocess.run([sys.executable, "-c", script], env={**base, **env}, capture_output=True,
+                             text=True, check=True)
+        assert out.stdout.strip() == ("beside" if not env and usable_cores() > 1 else "in place")
