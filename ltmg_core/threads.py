@@ -98,9 +98,9 @@ class InOrder:
 
 
 def map_beside(fn, items) -> list:
-    """``[fn(x) for x in items]``, shared with a thread beside the caller (in place when
-    :data:`IN_PLACE`, or with one core). For functions of immutable inputs whose work is mostly
-    numpy that releases the interpreter lock (sorts, exponentials, products)."""
+    """``[fn(x) for x in items]``, the items shared out between two threads while the caller
+    waits (in place when :data:`IN_PLACE`, or with one core). For functions of immutable inputs
+    whose work is mostly numpy that releases the interpreter lock (sorts, exponentials, products)."""
     items = list(items)
     if IN_PLACE or len(items) < 2 or usable_cores() < 2:
         return [fn(x) for x in items]

@@ -461,9 +461,9 @@ class TargetSession:
         return self._idw[key]
 
     def _prefetch_corrected(self, matchings: Sequence[Matching]) -> None:
-        """:meth:`corrected_fields` of several matchings at once, shared with a thread beside
-        this one (their power fits are mostly numpy sorts and exponentials, which release the
-        interpreter lock); the same fields as one by one."""
+        """:meth:`corrected_fields` of several matchings at once, shared out between two threads
+        (their power fits are mostly numpy sorts and exponentials, which release the interpreter
+        lock); the same fields as one by one."""
         pending = {}
         for m in matchings:
             s_nodes, t_nodes = m.pairs()
