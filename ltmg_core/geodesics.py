@@ -25,7 +25,7 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 
 from .heat import batch_solver
-from .mesh import face_areas, half_edges
+from .mesh import face_areas, half_edges, undirected_keys
 from .solve_helper import MIN_SHARED, heat_solver, shared_helper
 
 _solver_keys = itertools.count()
@@ -193,10 +193,10 @@ def augmented_edge_graph(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
     n = len(V)
     he = half_edges(F)
     opp = np.concatenate([F[:, 2], F[:, 0], F[:, 1]])
-    key = np.sort(he, axis=1)
-    order = np.lexsort((key[:, 1], key[:, 0]))
+    key, _ = undirected_keys(he)
+    order = np.argsort(key, kind="stable")  # 1-D: several times faster than a lexsort of the pairs
     key_s = key[order]
-    pair = np.nonzero(np.all(key_s[1:] == key_s[:-1], axis=1))[0]
+    pair = np.flatnonzero(key_s[1:] == key_s[:-1])
     a, b = order[pair], order[pair + 1]
     i, j = he[a, 0], he[a, 1]
     k, l = opp[a], opp[b]
@@ -228,13 +228,16 @@ def augmented_edge_graph(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
     r = np.concatenate(rows + cols)
     c = np.concatenate(cols + rows)
     ww = np.concatenate(w + w)
-    # A pair can appear twice (each half-edge, or an edge that is also a diagonal): keep the shortest.
+    # A pair can appear twice (each half-edge, or an edge that is also a diagonal): keep the
+    # shortest. Sorted by (row, column), the unique pairs are the CSR entries in order.
     keys = r.astype(np.int64) * n + c
-    order = np.lexsort((ww, keys))
-    first = np.ones(len(order), dtype=bool)
-    first[1:] = keys[order][1:] != keys[order][:-1]
-    sel = order[first]
-    return sp.csr_matrix((ww[sel], (r[sel], c[sel])), shape=(n, n))
+    order = np.argsort(keys, kind="stable")
+    keys_s = keys[order]
+    starts = np.flatnonzero(np.r_[True, keys_s[1:] != keys_s[:-1]])
+    weights = np.minimum.reduceat(ww[order], starts)
+    rows_u, cols_u = keys_s[starts] // n, keys_s[starts] % n
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(rows_u, minlength=n))])
+    return sp.csr_matrix((weights, cols_u, indptr), shape=(n, n))
 
 
 def truncated_distances(graph: sp.csr_matrix, sources, radius: float) -> np.ndarray:
