@@ -231,6 +231,8 @@ def augmented_edge_graph(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
     # A pair can appear twice (each half-edge, or an edge that is also a diagonal): keep the
     # shortest. Sorted by (row, column), the unique pairs are the CSR entries in order.
     keys = r.astype(np.int64) * n + c
+    if len(keys) == 0:
+        return sp.csr_matrix((n, n))
     order = np.argsort(keys, kind="stable")
     keys_s = keys[order]
     starts = np.flatnonzero(np.r_[True, keys_s[1:] != keys_s[:-1]])

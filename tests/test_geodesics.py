@@ -55,6 +55,19 @@ def test_interpolate_at_is_exact_for_linear_fields():
     np.testing.assert_allclose(interpolate_at(field, F, faces, bary), 3 * pts[:, 0] - 2 * pts[:, 1])
 
 
+def test_augmented_edge_graph_of_a_unit_square_and_of_no_faces():
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]])
+    G = augmented_edge_graph(V, np.array([[0, 1, 2], [1, 3, 2]]))
+    r2 = np.sqrt(2.0)
+    # Four sides, the shared diagonal 1-2, and 0-3 unfolded across it (the quad is convex).
+    np.testing.assert_allclose(G.toarray(), [[0, 1, 1, r2], [1, 0, r2, 1], [1, r2, 0, 1], [r2, 1, 1, 0]])
+    assert G.has_sorted_indices and G.nnz == 12
+    # A quad that is not convex once unfolded (the segment 0-3 passes beyond corner 1): no diagonal.
+    V[3] = [2.0, -0.5, 0.0]
+    assert augmented_edge_graph(V, np.array([[0, 1, 2], [1, 3, 2]]))[0, 3] == 0
+    assert augmented_edge_graph(V, np.zeros((0, 3), dtype=np.int64)).nnz == 0
+
+
 def test_truncated_dijkstra_stops_at_the_radius_and_is_close_to_euclidean():
     V, F = grid(41, size=2.0)
     G = augmented_edge_graph(V, F)
