@@ -41,7 +41,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
-from .mesh import half_edges, undirected_keys
+from .mesh import two_face_edges
 
 MOLLIFY_FACTOR = 1e-5  # geometry-central's, relative to the mean edge length
 DELAUNAY_TOLERANCE = 1e-6  # an edge is flipped when its cotan weight is below minus this
@@ -63,16 +63,9 @@ def _cover(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool] | None:
     None when an edge has three faces or two faces traverse an edge the same way.
     """
     m = len(F)
-    he = half_edges(F)  # row j * m + f: edge j of face f
-    key, _ = undirected_keys(he)
-    order = np.argsort(key, kind="stable")
-    key_s = key[order]
-    starts = np.flatnonzero(np.r_[True, key_s[1:] != key_s[:-1]])
-    counts = np.diff(np.r_[starts, len(key_s)])
-    if np.any(counts > 2):
+    he, a, b, most = two_face_edges(F)  # he row j * m + f: edge j of face f
+    if most > 2:
         return None
-    pair = starts[counts == 2]
-    a, b = order[pair], order[pair + 1]
     if np.any(he[a, 0] == he[b, 0]):  # the same direction: not consistently oriented
         return None
     # Rows (j * m + f) to half-edge ids (3 f + j).

@@ -391,18 +391,35 @@ def _face_adjacency_pairs(F: np.ndarray):
     An edge of three or more faces (two sheets glued along it: self-contact in a capture, a scan
     artefact) says nothing about which side is out, so it links no faces here.
     """
+    he, a, b, _ = two_face_edges(F)
     m = len(F)
+    return a % m, b % m, np.all(he[a] == he[b], axis=1)
+
+
+def two_face_edges(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """The two half-edges of every edge that exactly two faces share.
+
+    Parameters
+    ----------
+    F : (m, 3) int
+
+    Returns
+    -------
+    he : (3m, 2) int
+        :func:`half_edges` of ``F`` (row ``j * m + f``: edge ``j`` of face ``f``).
+    a, b : (p,) int
+        Rows of ``he`` on the same edge, ``a < b``, in the order of the edges' sorted pairs.
+    most : int
+        The largest number of half-edges on one edge (more than 2: an edge of three faces).
+    """
     he = half_edges(F)
-    face_of = np.tile(np.arange(m), 3)
     key, _ = undirected_keys(he)
     order = np.argsort(key, kind="stable")  # the order of a lexsort by (lo, hi)
-    key_s, he_s, face_s = key[order], he[order], face_of[order]
+    key_s = key[order]
     starts = np.flatnonzero(np.r_[True, key_s[1:] != key_s[:-1]])
     counts = np.diff(np.r_[starts, len(key_s)])
-    i = starts[counts == 2]
-    fa, fb = face_s[i], face_s[i + 1]
-    same_dir = np.all(he_s[i] == he_s[i + 1], axis=1)
-    return fa, fb, same_dir
+    pair = starts[counts == 2]
+    return he, order[pair], order[pair + 1], int(counts.max(initial=0))
 
 
 def _face_components(F: np.ndarray, n: int) -> np.ndarray:
