@@ -453,7 +453,7 @@ class TargetSession:
 
     def corrected_fields(self, s_nodes: np.ndarray, t_nodes: np.ndarray) -> np.ndarray:
         """IDW-corrected target fields of the matched nodes (6.3, Eqs. 5 and 6a), (k, n)."""
-        key = (tuple(map(int, s_nodes)), tuple(map(int, t_nodes)))
+        key = _node_key(s_nodes, t_nodes)
         if key not in self._idw:
             t0 = time.perf_counter()
             self._idw[key] = self._fit_idw(s_nodes, t_nodes)
@@ -467,7 +467,7 @@ class TargetSession:
         pending = {}
         for m in matchings:
             s_nodes, t_nodes = m.pairs()
-            pending.setdefault((tuple(map(int, s_nodes)), tuple(map(int, t_nodes))), (s_nodes, t_nodes))
+            pending.setdefault(_node_key(s_nodes, t_nodes), (s_nodes, t_nodes))
         pending = {key: nodes for key, nodes in pending.items() if key not in self._idw}
         t0 = time.perf_counter()
         fitted = map_beside(lambda nodes: self._fit_idw(*nodes), pending.values())
@@ -1331,6 +1331,11 @@ class TargetSession:
                               s.full_vertices(anchors.source_vertices[nearest]),
                               t.full_vertices(anchors.target_vertices[nearest]),
                               tuple(alternatives), diag)
+
+
+def _node_key(s_nodes: np.ndarray, t_nodes: np.ndarray) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """A matching's node pairs as a dictionary key."""
+    return tuple(map(int, s_nodes)), tuple(map(int, t_nodes))
 
 
 @functools.lru_cache(maxsize=64)
