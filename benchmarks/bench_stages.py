@@ -71,8 +71,7 @@ def main(argv=None) -> int:
                 t_load = time.perf_counter() - t0
                 target = prepare_mesh(Vt, Ft, params, os.path.basename(target_path))
                 session = TargetSession(source, target, params)
-                for plan in plans:
-                    session.transfer(plan)
+                session.transfer_many(plans)
                 times = {"load": t_load, **target.timings, **session.timings, "total": time.perf_counter() - t0}
                 # Heat solves on the target: its preparation and the session.
                 rows.append((case.set_name, os.path.basename(target_path), len(Vt), times, target.solver.n_solves))

@@ -161,7 +161,7 @@ def _transfer_target(source: PreparedMesh, plans, labels, target_path: str, para
         if reporter:
             reporter.stage(f"{name}: transferring")
         session = TargetSession(source, target, params)
-        results = [session.transfer(p) for p in plans]
+        results = session.transfer_many(plans)
         if session.repaired_share > 0:
             messages.append(f"ltmg: note: {name}: a part of its map ({100 * session.repaired_share:.0f}% of the "
                             "surface) came out mirrored or on another part and was put back: review the "

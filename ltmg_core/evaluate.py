@@ -357,7 +357,7 @@ def evaluate_case(case: Case, params: Params, n_landmarks: int = 100, report=Non
         target = prepare_mesh(Vt, Ft, params, os.path.basename(target_path))
         t3 = time.perf_counter()
         session = TargetSession(source, target, params)
-        results = [session.transfer(p) for p in plans]
+        results = session.transfer_many(plans)
         t4 = time.perf_counter()
         timings = {"load": t1 - t_load, **target.timings, **session.timings, "plan_source": t_plan,
                    "prepare_source": t_source, "transfer": t4 - t3, "total": (t1 - t_load) + (t3 - t1) + (t4 - t3)}

@@ -137,6 +137,40 @@ class LandmarkResult:
 
 
 @dataclass(frozen=True)
+class LocatedLandmark:
+    """A landmark localized on a target by the refined method, before its round trips through
+    the reverse map (:meth:`TargetSession.locate`, :meth:`TargetSession.conclude`).
+
+    Attributes
+    ----------
+    label : str
+    origin : (3,) float
+        The landmark on the source.
+    point : SurfacePoint
+        The answer on the working target.
+    nodes : (j,) int
+        The anchors it was localized from (rows of :class:`TargetAnchors`).
+    residual, bootstrap, map_distortion, map_gap, local_distortion, drift, mirror_ratio : float
+        The terms of its confidence and diagnostics (see :func:`confidence_of`).
+    others : tuple
+        ``(point, residual, map_gap, disagreement, kind)`` of each alternative asked for.
+    """
+
+    label: str
+    origin: np.ndarray
+    point: SurfacePoint
+    nodes: np.ndarray
+    residual: float
+    bootstrap: float
+    map_distortion: float
+    map_gap: float
+    local_distortion: float
+    drift: float
+    mirror_ratio: float
+    others: tuple = ()
+
+
+@dataclass(frozen=True)
 class TargetResult:
     """All landmarks on one target, or why the target failed.
 
@@ -398,7 +432,8 @@ class TargetSession:
         self._field_cache: dict[int, np.ndarray] = {}
         self.repaired_share = 0.0  # share of the refined map's samples in a part put back (mirrored or torn)
         self._pulled: NearestRows | None = None
-        self._pushed: NearestRows | None = None
+        self._pushed: NearestRows | None = None  # the reverse map, once its thread has ended
+        self._pushing: Background | None = None  # that thread
         self._node_cost = descriptor_cost(source, target) if target.n_features and source.n_features else None
         # Source lengths are compared with target lengths in units of sqrt(area): the method
         # assumes isometry up to a global scale, so a target scanned in other units (or a bigger
@@ -552,6 +587,8 @@ class TargetSession:
                     for init, k_start in self._initial_maps(s_nodes, corrected, src.samples, tsamp_c, far):
                         started.append((m, refining.submit(self._coarse_zoomout, src, Bt_c, tsamp_c, init, k_start,
                                                            k_coarse, fits, nearest)))
+                # The final refinement's search neighbourhoods (cached), made while the thread refines.
+                spatial_neighbours(t, tsamp, p.zoomout_neighbours)
                 for m, refinement in started:
                     score, coarse, C = self._score_coarse(src, *refinement.result())
                     if not np.isfinite(score):
@@ -632,14 +669,15 @@ class TargetSession:
         self._pulled = NearestRows(t.basis[:, :k] @ C.T)  # kept for each landmark's map gap
         target_vertices = self._pulled(s.basis[src.vertices, :k])  # as map_points
         # The reverse map (BLAS and a numba loop, the interpreter lock mostly released) is refined
-        # in a thread while the heat solves of the anchors' images run here.
-        pushed = Background(self._reverse_map, replace(src, samples=refined_map.source_samples), tsamp[refined], k)
+        # in a thread while the heat solves of the anchors' images run here, and then the
+        # landmarks' localizations (:meth:`transfer_many`); only their round trips wait for it.
+        self._pushing = Background(self._reverse_map, replace(src, samples=refined_map.source_samples),
+                                   tsamp[refined], k)
         # Cycle check: an anchor whose image maps back far from it sits where the map is unsure.
         back = nearest_rows(t.basis[target_vertices, :k], s.basis[:, :k] @ C)
         drift = src.fields[np.arange(len(src.vertices)), back] / s.scale
         reliable = drift <= p.anchor_cycle_tolerance
         anchor_fields = self._target_fields(target_vertices)
-        self._pushed = pushed.result()
         # A matched feature point that the refined map sends elsewhere (two ear tips swapped by
         # the matching, which the map put right) would pull its landmarks to the wrong place.
         feature_images = self._pulled(s.basis[s.feature_vertices[s_nodes], :k])
@@ -940,6 +978,8 @@ class TargetSession:
         """How far from ``origin`` (source xyz) the reverse map sends a target point, relative
         to sqrt(source area) (Euclidean: the distances that matter are short)."""
         t, s = self.target, self.source
+        if self._pushed is None:
+            self._pushed = self._pushing.result()
         k = self._pushed.shape[1]
         back = self._pushed((point.bary @ t.basis[t.F[point.face], :k])[None])[0]
         return float(np.linalg.norm(s.V[back] - origin)) / s.scale
@@ -1231,12 +1271,46 @@ class TargetSession:
 
     def transfer(self, plan: LandmarkPlan) -> LandmarkResult:
         """One landmark on this target."""
+        return self.conclude(self.locate(plan))
+
+    def transfer_many(self, plans: Sequence[LandmarkPlan]) -> list[LandmarkResult]:
+        """Several landmarks on this target: the same results as :meth:`transfer` one by one,
+        every one located before any is concluded, so that the reverse map is refined (in a
+        thread) beside the localizations instead of before them."""
+        located = [self.locate(plan) for plan in plans]
+        return [self.conclude(x) for x in located]
+
+    def locate(self, plan: LandmarkPlan) -> LandmarkResult | LocatedLandmark:
+        """The first half of :meth:`transfer`: the landmark localized. In the refined method its
+        confidence needs the round trips through the reverse map, made by :meth:`conclude`;
+        otherwise (and when it fails) the result is final."""
         label = plan.landmark.label
         if self.target.n_features == 0:
             return LandmarkResult(label, None, 0.0, status="no feature points on target")
         if self.params.method == "refined":
-            return self._transfer_refined(plan)
+            return self._locate_refined(plan)
         return self._transfer_paper(plan)
+
+    def conclude(self, located: LandmarkResult | LocatedLandmark) -> LandmarkResult:
+        """The second half of :meth:`transfer`: the result of what :meth:`locate` gave."""
+        if isinstance(located, LandmarkResult):
+            return located
+        s, t, x = self.source, self.target, located
+        alternatives = []
+        for alt, res, alt_gap, disagreement, kind in x.others:
+            alt_conf = confidence_of(res, x.bootstrap, x.map_distortion, alt_gap, self.round_trip(alt, x.origin),
+                                     x.local_distortion) * (1.0 - disagreement)
+            alternatives.append((t.full_point(alt), alt_conf, kind))
+        round_trip = self.round_trip(x.point, x.origin)
+        conf = confidence_of(x.residual, x.bootstrap, x.map_distortion, x.map_gap, round_trip, x.local_distortion)
+        diag = {"residual": x.residual, "bootstrap": x.bootstrap, "drift": x.drift,
+                "map_distortion": x.map_distortion, "map_gap": x.map_gap, "round_trip": round_trip,
+                "local_distortion": x.local_distortion, "mirror_ratio": x.mirror_ratio}
+        s_nodes, t_nodes = self._refined.matching.pairs()
+        return LandmarkResult(x.label, t.full_point(x.point), conf, 0, "ok", s_nodes, t_nodes, x.residual,
+                              s.full_vertices(self._anchors.source_vertices[x.nodes]),
+                              t.full_vertices(self._anchors.target_vertices[x.nodes]),
+                              tuple(alternatives), diag)
 
     def _transfer_paper(self, plan: LandmarkPlan) -> LandmarkResult:
         label = plan.landmark.label
@@ -1259,7 +1333,7 @@ class TargetSession:
                               self.source.full_vertices(self.source.feature_vertices[s_nodes]),
                               t.full_vertices(t.feature_vertices[t_nodes]))
 
-    def _transfer_refined(self, plan: LandmarkPlan) -> LandmarkResult:
+    def _locate_refined(self, plan: LandmarkPlan) -> LandmarkResult | LocatedLandmark:
         label = plan.landmark.label
         anchors = self.anchors()
         if anchors is None:
@@ -1301,36 +1375,25 @@ class TargetSession:
             boots = np.einsum("dj,djk->dk", bary_b, t.V[t.F[faces_b]])
             boot = float(np.sqrt(np.mean(np.sum((boots - here.xyz) ** 2, axis=1)))) / t.scale
         self.timings["localize"] += time.perf_counter() - t0
-        s_nodes, t_nodes = self._refined.matching.pairs()
         distortion = self._refined.distortion
         residual = loc.residual / t.scale
         mirror_ratio = np.inf
-        alternatives = []
-        drift = float(np.mean(anchors.drift[nearest]))
-        local = self._local_distortion(anchors, nearest)
+        others = []
         for k, (face, bary, res, disagreement) in enumerate(loc.others):
             kind = "mirror" if (k == 0 and loc.has_mirror) else "other"
             if kind == "mirror":
                 mirror_ratio = res / max(loc.residual, 1e-12)
             if k >= p.alternatives:
                 continue  # the mirror's residual ratio is a diagnostic even when no alternative is asked for
-            # Scaled by the share of node pairs that keep their turning sense there: a mirror image
-            # fits the distances as well as the answer, but turns the wrong way.
+            # Its confidence is scaled by the share of node pairs that keep their turning sense
+            # there: a mirror image fits the distances as well as the answer, but turns the wrong way.
             alt = SurfacePoint.on(t.V, t.F, face, bary)
-            alt_gap = float(np.linalg.norm(alt.xyz - direct)) / t.scale
-            alt_conf = confidence_of(res / t.scale, boot, distortion, alt_gap,
-                                     self.round_trip(alt, lm.xyz), local) * (1.0 - disagreement)
-            alternatives.append((t.full_point(alt), alt_conf, kind))
-        map_gap = float(np.linalg.norm(here.xyz - direct)) / t.scale
-        round_trip = self.round_trip(here, lm.xyz)
-        conf = confidence_of(residual, boot, distortion, map_gap, round_trip, local)
-        diag = {"residual": residual, "bootstrap": boot, "drift": drift, "map_distortion": distortion,
-                "map_gap": map_gap, "round_trip": round_trip, "local_distortion": local,
-                "mirror_ratio": float(mirror_ratio)}
-        return LandmarkResult(label, t.full_point(here), conf, 0, "ok", s_nodes, t_nodes, residual,
-                              s.full_vertices(anchors.source_vertices[nearest]),
-                              t.full_vertices(anchors.target_vertices[nearest]),
-                              tuple(alternatives), diag)
+            others.append((alt, res / t.scale, float(np.linalg.norm(alt.xyz - direct)) / t.scale, disagreement, kind))
+        return LocatedLandmark(
+            label=label, origin=lm.xyz, point=here, nodes=nearest, residual=residual, bootstrap=boot,
+            map_distortion=distortion, map_gap=float(np.linalg.norm(here.xyz - direct)) / t.scale,
+            local_distortion=self._local_distortion(anchors, nearest), drift=float(np.mean(anchors.drift[nearest])),
+            mirror_ratio=float(mirror_ratio), others=tuple(others))
 
 
 def _node_key(s_nodes: np.ndarray, t_nodes: np.ndarray) -> tuple[tuple[int, ...], tuple[int, ...]]:
@@ -1672,7 +1735,7 @@ def shared_triangulation_result(landmarks: Sequence[Landmark], V: np.ndarray, F:
 
 def _transfer_one(source, target, plans, landmarks, params, index, name, t_start):
     session = TargetSession(source, target, params)
-    results = []
+    located = []
     error = None
     if target.n_features == 0:
         error = "no feature points on this mesh (a shape without tips, such as a sphere)"
@@ -1680,11 +1743,12 @@ def _transfer_one(source, target, plans, landmarks, params, index, name, t_start
         if k % 10 == 0:
             yield Progress("transfer", index, (k + 1) / max(len(plans), 1), f"{name}: landmark {k + 1}")
         if isinstance(plan, Exception):
-            results.append(LandmarkResult(lm.label, None, 0.0, status=str(plan)))
+            located.append(LandmarkResult(lm.label, None, 0.0, status=str(plan)))
         elif error is not None:
-            results.append(LandmarkResult(lm.label, None, 0.0, status=error))
+            located.append(LandmarkResult(lm.label, None, 0.0, status=error))
         else:
-            results.append(session.transfer(plan))
+            located.append(session.locate(plan))  # concluded below, as TargetSession.transfer_many
+    results = [session.conclude(x) for x in located]
     timings = dict(target.timings)
     timings.update(session.timings)
     timings["total"] = time.perf_counter() - t_start

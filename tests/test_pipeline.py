@@ -110,3 +110,32 @@ def test_bad_arrays_are_rejected_before_any_work(bad):
         F = F[:0]
     with pytest.raises(MeshError):
         clean_mesh(V, F)
+
+
+def _same_result(a, b):
+    assert (a.label, a.status, a.rank, a.confidence, a.residual) == (b.label, b.status, b.rank, b.confidence, b.residual)
+    assert (a.point.face, *a.point.bary) == (b.point.face, *b.point.bary)
+    for name in ("source_nodes", "target_nodes", "graph_source", "graph_target"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert a.diagnostics == b.diagnostics
+    assert [(p.face, *p.bary, c, k) for p, c, k in a.alternatives] == [(p.face, *p.bary, c, k) for p, c, k in b.alternatives]
+
+
+def test_transfer_many_gives_what_transfer_gives_one_by_one(prepared_sample):
+    # transfer_many locates every landmark before concluding any (the round trips through the
+    # reverse map wait for its thread): the same results to the bit, alternatives included.
+    _, source, target = prepared_sample
+    params = Params(alternatives=2)
+    lms, _, _ = _landmarks_and_truth(source, 12)
+    plans = [plan_landmark(source, lm, params) for lm in lms]
+    one_by_one = TargetSession(source, target, params)
+    singles = [one_by_one.transfer(p) for p in plans]
+    batch = TargetSession(source, target, params).transfer_many(plans)
+    assert len(batch) == len(singles) == 12
+    assert sum(len(r.alternatives) for r in batch) >= 3  # compared too (6 here)
+    for a, b in zip(singles, batch, strict=True):
+        _same_result(a, b)
+    # The paper's method is final after locate: conclude hands its result back.
+    paper = TargetSession(source, target, Params.paper())
+    located = paper.locate(plan_landmark(source, lms[0], Params.paper()))
+    assert paper.conclude(located) is located
