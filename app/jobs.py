@@ -227,12 +227,13 @@ class TransferJob(Job):
             yield Progress("refine", self.index, 0.5, f"{target.name}: matching and refining")
         session = state.session(self.source_key, self.target_key)
         via = state.routes.get((self.source_key, self.target_key))
-        out = []
-        for label, version, point in self.landmarks:
-            plan = plan_landmark(source, Landmark(label, point), self.params)
-            if via is None:
-                out.append((version, session.transfer(plan)))
-            else:  # through the intermediate target (ltmg_core.family)
+        plans = [plan_landmark(source, Landmark(label, point), self.params) for label, _, point in self.landmarks]
+        versions = [version for _, version, _ in self.landmarks]
+        if via is None:
+            out = list(zip(versions, session.transfer_many(plans), strict=True))
+        else:  # through the intermediate target (ltmg_core.family)
+            out = []
+            for version, plan in zip(versions, plans, strict=True):
                 first = state.session(self.source_key, via).transfer(plan)
                 second = through(state.prepared[via], target, [first], self.params, state.session(via, self.target_key))
                 out.append((version, second[0]))
