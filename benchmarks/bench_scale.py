@@ -23,6 +23,22 @@ SAMPLE = ROOT / "resources" / "sample"
 TARGET = os.environ.get("LTMG_BENCH_TARGET", "cat1")
 
 
+def helpers_peak_rss_mb() -> float:
+    """Peak RSS of this process's helper processes (heat solves, eigenbases), summed (Linux)."""
+    from ltmg_core import eigen_helper, solve_helper
+
+    total = 0.0
+    for helper in (eigen_helper._helper, solve_helper._helper):
+        if helper is None or not helper.alive():
+            continue
+        try:
+            with open(f"/proc/{helper.pid}/status") as fh:
+                total += next(int(line.split()[1]) for line in fh if line.startswith("VmHWM:")) / 1024
+        except (OSError, StopIteration):
+            pass
+    return total
+
+
 def run_one(level: int, source_level: int, n_landmarks: int) -> dict:
     import numpy as np
 
@@ -59,7 +75,7 @@ def run_one(level: int, source_level: int, n_landmarks: int) -> dict:
     T = prepare_mesh(Vt, Ft, p, "target")
     t1 = time.perf_counter()
     sess = TargetSession(S, T, p)
-    results = [sess.transfer(pl) for pl in plans]
+    results = sess.transfer_many(plans)
     t2 = time.perf_counter()
     ok = sum(r.status == "ok" for r in results)
     # Accuracy against the ground truth of the bundled pair: subdivision keeps the original
@@ -93,6 +109,7 @@ def run_one(level: int, source_level: int, n_landmarks: int) -> dict:
                     **{f"stage_{k}": round(v, 3) for k, v in {**T.timings, **sess.timings}.items()}},
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         "peak_rss_before_target_mb": round(rss_before, 1),
+        "helpers_peak_rss_mb": round(helpers_peak_rss_mb(), 1),
     }
 
 
@@ -119,7 +136,8 @@ def main() -> None:
         s = row["seconds"]
         print(f"target {row['target_vertices']:>7d} vertices: all-in {s['all_in_per_target']:6.2f} s "
               f"(prepare {s['target_prepare']:.2f}, transfer {s['transfer']:.2f}), one more landmark "
-              f"{1000 * s['one_more_landmark']:.1f} ms, peak RSS {row['peak_rss_mb']:.0f} MB, "
+              f"{1000 * s['one_more_landmark']:.1f} ms, peak RSS {row['peak_rss_mb']:.0f} MB "
+              f"(helper processes {row['helpers_peak_rss_mb']:.0f} MB), "
               f"{row['landmarks_ok']}/{args.landmarks} ok, {100 * row['within_0.05']:.0f}% within 0.05 "
               f"(mean {row['mean_error']:.3f})", flush=True)
     print(json.dumps(rows, indent=1))

@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from ltmg_core import Landmark, Params, SurfacePoint, prepare_mesh, read_mesh, solve_helper
+from ltmg_core import Landmark, Params, SurfacePoint, eigen_helper, prepare_mesh, read_mesh, solve_helper
 from ltmg_core.evaluate import detect_cases, fps_landmarks
 from ltmg_core.geodesics import GeodesicSolver
 from ltmg_core.threads import one_blas_thread
@@ -93,6 +93,9 @@ def main(argv=None) -> int:
     helper = solve_helper.shared_helper()
     print("heat solves shared with the helper process (ltmg_core/solve_helper.py): "
           + (f"{helper.solved_by_helper} solved there" if helper is not None else "none (not used here)"))
+    eigen = eigen_helper.shared_helper()
+    print("eigenbases computed by the helper process (ltmg_core/eigen_helper.py): "
+          + (f"{eigen.answered} of {len(rows) + len(sources)}" if eigen is not None else "none (not used here)"))
     if interactive is not None:
         case, source, Vs, Fs = interactive
         # Eight targets of the same kind as the first source (its pose family or TOSCA class).

@@ -248,6 +248,7 @@ def wave_descriptor(
     n_isocurves: int = 16,
     samples: np.ndarray | None = None,
     graph: sp.csr_matrix | None = None,
+    threads: int | None = None,
 ) -> np.ndarray:
     """Intrinsic wave descriptor at the given vertices (section 4.2).
 
@@ -262,6 +263,9 @@ def wave_descriptor(
         Vertices to describe; all by default.
     graph : sparse, optional
         A precomputed :func:`augmented_edge_graph`.
+    threads : int, optional
+        Threads sharing the samples (default: numba's thread count). The result is the same
+        with any number.
 
     Returns
     -------
@@ -285,7 +289,7 @@ def wave_descriptor(
     out = _wave_lengths(
         graph.indptr.astype(np.int64), graph.indices.astype(np.int64), graph.data.astype(float), face_ptr,
         face_of.astype(np.int64), F, E2, np.asarray(samples, dtype=np.int64), float(radius), limit,
-        float(radii[0]), n_isocurves, max(1, min(get_num_threads(), len(samples))),
+        float(radii[0]), n_isocurves, max(1, min(threads or get_num_threads(), len(samples))),
     )
     return out / (2.0 * np.pi * radii)[None, :]
 
@@ -330,7 +334,8 @@ def spread_to_vertices(graph: sp.csr_matrix, samples: np.ndarray, values: np.nda
 
 
 def vertex_convexity(
-    V: np.ndarray, F: np.ndarray, radius: float, n_isocurves: int = 16, max_samples: int = 6000
+    V: np.ndarray, F: np.ndarray, radius: float, n_isocurves: int = 16, max_samples: int = 6000,
+    threads: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Convexity and descriptor at every vertex (sampled on large meshes, see module docstring).
 
@@ -341,6 +346,8 @@ def vertex_convexity(
     radius : float
     n_isocurves : int
     max_samples : int
+    threads : int, optional
+        As :func:`wave_descriptor`.
 
     Returns
     -------
@@ -349,6 +356,6 @@ def vertex_convexity(
     """
     graph = augmented_edge_graph(V, F)
     samples = grid_samples(V, max_samples)
-    D = wave_descriptor(V, F, radius, n_isocurves, samples=samples, graph=graph)
+    D = wave_descriptor(V, F, radius, n_isocurves, samples=samples, graph=graph, threads=threads)
     D = spread_to_vertices(graph, samples, D)
     return convexity(D), D

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .descriptor import grid_samples, vertex_convexity
+from .eigen_helper import EigenbasisBeside
 from .features import average_geodesic_distance, feature_clusters, representatives
 from .geodesics import GeodesicSolver, sqrt_area
 from .holes import fill_holes
@@ -24,9 +25,8 @@ from .mesh import face_normals, vertex_adjacency, vertex_areas, vertex_normals
 from .orientation import face_gradient_basis, triple_orientation, vertex_gradient_operator
 from .params import Params
 from .proxy import ProxyLink, simplify
-from .spectral import laplacian_eigenbasis, wave_kernel_signature
+from .spectral import wave_kernel_signature
 from .surface import SurfacePoint
-from .threads import Background
 
 
 @dataclass(frozen=True)
@@ -186,11 +186,12 @@ def iter_prepare(
         working_copy = True
         timings["simplify"] = time.perf_counter() - t0
     link = ProxyLink.build(*given, V, F) if working_copy else None
-    # The eigenbasis needs nothing of the stages before it, and spends much of its time where the
-    # interpreter lock is released (sparse solves, BLAS): in a thread it runs beside them, on the
-    # core they leave idle. Measured on 8 TOSCA-5k targets: preparation 4.4-4.5 -> 3.55-3.6 s,
-    # the same basis. A preparation abandoned midway lets it finish on its own.
-    spectrum = Background(laplacian_eigenbasis, V, F, params.spectral_k) if params.method == "refined" else None
+    # The eigenbasis needs nothing of the stages before it: it is computed beside them, on the
+    # core they leave idle, in a helper process where there is one (ltmg_core/eigen_helper.py),
+    # else in a thread (much of its time is spent where the interpreter lock is released: sparse
+    # solves, BLAS). In a thread, measured on 8 TOSCA-5k targets: preparation 4.4-4.5 -> 3.55-3.6
+    # s, the same basis. A preparation abandoned midway lets it finish on its own.
+    spectrum = EigenbasisBeside(V, F, params.spectral_k) if params.method == "refined" else None
     t0 = time.perf_counter()
     yield Progress("geodesics", mesh_index, 0.0, f"{name}: factoring the heat method")
     solver = GeodesicSolver(V, F)
@@ -201,8 +202,11 @@ def iter_prepare(
 
     t0 = time.perf_counter()
     yield Progress("descriptor", mesh_index, 0.15, f"{name}: intrinsic wave descriptor")
+    # With the eigenbasis in the helper process on the other core, a second thread here would
+    # only contend with it (8 TOSCA-5k targets, in turns: 39 ms less per target on one thread).
     gamma, D = vertex_convexity(
-        V, F, params.descriptor_radius * scale, params.n_isocurves, params.descriptor_max_samples
+        V, F, params.descriptor_radius * scale, params.n_isocurves, params.descriptor_max_samples,
+        threads=1 if spectrum is not None and spectrum.in_helper else None,
     )
     timings["descriptor"] = time.perf_counter() - t0
 

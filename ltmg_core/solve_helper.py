@@ -62,9 +62,14 @@ _ONE_THREAD = {k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_
 
 def enabled() -> bool:
     """Whether this process shares its heat solves with a helper (see the module docstring)."""
-    cores = threads.usable_cores()
+    return os.environ.get("LTMG_SOLVE_HELPER", "1") != "0" and helpers_allowed()
+
+
+def helpers_allowed() -> bool:
+    """Whether a helper process may be used here at all: not in a process that shares the cores
+    with others like it (``threads.IN_PLACE``), on one core, off POSIX, or in a frozen app."""
     # A frozen app's sys.executable is the app itself, not a Python that could run the helper.
-    return (os.environ.get("LTMG_SOLVE_HELPER", "1") != "0" and not threads.IN_PLACE and cores >= 2
+    return (not threads.IN_PLACE and threads.usable_cores() >= 2
             and os.name == "posix" and not getattr(sys, "frozen", False))  # select() on pipes: POSIX
 
 
@@ -97,6 +102,10 @@ class SolveHelper:
         except (OSError, ValueError):
             self._broken = True
             return False
+
+    @property
+    def pid(self) -> int:
+        return self._process.pid
 
     def alive(self) -> bool:
         return not self._broken and self._process.poll() is None

@@ -113,12 +113,16 @@ def test_bad_arrays_are_rejected_before_any_work(bad):
 
 
 def _same_result(a, b):
-    assert (a.label, a.status, a.rank, a.confidence, a.residual) == (b.label, b.status, b.rank, b.confidence, b.residual)
+    fields = ("label", "status", "rank", "confidence", "residual")
+    assert [getattr(a, f) for f in fields] == [getattr(b, f) for f in fields]
     assert (a.point.face, *a.point.bary) == (b.point.face, *b.point.bary)
     for name in ("source_nodes", "target_nodes", "graph_source", "graph_target"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     assert a.diagnostics == b.diagnostics
-    assert [(p.face, *p.bary, c, k) for p, c, k in a.alternatives] == [(p.face, *p.bary, c, k) for p, c, k in b.alternatives]
+    def alternatives(r):
+        return [(p.face, *p.bary, c, k) for p, c, k in r.alternatives]
+
+    assert alternatives(a) == alternatives(b)
 
 
 def test_transfer_many_gives_what_transfer_gives_one_by_one(prepared_sample):
