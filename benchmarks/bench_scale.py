@@ -28,7 +28,7 @@ def helpers_peak_rss_mb() -> float:
     from ltmg_core import eigen_helper, solve_helper
 
     total = 0.0
-    for helper in (eigen_helper._helper, solve_helper._helper):
+    for helper in (eigen_helper._shared.helper, solve_helper._shared.helper):
         if helper is None or not helper.alive():
             continue
         try:

@@ -12,13 +12,11 @@ Requests are answered in order; end of input ends the process.
 
 import contextlib
 import os
-import queue
 import sys
-import threading
 
 import numpy as np
 
-from ltmg_core._heat_server import read_frame, write_frame
+from ltmg_core._heat_server import read_in_background, write_frame
 from ltmg_core.spectral import laplacian_eigenbasis
 
 
@@ -34,18 +32,7 @@ def _torus(rings: int = 8, segments: int = 6) -> tuple[np.ndarray, np.ndarray]:
 
 
 def serve(inp, out) -> None:
-    # Input is read by a thread of its own, so that a caller's request never waits for the
-    # eigenbasis being computed.
-    incoming: queue.Queue = queue.Queue()
-
-    def read_all():
-        while True:
-            message = read_frame(inp)
-            incoming.put(message)
-            if message is None:
-                return
-
-    threading.Thread(target=read_all, daemon=True).start()
+    incoming = read_in_background(inp)  # a request is never kept waiting by the one computed
     laplacian_eigenbasis(*_torus(), 5)
     write_frame(out, ("ready",))
     while True:

@@ -48,16 +48,9 @@ def write_frame(stream, message) -> None:
     stream.flush()
 
 
-def heat_solver(V, F):
-    """potpourri3d's heat-method solver as the engine uses it (robust mode, t = h^2)."""
-    import potpourri3d as pp3d
-
-    return pp3d.MeshHeatMethodDistanceSolver(V, F, t_coef=1.0, use_robust=True)
-
-
-def serve(inp, out) -> None:
-    """Factor the meshes sent; solve the latest request's sources, sending each field, until they
-    are done or the request is stopped or replaced."""
+def read_in_background(inp) -> queue.Queue:
+    """A queue of the messages read from ``inp`` by a thread of its own (None last, at its end),
+    so that a caller's message never waits for the work in progress."""
     incoming: queue.Queue = queue.Queue()
 
     def read_all():
@@ -68,6 +61,20 @@ def serve(inp, out) -> None:
                 return
 
     threading.Thread(target=read_all, daemon=True).start()
+    return incoming
+
+
+def heat_solver(V, F):
+    """potpourri3d's heat-method solver as the engine uses it (robust mode, t = h^2)."""
+    import potpourri3d as pp3d
+
+    return pp3d.MeshHeatMethodDistanceSolver(V, F, t_coef=1.0, use_robust=True)
+
+
+def serve(inp, out) -> None:
+    """Factor the meshes sent; solve the latest request's sources, sending each field, until they
+    are done or the request is stopped or replaced."""
+    incoming = read_in_background(inp)
     solvers: OrderedDict = OrderedDict()
     current = None  # [request, mesh key, sources, next index]
     while True:

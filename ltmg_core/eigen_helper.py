@@ -3,9 +3,10 @@
 A preparation (:mod:`ltmg_core.prepare`) computes the eigenbasis beside its other stages. In a
 thread it takes the interpreter lock from them: robust-laplacian holds it while it builds the
 Laplacian (about 25 ms on a 5k-vertex mesh), and ARPACK's loop runs Python between its steps.
-In a process of its own it only takes the core the others leave. Measured before it was built,
-with the thread's work replaced by 0.22 s of computation that holds no lock (8 TOSCA-5k
-targets, 100 landmarks, five rounds in turns): 0.97-1.01 -> 0.85-0.95 s per target.
+In a process of its own it only takes the core the others leave (and the descriptor's
+searches then keep to one thread). Measured on 8 TOSCA-5k targets with 100 landmarks, in one
+process, thread and helper in turns (48 pairs): median 0.988 -> 0.943 s per target all-in, the
+helper faster in 42 pairs.
 
 The eigenpairs are the same to the bit: the helper runs the same function
 (:func:`ltmg_core.spectral.laplacian_eigenbasis`) of the same libraries on the same arrays with
@@ -22,13 +23,9 @@ or ends, the caller computes it itself.
 
 from __future__ import annotations
 
-import atexit
 import itertools
 import logging
 import os
-import pickle
-import select
-import subprocess
 import sys
 import threading
 import time
@@ -38,7 +35,7 @@ import numpy as np
 from threadpoolctl import threadpool_info
 
 from . import solve_helper
-from ._heat_server import read_frame, write_frame
+from .solve_helper import HelperProcess, SharedHelper
 from .spectral import laplacian_eigenbasis
 from .threads import Background
 
@@ -47,7 +44,6 @@ __all__ = ["EigenHelper", "EigenbasisBeside", "enabled", "shared_helper", "wait_
 log = logging.getLogger(__name__)
 
 _PACKAGE_PARENT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-_ONE_THREAD = {k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
 
 
 def enabled() -> bool:
@@ -61,28 +57,19 @@ def one_blas_thread_here() -> bool:
     return bool(pools) and all(p.get("num_threads") == 1 for p in pools)
 
 
-class EigenHelper:
-    """The helper process and the caller's side of its protocol (one reader at a time)."""
+class EigenHelper(HelperProcess):
+    """The eigenbasis helper process and the caller's side of its protocol (one reader at a
+    time)."""
 
     def __init__(self):
         path = os.pathsep.join(p for p in (_PACKAGE_PARENT, os.environ.get("PYTHONPATH", "")) if p)
-        self._process = subprocess.Popen([sys.executable, "-m", "ltmg_core._eigen_server"], stdin=subprocess.PIPE,
-                                         stdout=subprocess.PIPE, env={**os.environ, **_ONE_THREAD, "PYTHONPATH": path})
-        self._out = self._process.stdout.raw  # unbuffered: select() sees what is in the pipe
+        super().__init__([sys.executable, "-m", "ltmg_core._eigen_server"], {"PYTHONPATH": path})
         self._ids = itertools.count(1)
         self._lock = threading.Lock()
         self._ready = False
-        self._broken = False
         self._waiting: set[int] = set()  # requests sent and not taken or forgotten
         self._answers: dict[int, tuple] = {}
         self.answered = 0  # eigenbases it computed that were used
-
-    @property
-    def pid(self) -> int:
-        return self._process.pid
-
-    def alive(self) -> bool:
-        return not self._broken and self._process.poll() is None
 
     def ready(self) -> bool:
         """Whether the helper has loaded its code and can take a request now (never waits)."""
@@ -100,14 +87,9 @@ class EigenHelper:
         if not self._lock.acquire(blocking=False):
             return None
         try:
-            if not self.alive():
-                return None
             request = next(self._ids)
-            try:
-                write_frame(self._process.stdin, (request, np.asarray(V, dtype=float), np.asarray(F, dtype=np.int64),
-                                                  int(k)))
-            except (OSError, ValueError):
-                self._broken = True
+            message = (request, np.asarray(V, dtype=float), np.asarray(F, dtype=np.int64), int(k))
+            if not self.alive() or not self._send(message):
                 return None
             self._waiting.add(request)
             return request
@@ -134,32 +116,11 @@ class EigenHelper:
             self._waiting.discard(request)
             self._answers.pop(request, None)
 
-    def close(self) -> None:
-        """End the helper (it ends at the end of its input); killed after a second."""
-        try:
-            self._process.stdin.close()
-            self._process.stdout.close()
-            self._process.wait(timeout=1.0)
-        except (OSError, ValueError, subprocess.TimeoutExpired):
-            self._process.kill()
-
-    def _readable(self) -> bool:
-        try:
-            return bool(select.select([self._out], [], [], 0)[0])
-        except (OSError, ValueError):
-            self._broken = True
-            return False
-
     def _read_one(self) -> None:
-        try:
-            message = read_frame(self._out)
-        except (OSError, EOFError, ValueError, pickle.UnpicklingError):
-            message = None
-        if message is None:
-            self._broken = True
-        elif message == ("ready",):
+        message = self._receive()
+        if message == ("ready",):
             self._ready = True
-        elif message[0] in self._waiting:
+        elif message is not None and message[0] in self._waiting:
             self._answers[message[0]] = message[1:]
 
 
@@ -200,40 +161,12 @@ class EigenbasisBeside:
         return value if value is not None else laplacian_eigenbasis(*self._args)
 
 
-_helper: EigenHelper | None = None
-_helper_dead = False
-_helper_lock = threading.Lock()
-
-
-def _forget_in_child() -> None:
-    """A forked child must not talk to its parent's helper."""
-    global _helper, _helper_lock
-    _helper, _helper_lock = None, threading.Lock()
-
-
-if hasattr(os, "register_at_fork"):
-    os.register_at_fork(after_in_child=_forget_in_child)
+_shared = SharedHelper(EigenHelper, enabled, "eigenbasis", "computing eigenbases in this process")
 
 
 def shared_helper() -> EigenHelper | None:
     """This process's helper, started on first use; None where it is not used or has ended."""
-    global _helper, _helper_dead
-    if _helper_dead or not enabled():
-        return None
-    with _helper_lock:
-        if _helper is not None and not _helper.alive():
-            log.warning("the eigenbasis helper process ended; computing eigenbases in this process")
-            _helper, _helper_dead = None, True
-            return None
-        if _helper is None:
-            try:
-                _helper = EigenHelper()
-            except OSError as exc:
-                log.warning("no eigenbasis helper process (%s); computing eigenbases in this process", exc)
-                _helper_dead = True
-                return None
-            atexit.register(_helper.close)
-        return _helper
+    return _shared.get()
 
 
 def wait_until_ready(timeout: float) -> bool:

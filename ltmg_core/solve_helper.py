@@ -49,7 +49,7 @@ except ImportError:  # not POSIX: the helper is not used
 from . import threads
 from ._heat_server import MESHES_KEPT, heat_solver, read_frame, write_frame
 
-__all__ = ["MIN_SHARED", "SolveHelper", "enabled", "heat_solver", "shared_helper"]
+__all__ = ["MIN_SHARED", "HelperProcess", "SharedHelper", "SolveHelper", "enabled", "heat_solver", "shared_helper"]
 
 log = logging.getLogger(__name__)
 
@@ -73,35 +73,24 @@ def helpers_allowed() -> bool:
             and os.name == "posix" and not getattr(sys, "frozen", False))  # select() on pipes: POSIX
 
 
-class SolveHelper:
-    """The helper process and the caller's side of its protocol."""
+class HelperProcess:
+    """A helper process that reads pickled frames on its stdin and writes them on its stdout
+    (``_heat_server.read_frame`` / ``write_frame``), with one BLAS thread.
 
-    def __init__(self):
-        # Run by path through runpy: the server's folder (this package) is not put on its path.
-        code = f"import runpy, sys; sys.path[:1] = [p for p in sys.path[:1] if p]; runpy.run_path({_SERVER!r}, " \
-               "run_name='__main__')"
-        self._process = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE,
-                                         stdout=subprocess.PIPE, env={**os.environ, **_ONE_THREAD})
-        if hasattr(fcntl, "F_SETPIPE_SZ"):
-            # Room for a batch of fields (40 kB each on a 5k mesh), so that the helper does not
-            # wait for this process to read them; Linux only (elsewhere it waits: less shared).
-            with contextlib.suppress(OSError):
-                fcntl.fcntl(self._process.stdout.fileno(), fcntl.F_SETPIPE_SZ, PIPE_BYTES)
+    Parameters
+    ----------
+    args : list of str
+        Its command line.
+    env : dict, optional
+        Variables added to this process's environment.
+    """
+
+    def __init__(self, args: list[str], env: dict | None = None):
+        self._process = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                         env={**os.environ, **_ONE_THREAD, **(env or {})})
         # Read unbuffered: select() sees what is in the pipe, not what a buffer has read ahead.
         self._out = self._process.stdout.raw
-        self._ids = itertools.count(1)
-        self._meshes: OrderedDict = OrderedDict()  # keys the helper holds, in its order
-        self._lock = threading.Lock()
         self._broken = False
-        self.solved_by_helper = 0  # fields it has sent that were used
-
-    def _ready(self) -> bool:
-        """Whether the helper has sent something not read yet."""
-        try:
-            return bool(select.select([self._out], [], [], 0)[0])
-        except (OSError, ValueError):
-            self._broken = True
-            return False
 
     @property
     def pid(self) -> int:
@@ -120,11 +109,99 @@ class SolveHelper:
         except (OSError, ValueError, subprocess.TimeoutExpired):
             self._process.kill()
 
-    def _send(self, message) -> None:
+    def _readable(self) -> bool:
+        """Whether the helper has sent something not read yet."""
         try:
-            write_frame(self._process.stdin, message)
+            return bool(select.select([self._out], [], [], 0)[0])
         except (OSError, ValueError):
             self._broken = True
+            return False
+
+    def _send(self, message) -> bool:
+        """Write one frame; False (and the helper marked broken) when it cannot be written."""
+        try:
+            write_frame(self._process.stdin, message)
+            return True
+        except (OSError, ValueError):
+            self._broken = True
+            return False
+
+    def _receive(self):
+        """Read one frame (waiting for it); None when the helper has ended (then marked broken)."""
+        try:
+            message = read_frame(self._out)
+        except (OSError, EOFError, ValueError, pickle.UnpicklingError):
+            message = None
+        if message is None:
+            self._broken = True
+        return message
+
+
+class SharedHelper:
+    """The one helper of a kind in this process: started on first use, given up for good when
+    it ends or cannot start (the work is then done in this process), forgotten by a forked child
+    (which must not talk to its parent's helper: the answers would cross).
+
+    Parameters
+    ----------
+    start : callable
+        Makes the helper (a :class:`HelperProcess`).
+    enabled : callable
+        Whether to use one in this process now.
+    what : str
+        Names it in the warnings ("heat-solve", "eigenbasis").
+    instead : str
+        What is done without it, for those warnings.
+    """
+
+    def __init__(self, start, enabled, what: str, instead: str):
+        self._start, self._enabled, self._what, self._instead = start, enabled, what, instead
+        self.helper = None
+        self._dead = False
+        self._lock = threading.Lock()
+        if hasattr(os, "register_at_fork"):
+            os.register_at_fork(after_in_child=self._forget)
+
+    def _forget(self) -> None:
+        self.helper, self._lock = None, threading.Lock()
+
+    def get(self):
+        """The helper, started if need be; None where it is not used or has ended."""
+        if self._dead or not self._enabled():
+            return None
+        with self._lock:
+            if self.helper is not None and not self.helper.alive():
+                log.warning("the %s helper process ended; %s", self._what, self._instead)
+                self.helper, self._dead = None, True
+                return None
+            if self.helper is None:
+                try:
+                    self.helper = self._start()
+                except OSError as exc:
+                    log.warning("no %s helper process (%s); %s", self._what, exc, self._instead)
+                    self._dead = True
+                    return None
+                atexit.register(self.helper.close)
+            return self.helper
+
+
+class SolveHelper(HelperProcess):
+    """The heat-solve helper process and the caller's side of its protocol."""
+
+    def __init__(self):
+        # Run by path through runpy: the server's folder (this package) is not put on its path.
+        code = f"import runpy, sys; sys.path[:1] = [p for p in sys.path[:1] if p]; runpy.run_path({_SERVER!r}, " \
+               "run_name='__main__')"
+        super().__init__([sys.executable, "-c", code])
+        if hasattr(fcntl, "F_SETPIPE_SZ"):
+            # Room for a batch of fields (40 kB each on a 5k mesh), so that the helper does not
+            # wait for this process to read them; Linux only (elsewhere it waits: less shared).
+            with contextlib.suppress(OSError):
+                fcntl.fcntl(self._process.stdout.fileno(), fcntl.F_SETPIPE_SZ, PIPE_BYTES)
+        self._ids = itertools.count(1)
+        self._meshes: OrderedDict = OrderedDict()  # keys the helper holds, in its order
+        self._lock = threading.Lock()
+        self.solved_by_helper = 0  # fields it has sent that were used
 
     def register(self, key, V: np.ndarray, F: np.ndarray) -> None:
         """Have the helper factor a mesh now (beside this process), before its first batch."""
@@ -180,13 +257,9 @@ class SolveHelper:
     def _collect(self, request: int, fields: list, front: int, back: int) -> int:
         """Read the fields the helper has sent (an older request's are dropped); the new back."""
         k = len(fields)
-        while self._ready():
-            try:
-                message = read_frame(self._out)
-            except (OSError, EOFError, ValueError, pickle.UnpicklingError):
-                message = None
+        while self._readable():
+            message = self._receive()
             if message is None:  # the helper has ended
-                self._broken = True
                 return back
             got, i, field = message
             j = k - 1 - i
@@ -197,37 +270,9 @@ class SolveHelper:
         return back
 
 
-_helper: SolveHelper | None = None
-_helper_dead = False
-_helper_lock = threading.Lock()
-
-
-def _forget_in_child() -> None:
-    """A forked child must not talk to its parent's helper (the answers would cross)."""
-    global _helper, _helper_lock
-    _helper, _helper_lock = None, threading.Lock()
-
-
-if hasattr(os, "register_at_fork"):
-    os.register_at_fork(after_in_child=_forget_in_child)
+_shared = SharedHelper(SolveHelper, enabled, "heat-solve", "solving in this process alone")
 
 
 def shared_helper() -> SolveHelper | None:
     """This process's helper, started on first use; None where it is not used or has died."""
-    global _helper, _helper_dead
-    if _helper_dead or not enabled():
-        return None
-    with _helper_lock:
-        if _helper is not None and not _helper.alive():
-            log.warning("the heat-solve helper process ended; solving in this process alone")
-            _helper, _helper_dead = None, True
-            return None
-        if _helper is None:
-            try:
-                _helper = SolveHelper()
-            except OSError as exc:
-                log.warning("no heat-solve helper process (%s); solving in this process alone", exc)
-                _helper_dead = True
-                return None
-            atexit.register(_helper.close)
-        return _helper
+    return _shared.get()

@@ -101,7 +101,8 @@ def test_the_helper_does_not_run_the_callers_script(tmp_path):
         geodesics.BATCH_VERTICES = 0  # potpourri3d's solver, whose batches the helper shares
         V, F = icosphere(3)
         d = GeodesicSolver(V, F).from_vertices(range(40))
-        print("ran", d.shape, solve_helper._helper is not None and solve_helper._helper.alive(), flush=True)
+        helper = solve_helper._shared.helper
+        print("ran", d.shape, helper is not None and helper.alive(), flush=True)
     """))
     env = {k: v for k, v in os.environ.items() if k not in ("LTMG_SOLVE_HELPER", "LTMG_STEPS_IN_PLACE")}
     out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, env=env)
