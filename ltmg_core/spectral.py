@@ -19,6 +19,7 @@ from numba import njit
 from scipy.linalg import solve_triangular
 
 from .heat import SparseFactor
+from .threads import in_halves
 
 
 def laplacian_eigenbasis(V: np.ndarray, F: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -276,6 +277,7 @@ def zoomout(
     neighbours: np.ndarray | None = None,
     weights: np.ndarray | None = None,
     source_fit: WeightedLeastSquares | None = None,
+    halves: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """ZoomOut refinement of a map from source samples to target samples.
 
@@ -300,6 +302,10 @@ def zoomout(
     source_fit : WeightedLeastSquares, optional
         The fits of ``basis_s`` (at least ``k_end`` columns) with these weights, when they are
         shared by several refinements from the same source.
+    halves : bool
+        With ``neighbours``: each step's product and searches shared out in halves between this
+        thread and one beside it (:func:`ltmg_core.threads.in_halves`; the same map to the bit),
+        for a caller with the other core idle.
 
     Returns
     -------
@@ -322,13 +328,34 @@ def zoomout(
         C = fit(k, p2p)
         # Adjoint recovery: compare each source point with the target points pulled back by C.
         # It is markedly more robust than pushing the source points forward (measured on TOSCA).
-        pulled = (basis_t[:, :k] @ C.T).astype(np.float32)
         if neighbours is None:
+            pulled = (basis_t[:, :k] @ C.T).astype(np.float32)
             p2p = nearest_rows(basis_s[:, :k], pulled)
-        else:
+        elif not halves:
+            pulled = (basis_t[:, :k] @ C.T).astype(np.float32)
             queries = np.ascontiguousarray(basis_s[:, :k], dtype=np.float32)
             p2p = nearest_candidates(queries, pulled, neighbours[p2p])
+        else:
+            p2p = _halved_step(basis_s[:, :k], basis_t[:, :k], C, neighbours[p2p])
     return fit(k_end, p2p), p2p
+
+
+def _halved_step(basis_s: np.ndarray, basis_t: np.ndarray, C: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    """One ZoomOut step of :func:`zoomout` with ``neighbours``, its product and its searches each
+    in two halves of rows (a row of a product does not depend on the others: the same bits)."""
+    pulled = np.empty((len(basis_t), C.shape[0]), dtype=np.float32)
+    queries = np.ascontiguousarray(basis_s, dtype=np.float32)
+    p2p = np.empty(len(queries), dtype=np.int64)
+
+    def product(a, b):
+        pulled[a:b] = basis_t[a:b] @ C.T
+
+    def search(a, b):
+        p2p[a:b] = nearest_candidates(queries[a:b], pulled, candidates[a:b])
+
+    in_halves(product, len(pulled))
+    in_halves(search, len(queries))
+    return p2p
 
 
 def fmap_from_functions(

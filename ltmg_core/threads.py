@@ -106,3 +106,39 @@ def map_beside(fn, items) -> list:
         return [fn(x) for x in items]
     with ThreadPoolExecutor(max_workers=2) as pool:
         return list(pool.map(fn, items))
+
+
+MIN_HALF_ROWS = 256  # fewer rows are not worth a second thread
+_beside: ThreadPoolExecutor | None = None
+_beside_lock = threading.Lock()
+
+
+def _forget_beside() -> None:
+    global _beside, _beside_lock
+    _beside, _beside_lock = None, threading.Lock()  # a forked child has no such thread
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_beside)
+
+
+def in_halves(fn, n: int) -> None:
+    """``fn(0, n)`` as ``fn(0, n // 2)`` here and ``fn(n // 2, n)`` in a thread beside, at once.
+
+    For a function that fills rows ``[a, b)`` of an output, each row as alone, by work that
+    releases the interpreter lock (BLAS products, nogil numba loops), in a step with the other
+    core idle. In place when :data:`IN_PLACE`, with one core, or below ``2 * MIN_HALF_ROWS`` rows.
+    """
+    global _beside
+    if IN_PLACE or n < 2 * MIN_HALF_ROWS or usable_cores() < 2:
+        fn(0, n)
+        return
+    with _beside_lock:
+        if _beside is None:
+            _beside = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ltmg-beside")
+        pool = _beside
+    other = pool.submit(fn, n // 2, n)
+    try:
+        fn(0, n // 2)
+    finally:
+        other.result()

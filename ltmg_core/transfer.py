@@ -1124,7 +1124,8 @@ class TargetSession:
         s, t, p = self.source, self.target, self.params
         return zoomout(s.basis[src.samples], t.basis[tsamp], start, min(p.coarse_k, p.spectral_k) + p.zoomout_step,
                        p.spectral_k, p.zoomout_step, neighbours=spatial_neighbours(t, tsamp, p.zoomout_neighbours),
-                       weights=s.vertex_area[src.samples], source_fit=sample_fits(s, src.samples, p.spectral_k))
+                       weights=s.vertex_area[src.samples], source_fit=sample_fits(s, src.samples, p.spectral_k),
+                       halves=True)  # the final refinements and repairs run alone, the other core idle
 
     def _refine_on_vertices(self, src: SourceAnchors, tsamp: np.ndarray, C: np.ndarray,
                             refined: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 from shapes import capsule
 
 from ltmg_core.mesh import vertex_areas
@@ -111,6 +112,23 @@ def test_fits_shared_by_a_source_give_the_same_maps_as_fits_made_per_refinement(
         C_shared, p_shared = zoomout(B, B, noisy, 4, k_end, 2, weights=area, source_fit=shared)
         np.testing.assert_array_equal(p_shared, p_own)
         np.testing.assert_allclose(C_shared, C_own, atol=1e-10)
+
+
+def test_zoomout_in_halves_gives_the_same_map_to_the_bit():
+    # Its product and searches shared out by rows between two threads (threads.in_halves): each
+    # row is computed as alone, so the map is the same as in one piece.
+    V, F, _, B = _capsule_basis()
+    rng = np.random.default_rng(3)
+    n = len(B)
+    area = vertex_areas(V, F)
+    noisy = np.where(rng.random(n) < 0.3, rng.integers(0, n, n), np.arange(n))
+    neighbours = cKDTree(V).query(V, k=24)[1].astype(np.int32)
+    assert n >= 2 * 256  # enough rows to be halved (threads.MIN_HALF_ROWS)
+    C_one, p_one = zoomout(B, B, noisy, 6, 20, 2, neighbours=neighbours, weights=area)
+    C_two, p_two = zoomout(B, B, noisy, 6, 20, 2, neighbours=neighbours, weights=area, halves=True)
+    np.testing.assert_array_equal(p_two, p_one)
+    np.testing.assert_array_equal(C_two, C_one)
+    assert np.mean(p_one == np.arange(n)) > np.mean(noisy == np.arange(n))  # it did refine
 
 
 def test_nearest_rows_and_nearest_candidates_agree_with_brute_force():

@@ -56,3 +56,39 @@ def test_map_beside_keeps_the_order_of_its_items_and_runs_in_place_in_a_process_
         out = subprocess.run([sys.executable, "-c", script], env={**base, **env}, capture_output=True,
                              text=True, check=True)
         assert out.stdout.strip() == ("beside" if not env and usable_cores() > 1 else "in place")
+
+
+def test_in_halves_covers_every_row_once_beside_or_in_place():
+    script = textwrap.dedent("""
+        import threading
+        import numpy as np
+        from ltmg_core import threads
+        calls = []
+        def fill(a, b):
+            calls.append((a, b, threading.get_ident()))
+            out[a:b] += np.arange(a, b)
+        for n in (1, 2 * threads.MIN_HALF_ROWS - 1, 2 * threads.MIN_HALF_ROWS, 1001):
+            out = np.zeros(n, dtype=np.int64)
+            calls.clear()
+            threads.in_halves(fill, n)
+            assert np.array_equal(out, np.arange(n)), n  # every row once
+            spans = sorted((a, b) for a, b, _ in calls)
+            assert spans[0][0] == 0 and spans[-1][1] == n and all(x[1] == y[0] for x, y in zip(spans, spans[1:]))
+        beside = threads.usable_cores() > 1 and not threads.IN_PLACE
+        assert len(calls) == (2 if beside else 1) and len({t for *_, t in calls}) == len(calls)
+        def fails(a, b):
+            if a:
+                raise ValueError("beside")
+        try:
+            threads.in_halves(fails, 1000)
+        except ValueError:
+            print("raised", "beside" if beside else "in place")
+        else:
+            print("not raised", beside)
+    """)
+    base = {k: v for k, v in os.environ.items() if k != "LTMG_STEPS_IN_PLACE"}
+    for env in ({}, {"LTMG_STEPS_IN_PLACE": "1"}):
+        out = subprocess.run([sys.executable, "-c", script], env={**base, **env}, capture_output=True,
+                             text=True, check=True)
+        want = "raised beside" if not env and usable_cores() > 1 else "not raised False"
+        assert out.stdout.strip() == want, out.stdout
