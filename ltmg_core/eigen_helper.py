@@ -65,7 +65,9 @@ class EigenHelper(HelperProcess):
         path = os.pathsep.join(p for p in (_PACKAGE_PARENT, os.environ.get("PYTHONPATH", "")) if p)
         super().__init__([sys.executable, "-m", "ltmg_core._eigen_server"], {"PYTHONPATH": path})
         self._ids = itertools.count(1)
-        self._lock = threading.Lock()
+        # Reentrant: forget() may run from a finalizer in the thread that holds it (a collection
+        # during take()).
+        self._lock = threading.RLock()
         self._ready = False
         self._waiting: set[int] = set()  # requests sent and not taken or forgotten
         self._answers: dict[int, tuple] = {}
