@@ -39,7 +39,7 @@ from .solve_helper import HelperProcess, SharedHelper
 from .spectral import laplacian_eigenbasis
 from .threads import Background
 
-__all__ = ["EigenHelper", "EigenbasisBeside", "enabled", "shared_helper", "wait_until_ready"]
+__all__ = ["EigenHelper", "EigenbasisBeside", "enabled", "shared_helper"]
 
 log = logging.getLogger(__name__)
 
@@ -83,6 +83,15 @@ class EigenHelper(HelperProcess):
             return self._ready and self.alive()
         finally:
             self._lock.release()
+
+    def wait_ready(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` seconds for :meth:`ready`."""
+        deadline = time.monotonic() + timeout
+        while not self.ready():
+            if not self.alive() or time.monotonic() > deadline:
+                return False
+            time.sleep(0.05)
+        return True
 
     def submit(self, V: np.ndarray, F: np.ndarray, k: int) -> int | None:
         """Send a request; its number, or None when it could not be sent now."""
@@ -139,21 +148,19 @@ class EigenbasisBeside:
 
     def __init__(self, V: np.ndarray, F: np.ndarray, k: int):
         self._args = (V, F, k)
-        self._helper = helper = shared_helper()
-        self._request = None
-        if helper is not None and helper.ready() and one_blas_thread_here():
-            self._request = helper.submit(V, F, k)
+        self._helper = shared_helper()
+        self._request = self._thread = None
+        if self._helper is not None and self._helper.ready() and one_blas_thread_here():
+            self._request = self._helper.submit(V, F, k)
         if self._request is None:
-            self._helper = None
             self._thread = Background(laplacian_eigenbasis, V, F, k)
         else:
-            self._thread = None
-            weakref.finalize(self, helper.forget, self._request)  # an abandoned preparation
+            weakref.finalize(self, self._helper.forget, self._request)  # an abandoned preparation
 
     @property
     def in_helper(self) -> bool:
         """Whether the helper process computes it."""
-        return self._helper is not None
+        return self._thread is None
 
     def result(self) -> tuple[np.ndarray, np.ndarray]:
         """``(evals (k,), evecs (n, k))``, as :func:`~ltmg_core.spectral.laplacian_eigenbasis`."""
@@ -169,16 +176,3 @@ _shared = SharedHelper(EigenHelper, enabled, "eigenbasis", "computing eigenbases
 def shared_helper() -> EigenHelper | None:
     """This process's helper, started on first use; None where it is not used or has ended."""
     return _shared.get()
-
-
-def wait_until_ready(timeout: float) -> bool:
-    """Start the helper if it is not, and wait up to ``timeout`` seconds for it to be ready."""
-    helper = shared_helper()
-    if helper is None:
-        return False
-    deadline = time.monotonic() + timeout
-    while not helper.ready():
-        if not helper.alive() or time.monotonic() > deadline:
-            return False
-        time.sleep(0.05)
-    return True

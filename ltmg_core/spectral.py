@@ -328,15 +328,15 @@ def zoomout(
         C = fit(k, p2p)
         # Adjoint recovery: compare each source point with the target points pulled back by C.
         # It is markedly more robust than pushing the source points forward (measured on TOSCA).
+        if halves and neighbours is not None:
+            p2p = _halved_step(basis_s[:, :k], basis_t[:, :k], C, neighbours[p2p])
+            continue
+        pulled = (basis_t[:, :k] @ C.T).astype(np.float32)
         if neighbours is None:
-            pulled = (basis_t[:, :k] @ C.T).astype(np.float32)
             p2p = nearest_rows(basis_s[:, :k], pulled)
-        elif not halves:
-            pulled = (basis_t[:, :k] @ C.T).astype(np.float32)
+        else:
             queries = np.ascontiguousarray(basis_s[:, :k], dtype=np.float32)
             p2p = nearest_candidates(queries, pulled, neighbours[p2p])
-        else:
-            p2p = _halved_step(basis_s[:, :k], basis_t[:, :k], C, neighbours[p2p])
     return fit(k_end, p2p), p2p
 
 

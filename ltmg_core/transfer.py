@@ -432,8 +432,7 @@ class TargetSession:
         self._field_cache: dict[int, np.ndarray] = {}
         self.repaired_share = 0.0  # share of the refined map's samples in a part put back (mirrored or torn)
         self._pulled: NearestRows | None = None
-        self._pushed: NearestRows | None = None  # the reverse map, once its thread has ended
-        self._pushing: Background | None = None  # that thread
+        self._pushed: Background | None = None  # the reverse map (a NearestRows), refined in a thread
         self._node_cost = descriptor_cost(source, target) if target.n_features and source.n_features else None
         # Source lengths are compared with target lengths in units of sqrt(area): the method
         # assumes isometry up to a global scale, so a target scanned in other units (or a bigger
@@ -671,8 +670,8 @@ class TargetSession:
         # The reverse map (BLAS and a numba loop, the interpreter lock mostly released) is refined
         # in a thread while the heat solves of the anchors' images run here, and then the
         # landmarks' localizations (:meth:`transfer_many`); only their round trips wait for it.
-        self._pushing = Background(self._reverse_map, replace(src, samples=refined_map.source_samples),
-                                   tsamp[refined], k)
+        self._pushed = Background(self._reverse_map, replace(src, samples=refined_map.source_samples),
+                                  tsamp[refined], k)
         # Cycle check: an anchor whose image maps back far from it sits where the map is unsure.
         back = nearest_rows(t.basis[target_vertices, :k], s.basis[:, :k] @ C)
         drift = src.fields[np.arange(len(src.vertices)), back] / s.scale
@@ -978,10 +977,9 @@ class TargetSession:
         """How far from ``origin`` (source xyz) the reverse map sends a target point, relative
         to sqrt(source area) (Euclidean: the distances that matter are short)."""
         t, s = self.target, self.source
-        if self._pushed is None:
-            self._pushed = self._pushing.result()
-        k = self._pushed.shape[1]
-        back = self._pushed((point.bary @ t.basis[t.F[point.face], :k])[None])[0]
+        pushed = self._pushed.result()
+        k = pushed.shape[1]
+        back = pushed((point.bary @ t.basis[t.F[point.face], :k])[None])[0]
         return float(np.linalg.norm(s.V[back] - origin)) / s.scale
 
     def _coarse_map(self, src: SourceAnchors, Bt_c: np.ndarray, tsamp_c: np.ndarray, init: np.ndarray,

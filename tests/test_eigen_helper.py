@@ -2,7 +2,6 @@
 are computed."""
 
 import os
-import time
 
 import numpy as np
 import pytest
@@ -26,10 +25,7 @@ def sphere():
 @pytest.fixture
 def helper():
     h = EigenHelper()
-    deadline = time.monotonic() + 60.0
-    while not h.ready() and h.alive() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert h.ready(), "the helper did not start"
+    assert h.wait_ready(60.0), "the helper did not start"
     yield h
     h.close()
 
