@@ -973,6 +973,13 @@ class TargetSession:
                         weights=t.vertex_area[tsamp], source_fit=sample_fits(t, tsamp, p.spectral_k))
         return NearestRows(s.basis[:, : Cr.shape[0]] @ Cr.T)
 
+    def map_image(self, point: SurfacePoint) -> int:
+        """The target vertex the refined map itself sends a source point to (its basis
+        coordinates' nearest pulled-back target row), without the localization from the nodes
+        around it; needs :meth:`anchors` first."""
+        k = self._pulled.shape[1]
+        return int(self._pulled((point.bary @ self.source.basis[self.source.F[point.face], :k])[None])[0])
+
     def round_trip(self, point: SurfacePoint, origin: np.ndarray) -> float:
         """How far from ``origin`` (source xyz) the reverse map sends a target point, relative
         to sqrt(source area) (Euclidean: the distances that matter are short)."""
@@ -1355,8 +1362,7 @@ class TargetSession:
         here = SurfacePoint.on(t.V, t.F, loc.face, loc.bary)
         # Where the refined map itself sends the landmark: the localization from nearby nodes
         # should agree with it (Euclidean, relative to sqrt(area)).
-        k = self._pulled.shape[1]
-        direct = t.V[self._pulled((lm.bary @ s.basis[s.F[lm.face], :k])[None])[0]]
+        direct = t.V[self.map_image(lm)]
         # How firmly the neighbourhood pins the landmark down: the same localization from random
         # subsets of the nearest nodes, searched around the answer (bootstrap spread).
         pool = np.argsort(coords_all, kind="stable")[: 2 * p.anchor_neighbors]

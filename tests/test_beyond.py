@@ -116,6 +116,8 @@ def test_a_copy_of_the_source_gets_every_landmark_exactly_back(prepared_sample):
     assert max(moved) < 1e-6
     assert max(r.diagnostics["round_trip"] for r in results) < 1e-6
     assert max(r.diagnostics["local_distortion"] for r in results) < 1e-6  # distances kept exactly
+    # The refined map alone (before the localization) sends each landmark to its own vertex.
+    assert [session.map_image(lm.point) for lm in lms] == [lm.point.nearest_vertex(source.F) for lm in lms]
 
 
 def test_refining_on_every_vertex_restarts_small_and_drops_a_wrong_fine_scale(prepared_sample):
