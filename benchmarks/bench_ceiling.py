@@ -1,4 +1,4 @@
-"""Where the accuracy is lost: the engine's answers against the same localization from perfect anchors.
+"""Where the accuracy is lost: the engine's answers against the same localization from true nodes.
 
 On pose families that share one triangulation (truth: vertex i is vertex i; the Sumner
 families), for each case of ``ltmg evaluate`` (each family's first pose to the next two, 100
