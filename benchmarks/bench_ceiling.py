@@ -31,6 +31,7 @@ import numpy as np
 
 from ltmg_core import Landmark, Params, SurfacePoint, prepare_mesh, read_mesh
 from ltmg_core.evaluate import case_landmarks, detect_cases, landmark_errors, target_truth
+from ltmg_core.shared_mesh import same_triangulation
 from ltmg_core.surface import ClosestPointFinder
 from ltmg_core.threads import one_blas_thread
 from ltmg_core.transfer import TargetAnchors, TargetSession, plan_landmark
@@ -70,7 +71,7 @@ def measure(case, n_landmarks: int, params: Params) -> list[tuple[str, dict[str,
     out = []
     for target_path in case.targets:
         Vt, Ft, _ = read_mesh(target_path)
-        if Vt.shape != Vs.shape or not np.array_equal(Ft, Fs):
+        if not same_triangulation(Vs, Fs, Vt, Ft):
             print(f"{os.path.basename(target_path)}: not the source's triangulation, skipped")
             continue
         target = prepare_mesh(Vt, Ft, params, os.path.basename(target_path))
