@@ -19,7 +19,7 @@ import numpy as np
 
 from ltmg_core import Params, Progress
 from ltmg_core.errors import LtmgError
-from ltmg_core.family import choose_routes, legs_to_measure, through
+from ltmg_core.family import choose_routes, legs_to_measure, most_confident, through
 from ltmg_core.localize import compile_kernels
 from ltmg_core.prepare import PreparedMesh, iter_prepare
 from ltmg_core.surface import SurfacePoint
@@ -76,7 +76,9 @@ class RouteInfo:
     """How each target of the family is reached (see :mod:`ltmg_core.family`)."""
 
     source_key: str
-    routes: tuple[tuple[str, str | None], ...]  # (target key, intermediate key or None)
+    # (target key, far-pose intermediate key or None, keys of every intermediate whose answers
+    # compete with the direct ones: the far-pose one and the second opinion's)
+    routes: tuple[tuple[str, str | None, tuple[str, ...]], ...]
 
 
 @dataclass(frozen=True)
@@ -116,7 +118,8 @@ class WorkerState:
     def __init__(self):
         self.prepared: dict[str, PreparedMesh] = {}
         self.sessions: dict[tuple[str, str], TargetSession] = {}
-        self.routes: dict[tuple[str, str], str] = {}  # (source, target) -> intermediate
+        # (source, target) -> (far-pose intermediate or None, every intermediate: RouteInfo.routes)
+        self.routes: dict[tuple[str, str], tuple[str | None, tuple[str, ...]]] = {}
         self.path_solvers: dict[str, object] = {}
         self.params = Params()
         # Work on the source for an idle moment (the user is placing landmarks): (mesh key, step)
@@ -156,7 +159,7 @@ class WorkerState:
         self.path_solvers.pop(key, None)
         for k in [k for k in self.sessions if key in k]:
             del self.sessions[k]
-        for k in [k for k, via in self.routes.items() if key in k or via == key]:
+        for k in [k for k, (_, vias) in self.routes.items() if key in k or key in vias]:
             del self.routes[k]
 
     def set_params(self, params: Params) -> None:
@@ -226,18 +229,19 @@ class TransferJob(Job):
         if (self.source_key, self.target_key) not in state.sessions:
             yield Progress("refine", self.index, 0.5, f"{target.name}: matching and refining")
         session = state.session(self.source_key, self.target_key)
-        via = state.routes.get((self.source_key, self.target_key))
+        far_via, vias = state.routes.get((self.source_key, self.target_key), (None, ()))
         plans = [plan_landmark(source, Landmark(label, point), self.params) for label, _, point in self.landmarks]
         versions = [version for _, version, _ in self.landmarks]
-        if via is None:
-            out = list(zip(versions, session.transfer_many(plans), strict=True))
-        else:  # through the intermediate target (ltmg_core.family)
-            out = []
-            for version, plan in zip(versions, plans, strict=True):
-                first = state.session(self.source_key, via).transfer(plan)
-                second = through(state.prepared[via], target, [first], self.params, state.session(via, self.target_key))
-                out.append((version, second[0]))
-        legs = [session] if via is None else [state.session(self.source_key, via), state.session(via, self.target_key)]
+        # Through each intermediate target, the most confident answer kept (ltmg_core.family);
+        # without second opinions a far-pose route's answers replace the direct ones.
+        others = [through(state.prepared[via], target, state.session(self.source_key, via).transfer_many(plans),
+                          self.params, state.session(via, self.target_key)) for via in vias]
+        direct = [session.transfer_many(plans)] if self.params.second_opinion or not others else []
+        chosen = most_confident(direct + others)
+        out = list(zip(versions, chosen, strict=True))
+        # The map shown as behind them: the direct one, or the far-pose route's two legs.
+        legs = [session] if far_via is None else [state.session(self.source_key, far_via),
+                                                  state.session(far_via, self.target_key)]
         yield TransferBatch(self.target_key, tuple(out), None, max(leg.map_distortion for leg in legs),
                             max(leg.repaired_share for leg in legs), any(leg.descriptor_start for leg in legs))
 
@@ -277,11 +281,12 @@ class RouteJob(Job):
         chosen = choose_routes(direct, lambda m, t: measured[(m, t)], self.params)
         for key, route in zip(members, chosen, strict=True):
             via = members[route.via] if route.via is not None else None
-            if via is None:
-                state.routes.pop((self.source_key, key), None)
+            opinions = tuple(members[m] for m in route.opinions)
+            if opinions:
+                state.routes[(self.source_key, key)] = (via, opinions)
             else:
-                state.routes[(self.source_key, key)] = via
-            routes.append((key, via))
+                state.routes.pop((self.source_key, key), None)
+            routes.append((key, via, opinions))
         yield RouteInfo(self.source_key, tuple(routes))
 
 

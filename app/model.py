@@ -64,6 +64,7 @@ class TargetState:
     # engine computes for the same version of the landmark; moving the landmark drops them.
     accepted: dict[str, tuple[int, LandmarkResult]] = field(default_factory=dict)
     route: str | None = None  # key of the target it is reached through (ltmg_core.family), if any
+    opinions: tuple[str, ...] = ()  # keys of the targets whose answers compete with the direct ones
     map_distortion: float = float("nan")  # of the map behind the latest results
     repaired_share: float = 0.0  # of that map's samples in a part put back (mirrored, or on another part)
     descriptor_start: bool = False  # that map started from the wave kernel signature (too few feature points)
@@ -250,7 +251,7 @@ class SessionModel(QtCore.QObject):
             t.results.clear()
             t.versions.clear()
             t.accepted.clear()
-            t.route = None
+            t.route, t.opinions = None, ()
         self.select("")
         self.meshes_changed.emit()
         self.landmarks_changed.emit()
@@ -342,7 +343,7 @@ class SessionModel(QtCore.QObject):
                 t.results.clear()
                 t.versions.clear()
                 t.error = None
-                t.route = None
+                t.route, t.opinions = None, ()
                 t.map_distortion, t.repaired_share, t.descriptor_start = float("nan"), 0.0, False
             self.params_changed.emit()
 

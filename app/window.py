@@ -424,7 +424,7 @@ class MainWindow(QtWidgets.QMainWindow):
         m, t = self.model, self.model.targets[i]
         current = [lm for lm in m.landmarks if labels is None or lm.label in labels]
         result = shared_triangulation_result([Landmark(lm.label, lm.point) for lm in current], t.mesh.V, t.mesh.F)
-        t.route = None  # (not marked prepared: with another source it is prepared by the worker)
+        t.route, t.opinions = None, ()  # (not marked prepared: with another source it is prepared by the worker)
         m.set_target_results(i, [(lm.version, res) for lm, res in zip(current, result.landmarks, strict=True)], None)
 
     def _set_target_title(self, i: int, via_name: str | None = None) -> None:
@@ -481,21 +481,22 @@ class MainWindow(QtWidgets.QMainWindow):
             self._submit(RouteJob(m.source.key, family, self._job_params()))
 
     def _apply_routes(self, info: RouteInfo) -> None:
-        """A target whose route changed is transferred again along it (all its landmarks)."""
+        """A target whose route (or second opinion) changed is transferred again along it (all its
+        landmarks)."""
         m = self.model
         if m.source is None or info.source_key != m.source.key:
             return
         names = {t.mesh.key: t.mesh.name for t in m.targets}
-        for key, via in info.routes:
+        for key, via, opinions in info.routes:
             i = m.target_index(key)
-            if i < 0 or (via is not None and via not in names):
+            if i < 0 or any(k not in names for k in opinions):
                 continue
             t = m.targets[i]
             if self._shares_triangulation(i):
                 continue
             self._set_target_title(i, None if via is None else names[via])
-            if t.route != via:
-                t.route = via
+            if (t.route, t.opinions) != (via, opinions):
+                t.route, t.opinions = via, opinions
                 t.versions.clear()
                 self._submit(TransferJob(m.source.key, key, i, self._job_params(), self._landmark_tuples()))
 
@@ -537,7 +538,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self._routed = None
         for t in m.targets:
             t.prepared = t.ready = False
-            t.route = None
+            t.route, t.opinions = None, ()
         self.run_transfers()
 
     def _on_worker_failed(self, job, message: str) -> None:

@@ -92,6 +92,8 @@ def _params_from(args) -> Params:
         p = p.replace(alternatives=args.alternatives)
     if getattr(args, "geometric", False):
         p = p.replace(shared_triangulation=False)
+    if getattr(args, "no_second_opinion", False):
+        p = p.replace(second_opinion=False)
     return p
 
 
@@ -472,12 +474,15 @@ def _route_through_family(target_paths, outcomes: list[_TargetOutcome], params: 
     legs = legs_to_measure(direct, params)
     measured = _measure_legs(pool, legs, target_paths, direct, results, params, reporter) if pool and legs else {}
     for i, (route, answers) in enumerate(reroute(results, direct, prepared, params, measured)):
-        if route.via is None:
+        if not route.opinions:
             continue
-        name, via = os.path.basename(target_paths[i]), os.path.basename(target_paths[route.via])
+        name = os.path.basename(target_paths[i])
         rows = transfer_rows(target_paths[i], TargetResult(index=0, name=name, landmarks=answers))
         outcomes[i] = _TargetOutcome(rows, any(r["status"] != "ok" for r in rows), outcomes[i].messages, answers,
                                      route.distortion)
+        if route.via is None:
+            continue
+        via = os.path.basename(target_paths[route.via])
         reporter.say(f"ltmg: {name}: reached through {via} (its direct map changes distances by "
                      f"{100 * route.direct_distortion:.0f}%, the route's worse leg by {100 * route.distortion:.0f}%)")
 
@@ -532,6 +537,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--geometric", action="store_true",
                    help="transfer geometrically even to targets with the source's triangulation (by default "
                    "their landmarks stay on the same faces at the same barycentric coordinates)")
+    t.add_argument("--no-second-opinion", action="store_true",
+                   help="with several targets, do not also reach each through the one with the mildest map "
+                   "(faster: one map per target instead of two; by default each landmark keeps the more "
+                   "confident of the two answers)")
     t.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="prepare targets in N processes (default: one per core, up to 8, for 4 targets or more)")
     t.set_defaults(func=cmd_transfer)

@@ -363,14 +363,15 @@ def evaluate_case(case: Case, params: Params, n_landmarks: int = 100, report=Non
                    "prepare_source": t_source, "transfer": t4 - t3, "total": (t1 - t_load) + (t3 - t1) + (t4 - t3)}
         done.append((target_path, (Vt, Ft), target, results,
                      session.map_distortion if target.n_features else float("nan"), timings))
-    # As `ltmg transfer` does: far poses through milder ones (ltmg_core.family).
+    # As `ltmg transfer` does: far poses through milder ones, second opinions (ltmg_core.family).
     direct = [d[4] for d in done]
     if len(done) > 1:
         t5 = time.perf_counter()
         routes = reroute([d[3] for d in done], direct, lambda i: done[i][2], params)
-        route_seconds = time.perf_counter() - t5
+        # Shared out among the targets that took other answers (each leg is one of theirs).
+        route_seconds = (time.perf_counter() - t5) / max(1, sum(bool(r.opinions) for r, _ in routes))
         for i, (route, answers) in enumerate(routes):
-            if route.via is not None:
+            if route.opinions:
                 path, mesh, target, _, dist, timings = done[i]
                 timings = {**timings, "route": route_seconds, "total": timings["total"] + route_seconds}
                 done[i] = (path, mesh, target, answers, dist, timings)

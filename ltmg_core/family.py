@@ -16,6 +16,14 @@ Measured on the Sumner cat and lion poses 02-09 from 01 (100 landmarks within 0.
 pose a possible intermediate): cat 77.1 -> 83.8% (04 66 -> 82, 05 30 -> 41, 06 57 -> 83), lion
 80.2 -> 83.7% (05 43 -> 74, 06 66 -> 76, and the one loss: 04 83 -> 70); no map of the evaluation
 cases (TOSCA-5k, Sumner 02-03) reaches the threshold, their answers are unchanged.
+
+Second opinions (``Params.second_opinion``): every target is also reached through the other
+target with the mildest direct map, whatever its own map's distortion, and each landmark keeps
+the most confident of its answers (direct, through that target, and through the far-pose route
+if one was taken). Two maps err in different places, and the confidence tells which one to
+trust well enough: measured on whole families (100 landmarks from the first shape to every
+other, within 0.05, heat-method errors), Sumner cat 83.1 -> 85.8%, horse 95.2 -> 96.1%, lion
+83.9 -> 89.4%, TOSCA cats 91.1 -> 91.0%, dogs 96.8 -> 97.8%; it costs one more map per target.
 """
 
 from __future__ import annotations
@@ -41,11 +49,19 @@ class Route:
     distortion : float
         Probe distortion of the direct map, or of the route's worse leg.
     direct_distortion : float
+    second : int or None
+        Index of the target giving a second opinion (:func:`second_opinion`), or None.
     """
 
     via: int | None
     distortion: float
     direct_distortion: float
+    second: int | None = None
+
+    @property
+    def opinions(self) -> tuple[int, ...]:
+        """The intermediates whose answers compete with the direct ones, landmark by landmark."""
+        return tuple(dict.fromkeys(m for m in (self.via, self.second) if m is not None))
 
 
 def intermediates(target: int, direct: Sequence[float], params: Params) -> list[int]:
@@ -79,7 +95,40 @@ def intermediates(target: int, direct: Sequence[float], params: Params) -> list[
 def legs_to_measure(direct: Sequence[float], params: Params) -> list[tuple[int, int]]:
     """Every ``(via, target)`` leg :func:`choose_routes` measures, target by target, so that a
     batch can compute them all at once (in several processes) and hand them in."""
-    return [(m, t) for t in range(len(direct)) for m in intermediates(t, direct, params)]
+    legs = [(m, t) for t in range(len(direct)) for m in intermediates(t, direct, params)]
+    seconds = [(m, t) for t in range(len(direct)) if (m := second_opinion(t, direct, params)) is not None]
+    return list(dict.fromkeys(legs + seconds))
+
+
+def second_opinion(target: int, direct: Sequence[float], params: Params) -> int | None:
+    """The target whose answers give ``target`` a second opinion: the other one with the mildest
+    direct map (None when ``Params.second_opinion`` is off, or no other target has a map, or the
+    target's own map is exact: distortion 0, the source's triangulation)."""
+    if not params.second_opinion or not float(direct[target]) > 0.0:
+        return None
+    others = [m for m in range(len(direct)) if m != target and np.isfinite(direct[m])]
+    return min(others, key=lambda m: float(direct[m])) if others else None
+
+
+def most_confident(candidates: Sequence[Sequence[LandmarkResult]]) -> list[LandmarkResult]:
+    """Landmark by landmark, the most confident of several answers (a transferred one before a
+    failed one; on a tie, the earlier candidate).
+
+    Parameters
+    ----------
+    candidates : sequence of sequences of LandmarkResult
+        Each the answers for the same landmarks, in the same order.
+
+    Returns
+    -------
+    list of LandmarkResult
+    """
+    def rank(r: LandmarkResult) -> tuple[bool, float]:
+        return (r.point is not None, float(r.confidence))
+
+    if len(candidates) == 1:
+        return list(candidates[0])
+    return [max(answers, key=rank) for answers in zip(*candidates, strict=True)]
 
 
 def could_win(via: int, target: int, direct: Sequence[float], leg_distortion: float, params: Params) -> bool:
@@ -119,8 +168,9 @@ def choose_route(target: int, direct: Sequence[float], leg: Callable[[int, int],
 
 
 def choose_routes(direct: Sequence[float], leg: Callable[[int, int], float], params: Params) -> list[Route]:
-    """:func:`choose_route` for every target, in order."""
-    return [choose_route(t, direct, leg, params) for t in range(len(direct))]
+    """:func:`choose_route` for every target, in order, with its :func:`second_opinion`."""
+    return [replace(choose_route(t, direct, leg, params), second=second_opinion(t, direct, params))
+            for t in range(len(direct))]
 
 
 def through(intermediate: PreparedMesh, target: PreparedMesh, first_leg: Sequence[LandmarkResult],
@@ -177,11 +227,12 @@ class MeasuredLeg:
 def measure_leg(intermediate: PreparedMesh, target: PreparedMesh, via: int, to: int, direct: Sequence[float],
                 first_leg: Sequence[LandmarkResult], params: Params) -> MeasuredLeg:
     """The leg ``via -> to`` as :func:`reroute` would compute it: its distortion, and its answers
-    when its route could be chosen (any such leg may be, so all of them carry their answers)."""
+    when its route could be chosen (any such leg may be, so all of them carry their answers) or
+    it gives the target its second opinion."""
     session = TargetSession(intermediate, target, params)
     distortion = session.map_distortion
-    answers = (through(intermediate, target, first_leg, params, session)
-               if could_win(via, to, direct, distortion, params) else None)
+    needed = could_win(via, to, direct, distortion, params) or second_opinion(to, direct, params) == via
+    answers = through(intermediate, target, first_leg, params, session) if needed else None
     return MeasuredLeg(distortion, answers)
 
 
@@ -207,7 +258,10 @@ def reroute(direct_results: Sequence[Sequence[LandmarkResult]], direct: Sequence
     Returns
     -------
     list of (Route, list of LandmarkResult)
-        One per target, in order; the direct answers where the direct route stays.
+        One per target, in order: landmark by landmark the most confident of its direct answer
+        and those along its :attr:`Route.opinions` (:func:`most_confident`); the direct answers
+        where it has no other. Without ``Params.second_opinion``, a far-pose route's answers
+        replace the direct ones.
     """
     measured = measured or {}
     sessions: dict[tuple[int, int], TargetSession] = {}
@@ -220,13 +274,19 @@ def reroute(direct_results: Sequence[Sequence[LandmarkResult]], direct: Sequence
     def leg(m: int, t: int) -> float:
         return measured[(m, t)].distortion if (m, t) in measured else session(m, t).map_distortion
 
+    def answers(m: int, t: int) -> list[LandmarkResult]:
+        if (m, t) in measured and measured[(m, t)].answers is not None:
+            return list(measured[(m, t)].answers)
+        return through(prepared(m), prepared(t), direct_results[m], params, session(m, t))
+
     out = []
-    for t, route in enumerate(choose_routes(direct, leg, params)):
-        if route.via is None:
+    for t in range(len(direct)):
+        route = replace(choose_route(t, direct, leg, params), second=second_opinion(t, direct, params))
+        if not route.opinions:
             out.append((route, list(direct_results[t])))
-        elif (route.via, t) in measured and measured[(route.via, t)].answers is not None:
-            out.append((route, list(measured[(route.via, t)].answers)))
-        else:
-            m = route.via
-            out.append((route, through(prepared(m), prepared(t), direct_results[m], params, session(m, t))))
+        else:  # without second opinions, the far-pose route's answers replace the direct ones
+            others = [answers(m, t) for m in route.opinions]
+            out.append((route, most_confident([direct_results[t], *others] if params.second_opinion else others)))
+        for key in [k for k in sessions if k[1] == t]:  # done with this target: memory stays flat
+            del sessions[key]
     return out

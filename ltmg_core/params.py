@@ -143,6 +143,10 @@ class Params:
     chain_gain : float
         A route through an intermediate is taken when its worse leg distorts less than this
         fraction of the direct map's distortion.
+    second_opinion : bool
+        In a family of targets, every target is also reached through the other target with the
+        mildest map, and each landmark keeps its most confident answer (see
+        :mod:`ltmg_core.family`).
     bump_widths : tuple of float
         Widths (relative to sqrt(area)) of the geodesic bumps around matched feature points whose
         preservation gives the second initial map.
@@ -279,6 +283,7 @@ class Params:
     chain_distortion: float = 0.12
     chain_intermediates: int = 3
     chain_gain: float = 0.8
+    second_opinion: bool = True
     bump_widths: tuple[float, ...] = (0.1, 0.2, 0.4)
     bump_map_k: int = 20
     wks_energies: int = 32

@@ -404,14 +404,29 @@ def test_a_far_target_is_transferred_through_a_milder_one(qtbot, window):
 
     win = window(targets=TARGETS[:2], landmarks=str(SAMPLE / "cat0_landmarks.csv"))
     qtbot.waitUntil(lambda: idle(win) and all(len(t.results) == 12 for t in win.model.targets), timeout=WAIT)
-    # The sample's maps are mild (probe distortion 0.06-0.09): both go direct.
-    assert [t.route for t in win.model.targets] == [None, None]
+    # The sample's maps are mild (probe distortion 0.06-0.09): no far-pose route; each target has
+    # the other's second opinion, and shows per landmark the surer answer.
+    m = win.model
+    qtbot.waitUntil(lambda: idle(win) and all(t.opinions for t in m.targets), timeout=WAIT)
+    assert [t.route for t in m.targets] == [None, None]
+    assert [t.opinions for t in m.targets] == [(m.targets[1].mesh.key,), (m.targets[0].mesh.key,)]
     assert [v.title.text() for v in win._target_views] == ["cat1.off", "cat10.off"]
-    # Any route taken: the target with the worse map goes through the other, all its landmarks.
-    win.apply_params(win.model.params.replace(chain_distortion=0.0, chain_gain=10.0))
+    params = win._job_params()
+    meshes = [prepare_mesh(e.V, e.F, params) for e in (m.source, m.targets[0].mesh, m.targets[1].mesh)]
+    lms = [Landmark(lm.label, lm.point) for lm in m.landmarks]
+    direct = [[TargetSession(meshes[0], t, params).transfer(plan_landmark(meshes[0], lm, params)) for lm in lms]
+              for t in meshes[1:]]
+    for k in (0, 1):
+        other = through(meshes[2 - k], meshes[1 + k], direct[1 - k], params)
+        for d, o in zip(direct[k], other, strict=True):
+            shown = m.targets[k].results[d.label]
+            assert shown.confidence == pytest.approx(max(d.confidence, o.confidence))
+            assert shown.point.face == (d if d.confidence >= o.confidence else o).point.face
+    # Any route taken, without second opinions: the target with the worse map goes through the
+    # other, all its landmarks.
+    win.apply_params(win.model.params.replace(chain_distortion=0.0, chain_gain=10.0, second_opinion=False))
     qtbot.waitUntil(lambda: idle(win) and any(t.route for t in win.model.targets)
                     and all(len(t.results) == 12 for t in win.model.targets), timeout=WAIT)
-    m = win.model
     [far] = [i for i, t in enumerate(m.targets) if t.route]
     near = 1 - far
     assert m.targets[far].route == m.targets[near].mesh.key and m.targets[near].route is None

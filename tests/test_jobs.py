@@ -85,12 +85,15 @@ def test_the_route_job_reports_each_leg_of_the_routes_before_computing_it():
     events = list(job.run(state))
     steps = [ev for ev in events if isinstance(ev, Progress) and ev.stage == "route"]
     [info] = [ev for ev in events if isinstance(ev, RouteInfo)]
-    # One leg: from the target with the milder direct map to the other, reported before it is
-    # computed; that target is then reached through the milder one.
+    # Two legs, each reported before it is computed: from the target with the milder direct map
+    # to the other (that target's route, and its second opinion), and back (the milder target's
+    # second opinion).
     direct = {k: state.session("cat0", k).map_distortion for k in ("cat1", "cat10")}
     near, far = sorted(direct, key=direct.get)
-    assert [ev.message for ev in steps] == [f"routes through the family: {near} -> {far} (1 of 1)"]
-    assert dict(info.routes) == {near: None, far: near}
+    assert [ev.message for ev in steps] == [f"routes through the family: {near} -> {far} (1 of 2)",
+                                            f"routes through the family: {far} -> {near} (2 of 2)"]
+    assert {key: (via, opinions) for key, via, opinions in info.routes} == {near: (None, (far,)),
+                                                                            far: (near, (near,))}
     # Asked again, nothing is left to compute: no step is reported.
     assert not [ev for ev in RouteJob("cat0", ("cat1", "cat10"), params).run(state)
                 if isinstance(ev, Progress) and ev.stage == "route"]
