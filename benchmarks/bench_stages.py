@@ -6,7 +6,9 @@ of matching it to the source (graph matching, IDW fields, map refinement) and of
 the landmarks, and how many heat-method solves the target took (the main cost, and a measure
 of the work that does not vary from run to run as the times do). The work done once per
 source (its preparation, the landmark plans, the anchors of the refined map, its left-right
-symmetry) is listed apart. Then the interactive case: one more landmark placed on the source
+symmetry) is listed apart, and so is the share of each target in the routes and second opinions
+through the case's targets (:mod:`ltmg_core.family`), as ``ltmg transfer`` adds them to a batch
+(not in the total). Then the interactive case: one more landmark placed on the source
 of the first data set, transferred to all of its targets already prepared.
 
     python benchmarks/bench_stages.py [DATA ...] [--landmarks 100]
@@ -23,6 +25,7 @@ import numpy as np
 
 from ltmg_core import Landmark, Params, SurfacePoint, eigen_helper, prepare_mesh, read_mesh, solve_helper
 from ltmg_core.evaluate import detect_cases, fps_landmarks
+from ltmg_core.family import reroute
 from ltmg_core.geodesics import GeodesicSolver
 from ltmg_core.threads import one_blas_thread
 from ltmg_core.transfer import TargetSession, plan_landmark, source_anchors, source_symmetry
@@ -30,7 +33,7 @@ from ltmg_core.transfer import TargetSession, plan_landmark, source_anchors, sou
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_DATA = [os.path.join(HERE, "..", "..", "shared", "data", d) for d in ("tosca-5k", "sumner")]
 PREPARE = ("load", "geodesics", "descriptor", "features", "graph", "spectrum", "simplify")
-SESSION = ("match", "idw", "refine", "localize")
+SESSION = ("match", "idw", "refine", "localize", "second opinion")
 
 
 def _vertex_landmark(V, F, v, label):
@@ -65,16 +68,24 @@ def main(argv=None) -> int:
             source_symmetry(source, params)
             sources.append((case.set_name, os.path.basename(case.source), len(Vs), t_prepare, t_once,
                             time.perf_counter() - t0))
+            family = []  # (prepared target, direct answers, map distortion)
             for target_path in case.targets:
                 t0 = time.perf_counter()
                 Vt, Ft, _ = read_mesh(target_path)
                 t_load = time.perf_counter() - t0
                 target = prepare_mesh(Vt, Ft, params, os.path.basename(target_path))
                 session = TargetSession(source, target, params)
-                session.transfer_many(plans)
+                family.append((target, session.transfer_many(plans), session.map_distortion))
                 times = {"load": t_load, **target.timings, **session.timings, "total": time.perf_counter() - t0}
                 # Heat solves on the target: its preparation and the session.
                 rows.append((case.set_name, os.path.basename(target_path), len(Vt), times, target.solver.n_solves))
+            if len(family) > 1:  # as ltmg transfer: routes and second opinions, shared out per target
+                t0 = time.perf_counter()
+                meshes = [f[0] for f in family]
+                reroute([f[1] for f in family], [f[2] for f in family], meshes.__getitem__, params)
+                per_target = (time.perf_counter() - t0) / len(family)
+                for row in rows[-len(family):]:
+                    row[3]["second opinion"] = per_target
             if interactive is None:
                 interactive = (case, source, Vs, Fs)
     cols = [c for c in (*PREPARE, *SESSION) if any(c in r[3] for r in rows)]
@@ -90,6 +101,9 @@ def main(argv=None) -> int:
         print(f"| {name} | {src} | {n} | {t_prep:.2f} | {t_once:.2f} | {t_symmetry:.2f} |")
     totals = np.array([r[3]["total"] for r in rows])
     print(f"\nall-in per target: median {np.median(totals):.2f} s, max {totals.max():.2f} s ({len(rows)} targets)")
+    seconds = np.array([r[3]["total"] + r[3].get("second opinion", 0.0) for r in rows])
+    print(f"with the routes and second opinions of a batch (ltmg_core.family): median {np.median(seconds):.2f} s, "
+          f"max {seconds.max():.2f} s")
     helper = solve_helper.shared_helper()
     print("heat solves shared with the helper process (ltmg_core/solve_helper.py): "
           + (f"{helper.solved_by_helper} solved there" if helper is not None else "none (not used here)"))
