@@ -460,8 +460,9 @@ def _stem(path: str) -> str:
 
 def _route_through_family(target_paths, outcomes: list[_TargetOutcome], params: Params, reporter,
                           pool=None) -> None:
-    """Targets far in pose from the source reached through milder ones (:mod:`ltmg_core.family`);
-    with a pool of workers (``--jobs``), the legs of the routes are computed in it."""
+    """Targets far in pose from the source reached through milder ones, and every target's second
+    opinion through the mildest (:mod:`ltmg_core.family`); with a pool of workers (``--jobs``),
+    the legs of the routes are computed in it."""
     from .family import legs_to_measure, reroute
 
     direct = [o.distortion if o.results is not None else float("nan") for o in outcomes]
