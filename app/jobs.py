@@ -14,12 +14,13 @@ import traceback
 from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
 from ltmg_core import Params, Progress
 from ltmg_core.errors import LtmgError
-from ltmg_core.family import choose_routes, legs_to_measure, most_confident, through
+from ltmg_core.family import choose_routes, kept_answers, legs_to_measure, through
 from ltmg_core.localize import compile_kernels
 from ltmg_core.prepare import PreparedMesh, iter_prepare
 from ltmg_core.surface import SurfacePoint
@@ -232,12 +233,10 @@ class TransferJob(Job):
         far_via, vias = state.routes.get((self.source_key, self.target_key), (None, ()))
         plans = [plan_landmark(source, Landmark(label, point), self.params) for label, _, point in self.landmarks]
         versions = [version for _, version, _ in self.landmarks]
-        # Through each intermediate target, the most confident answer kept (ltmg_core.family);
-        # without second opinions a far-pose route's answers replace the direct ones.
+        # Through each intermediate target; the answers kept as ltmg_core.family keeps them.
         others = [through(state.prepared[via], target, state.session(self.source_key, via).transfer_many(plans),
                           self.params, state.session(via, self.target_key)) for via in vias]
-        direct = [session.transfer_many(plans)] if self.params.second_opinion or not others else []
-        chosen = most_confident(direct + others)
+        chosen = kept_answers(partial(session.transfer_many, plans), others, self.params)
         out = list(zip(versions, chosen, strict=True))
         # The map shown as behind them: the direct one, or the far-pose route's two legs.
         legs = [session] if far_via is None else [state.session(self.source_key, far_via),

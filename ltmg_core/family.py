@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from functools import partial
 
 import numpy as np
 
@@ -167,10 +168,26 @@ def choose_route(target: int, direct: Sequence[float], leg: Callable[[int, int],
     return best
 
 
+def route_with_opinion(target: int, direct: Sequence[float], leg: Callable[[int, int], float],
+                       params: Params) -> Route:
+    """:func:`choose_route`, with the target's :func:`second_opinion`."""
+    return replace(choose_route(target, direct, leg, params), second=second_opinion(target, direct, params))
+
+
 def choose_routes(direct: Sequence[float], leg: Callable[[int, int], float], params: Params) -> list[Route]:
-    """:func:`choose_route` for every target, in order, with its :func:`second_opinion`."""
-    return [replace(choose_route(t, direct, leg, params), second=second_opinion(t, direct, params))
-            for t in range(len(direct))]
+    """:func:`route_with_opinion` for every target, in order."""
+    return [route_with_opinion(t, direct, leg, params) for t in range(len(direct))]
+
+
+def kept_answers(direct: Callable[[], Sequence[LandmarkResult]], others: Sequence[Sequence[LandmarkResult]],
+                 params: Params) -> list[LandmarkResult]:
+    """The answers a target keeps: landmark by landmark the most confident of its direct ones
+    and ``others``, those along its :attr:`Route.opinions` (:func:`most_confident`). Without
+    ``Params.second_opinion``, a far-pose route's answers replace the direct ones, which are
+    then not asked for (``direct`` is called only when they compete)."""
+    if others and not params.second_opinion:
+        return most_confident(others)
+    return most_confident([direct(), *others])
 
 
 def through(intermediate: PreparedMesh, target: PreparedMesh, first_leg: Sequence[LandmarkResult],
@@ -258,10 +275,8 @@ def reroute(direct_results: Sequence[Sequence[LandmarkResult]], direct: Sequence
     Returns
     -------
     list of (Route, list of LandmarkResult)
-        One per target, in order: landmark by landmark the most confident of its direct answer
-        and those along its :attr:`Route.opinions` (:func:`most_confident`); the direct answers
-        where it has no other. Without ``Params.second_opinion``, a far-pose route's answers
-        replace the direct ones.
+        One per target, in order: its route and the answers it keeps (:func:`kept_answers`;
+        the direct ones where the route has no other opinion).
     """
     measured = measured or {}
     sessions: dict[tuple[int, int], TargetSession] = {}
@@ -281,12 +296,9 @@ def reroute(direct_results: Sequence[Sequence[LandmarkResult]], direct: Sequence
 
     out = []
     for t in range(len(direct)):
-        route = replace(choose_route(t, direct, leg, params), second=second_opinion(t, direct, params))
-        if not route.opinions:
-            out.append((route, list(direct_results[t])))
-        else:  # without second opinions, the far-pose route's answers replace the direct ones
-            others = [answers(m, t) for m in route.opinions]
-            out.append((route, most_confident([direct_results[t], *others] if params.second_opinion else others)))
+        route = route_with_opinion(t, direct, leg, params)
+        others = [answers(m, t) for m in route.opinions]
+        out.append((route, kept_answers(partial(list, direct_results[t]), others, params)))
         for key in [k for k in sessions if k[1] == t]:  # done with this target: memory stays flat
             del sessions[key]
     return out
