@@ -14,7 +14,7 @@ import traceback
 from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
-from functools import partial
+from functools import cache, partial
 
 import numpy as np
 
@@ -122,6 +122,8 @@ class WorkerState:
         # (source, target) -> (far-pose intermediate or None, every intermediate: RouteInfo.routes)
         self.routes: dict[tuple[str, str], tuple[str | None, tuple[str, ...]]] = {}
         self.path_solvers: dict[str, object] = {}
+        # (source, target) -> label -> (what the answer is of, the direct map's answer): see direct_answers
+        self.answers: dict[tuple[str, str], dict[str, tuple[tuple, LandmarkResult]]] = {}
         self.params = Params()
         # Work on the source for an idle moment (the user is placing landmarks): (mesh key, step)
         self.idle_work: deque[tuple[str, object]] = deque()
@@ -160,6 +162,8 @@ class WorkerState:
         self.path_solvers.pop(key, None)
         for k in [k for k in self.sessions if key in k]:
             del self.sessions[k]
+        for k in [k for k in self.answers if key in k]:
+            del self.answers[k]
         for k in [k for k, (_, vias) in self.routes.items() if key in k or key in vias]:
             del self.routes[k]
 
@@ -168,6 +172,7 @@ class WorkerState:
             self.params = params
             self.prepared.clear()
             self.sessions.clear()
+            self.answers.clear()
             self.routes.clear()
             self.idle_work.clear()
 
@@ -180,6 +185,21 @@ class WorkerState:
                 session.anchors()
             self.sessions[key] = session
         return self.sessions[key]
+
+    def direct_answers(self, source_key: str, target_key: str,
+                       landmarks: tuple[tuple[str, int, SurfacePoint], ...], plan) -> list[LandmarkResult]:
+        """The direct map's answers for some landmarks (label, version, point on the source),
+        each computed once per version of its landmark: a target's answer is also the first leg
+        of the second opinion of the targets reached through it. ``plan(i)`` is the plan of
+        landmark i (made only for those not known yet)."""
+        known = self.answers.setdefault((source_key, target_key), {})
+        keys = [(label, version, point.face, tuple(point.bary)) for label, version, point in landmarks]
+        missing = [i for i, key in enumerate(keys) if known.get(key[0], (None,))[0] != key]
+        if missing:
+            results = self.session(source_key, target_key).transfer_many([plan(i) for i in missing])
+            for i, res in zip(missing, results, strict=True):
+                known[keys[i][0]] = (keys[i], res)
+        return [known[key[0]][1] for key in keys]
 
 
 class PrepareJob(Job):
@@ -231,12 +251,20 @@ class TransferJob(Job):
             yield Progress("refine", self.index, 0.5, f"{target.name}: matching and refining")
         session = state.session(self.source_key, self.target_key)
         far_via, vias = state.routes.get((self.source_key, self.target_key), (None, ()))
-        plans = [plan_landmark(source, Landmark(label, point), self.params) for label, _, point in self.landmarks]
+        @cache
+        def plan(i: int):
+            label, _, point = self.landmarks[i]
+            return plan_landmark(source, Landmark(label, point), self.params)
+
         versions = [version for _, version, _ in self.landmarks]
+
+        def direct(target_key: str) -> list[LandmarkResult]:
+            return state.direct_answers(self.source_key, target_key, self.landmarks, plan)
+
         # Through each intermediate target; the answers kept as ltmg_core.family keeps them.
-        others = [through(state.prepared[via], target, state.session(self.source_key, via).transfer_many(plans),
-                          self.params, state.session(via, self.target_key)) for via in vias]
-        chosen = kept_answers(partial(session.transfer_many, plans), others, self.params)
+        others = [through(state.prepared[via], target, direct(via), self.params, state.session(via, self.target_key))
+                  for via in vias]
+        chosen = kept_answers(partial(direct, self.target_key), others, self.params)
         out = list(zip(versions, chosen, strict=True))
         # The map shown as behind them: the direct one, or the far-pose route's two legs.
         legs = [session] if far_via is None else [state.session(self.source_key, far_via),

@@ -99,6 +99,50 @@ def test_the_route_job_reports_each_leg_of_the_routes_before_computing_it():
                 if isinstance(ev, Progress) and ev.stage == "route"]
 
 
+def test_a_targets_direct_answers_are_computed_once_per_landmark_version_and_are_the_first_leg_through_it():
+    from ltmg_core.family import most_confident, through
+
+    params = Params(proxy_vertices=1500)  # small proxies: a fast test
+    state = WorkerState()
+    for name, index in (("cat0", None), ("cat1", 0), ("cat10", 1)):
+        list(PrepareJob(MeshData(name, name, *read_mesh(SAMPLE / f"{name}.off")[:2]), params, index).run(state))
+    V, F, _ = read_mesh(SAMPLE / "cat0.off")
+    landmarks = load_landmarks(SAMPLE / "cat0_landmarks.csv", V, F)[:3]
+    items = tuple((lm.label, 1, lm.point) for lm in landmarks)
+    state.routes[("cat0", "cat10")] = (None, ("cat1",))  # cat10's second opinion goes through cat1
+    calls = []
+    for key in ("cat1", "cat10"):
+        session = state.session("cat0", key)
+        session.transfer_many = (lambda plans, original=session.transfer_many, key=key:
+                                 calls.append((key, len(plans))) or original(plans))
+
+    def run(target, landmarks):
+        [batch] = [ev for ev in TransferJob("cat0", target, 0, params, landmarks).run(state)
+                   if isinstance(ev, TransferBatch)]
+        return [res for _, res in batch.results]
+
+    run("cat1", items)
+    assert calls == [("cat1", 3)]
+    kept = run("cat10", items)
+    assert calls == [("cat1", 3), ("cat10", 3)]  # cat1's answers reused, not computed again
+    # The same answers as computed afresh: the more confident of the direct one and the one through cat1.
+    source, cat1, cat10 = (state.prepared[k] for k in ("cat0", "cat1", "cat10"))
+    plans = [plan_landmark(source, lm, params) for lm in landmarks]
+    fresh = most_confident([TargetSession(source, cat10, params).transfer_many(plans),
+                            through(cat1, cat10, TargetSession(source, cat1, params).transfer_many(plans), params,
+                                    state.session("cat1", "cat10"))])
+    for got, want in zip(kept, fresh, strict=True):
+        np.testing.assert_allclose(got.point.xyz, want.point.xyz, atol=1e-12)
+        assert got.confidence == pytest.approx(want.confidence, abs=1e-12)
+    # A landmark moved (a new version) is computed again, alone, on both meshes.
+    moved = ((items[0][0], 2, landmarks[1].point), *items[1:])
+    run("cat10", moved)
+    assert calls[2:] == [("cat1", 1), ("cat10", 1)]
+    # Forgetting a mesh forgets its answers.
+    state.forget("cat1")
+    assert all("cat1" not in key for key in state.answers)
+
+
 _WINDOW = """
 import multiprocessing as mp, sys, time
 sys.path.insert(0, {root!r})
