@@ -9,7 +9,8 @@ source (its preparation, the landmark plans, the anchors of the refined map, its
 symmetry) is listed apart, and so is the share of each target in the routes and second opinions
 through the case's targets (:mod:`ltmg_core.family`), as ``ltmg transfer`` adds them to a batch
 (not in the total). Then the interactive case: one more landmark placed on the source
-of the first data set, transferred to all of its targets already prepared.
+of the first data set, transferred to all of its targets already prepared, with and without the
+second opinions the app adds.
 
     python benchmarks/bench_stages.py [DATA ...] [--landmarks 100]
 """
@@ -25,7 +26,7 @@ import numpy as np
 
 from ltmg_core import Landmark, Params, SurfacePoint, eigen_helper, prepare_mesh, read_mesh, solve_helper
 from ltmg_core.evaluate import detect_cases, fps_landmarks
-from ltmg_core.family import reroute
+from ltmg_core.family import most_confident, reroute, second_opinion, through
 from ltmg_core.geodesics import GeodesicSolver
 from ltmg_core.threads import one_blas_thread
 from ltmg_core.transfer import TargetSession, plan_landmark, source_anchors, source_symmetry
@@ -124,16 +125,30 @@ def main(argv=None) -> int:
             session = TargetSession(source, prepare_mesh(Vt, Ft, params, name), params)
             session.transfer(first)  # matching and refinement happen here, before the timing
             sessions.append(session)
+        # As the app: each target also reached through the one its second opinion goes through
+        # (ltmg_core.family), every target's direct answer computed once and used for both.
+        direct = [s.map_distortion for s in sessions]
+        vias = [second_opinion(i, direct, params) for i in range(len(sessions))]
+        legs = [None if m is None else TargetSession(sessions[m].target, sessions[i].target, params)
+                for i, m in enumerate(vias)]
+        for i, m in enumerate(vias):  # their maps, before the timing
+            if m is not None:
+                through(sessions[m].target, sessions[i].target, [sessions[m].transfer(first)], params, legs[i])
         rng = np.random.default_rng(0)
-        spent = []
+        spent, spent_opinions = [], []
         for k, v in enumerate(rng.choice(len(Vs), 20, replace=False)):
             t0 = time.perf_counter()
             plan = plan_landmark(source, _vertex_landmark(Vs, Fs, int(v), f"new{k}"), params)
-            for s in sessions:
-                s.transfer(plan)
+            answers = [s.transfer(plan) for s in sessions]
             spent.append(time.perf_counter() - t0)
+            for i, m in enumerate(vias):
+                others = [] if m is None else [through(sessions[m].target, sessions[i].target, [answers[m]],
+                                                       params, legs[i])]
+                most_confident([[answers[i]], *others])
+            spent_opinions.append(time.perf_counter() - t0)
         print(f"one more landmark on {len(sessions)} prepared targets: median {1000 * np.median(spent):.0f} ms, "
-              f"max {1000 * np.max(spent):.0f} ms (20 landmarks)")
+              f"max {1000 * np.max(spent):.0f} ms (20 landmarks); with second opinions, median "
+              f"{1000 * np.median(spent_opinions):.0f} ms, max {1000 * np.max(spent_opinions):.0f} ms")
     return 0
 
 
