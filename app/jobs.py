@@ -251,6 +251,7 @@ class TransferJob(Job):
             yield Progress("refine", self.index, 0.5, f"{target.name}: matching and refining")
         session = state.session(self.source_key, self.target_key)
         far_via, vias = state.routes.get((self.source_key, self.target_key), (None, ()))
+
         @cache
         def plan(i: int):
             label, _, point = self.landmarks[i]

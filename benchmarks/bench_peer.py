@@ -6,8 +6,8 @@ the same 100 farthest-point-sampled landmarks per pair (the cases of ``ltmg eval
 measured with the same exact geodesic errors. Each method runs in its own process, so its peak
 RSS is its own. ``ours`` runs each case's targets as ``ltmg transfer`` does (with their routes
 and second opinions through the family, each target's seconds including its share of them);
-``ours-direct`` gives each target its direct map only (``--no-second-opinion``, as one target
-alone), as the peer maps each pair.
+``ours-direct`` maps each target alone (its direct map only, as ``ltmg transfer`` with one
+target), as the peer maps each pair.
 
     python benchmarks/bench_peer.py [DATA ...] [--landmarks 100] [--methods ours,ours-direct,peer] [--json OUT.json]
     python benchmarks/bench_peer.py ../shared/data/sumner --poses 04,05,06,07 --families cat,lion
@@ -128,10 +128,11 @@ def method_main(method: str, cases: list, n: int, out_path: str) -> None:
         if method == "peer":
             found = [run_peer(case, t, lm) for t in case.targets]
         else:
-            params = Params(second_opinion=method == "ours")
+            params = Params()
             source = prepare_mesh(Vs, Fs, params, os.path.basename(case.source))
             done = [run_ours(case, t, lm, Vs, Fs, source, params) for t in case.targets]
-            through_family(done, params)
+            if method == "ours":
+                through_family(done, params)
             found = [(Vt, Ft, [None if r.point is None else (r.point.face, r.point.bary) for r in results], secs)
                      for Vt, Ft, _, results, _, secs in done]
         for target_path, (Vt, Ft, points, secs) in zip(case.targets, found, strict=True):
