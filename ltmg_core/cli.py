@@ -237,6 +237,12 @@ def _keep(key, mesh: PreparedMesh) -> None:
         _KEPT.pop(next(iter(_KEPT)))
 
 
+def _kept_recency(path: str, params: Params) -> int:
+    """How recently this target was kept: higher is more recent, -1 when it is not kept."""
+    key = _kept_key(path, params)
+    return next((i for i, k in enumerate(_KEPT) if k == key), -1)
+
+
 def _prepared_for_route(path: str, params: Params) -> PreparedMesh:
     """A target prepared: kept from its transfer, or prepared again (and kept)."""
     key = _kept_key(path, params)
@@ -473,7 +479,15 @@ def _route_through_family(target_paths, outcomes: list[_TargetOutcome], params: 
 
     results = [o.results if o.results is not None else [] for o in outcomes]
     legs = legs_to_measure(direct, params)
-    measured = _measure_legs(pool, legs, target_paths, direct, results, params, reporter) if pool and legs else {}
+    if pool and legs:
+        measured = _measure_legs(pool, legs, target_paths, direct, results, params, reporter)
+    else:
+        # Here, the legs to the targets still kept from their transfers first: taken in target
+        # order, a batch of more targets than are kept would prepare every one of them again.
+        measured = {}
+        for done, (m, t) in enumerate(sorted(legs, key=lambda leg: -_kept_recency(target_paths[leg[1]], params)), 1):
+            reporter.stage(f"routes through the family: {done} of {len(legs)} legs")
+            measured[(m, t)] = _worker_leg(params, target_paths[m], target_paths[t], m, t, direct, results[m])
     for i, (route, answers) in enumerate(reroute(results, direct, prepared, params, measured)):
         if not route.opinions:
             continue

@@ -215,6 +215,26 @@ def test_cli_computes_the_routes_in_its_workers_with_the_same_rows(tmp_path, mon
     assert rows[0] == rows[1] and len(rows[0]) == 2 * 12
 
 
+def test_cli_routes_first_through_the_targets_still_kept_from_their_transfers(tmp_path, monkeypatch):
+    """One process keeps only the last few prepared targets; the legs to those come first, so a
+    batch larger than that prepares only the others again, once each (in target order, each leg
+    would evict the target the next one needs)."""
+    import ltmg_core.cli as cli
+
+    monkeypatch.setattr(cli, "_KEPT_MESHES", 2)
+    monkeypatch.setattr(cli, "_KEPT", {})
+    prepared_again, prepare = [], cli.prepare_mesh
+    monkeypatch.setattr(cli, "prepare_mesh", lambda *a: prepared_again.append(a[-1]) or prepare(*a))
+    targets = [str(SAMPLE / f"{name}.off") for name in ("cat1", "cat10", "cat2")]
+    out = tmp_path / "out.csv"
+    assert cli.main(["transfer", str(SAMPLE / "cat0.off"), str(SAMPLE / "cat0_landmarks.csv"), *targets,
+                     "-o", str(out), "--quiet", "--jobs", "1"]) == 0
+    # Every target has a second opinion; cat10 and cat2 were still kept, cat1 was not.
+    assert prepared_again == ["cat1.off"]
+    with open(out) as fh:
+        assert len([r for r in csv.DictReader(fh) if r["status"] == "ok"]) == 3 * 12
+
+
 def test_cli_names_the_targets_far_in_pose(tmp_path, monkeypatch, capsys):
     """A target whose map (through its route, if any) still distorts more than the far-pose
     threshold is named once; the others are not (cat1's map: 0.087, cat10's: 0.058)."""
