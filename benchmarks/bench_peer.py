@@ -4,10 +4,10 @@ The peer is automatic orientation-aware functional maps with ZoomOut refinement 
 (``pip install pyfmaps``, a benchmark-only dependency), with the settings of issue 4. Both map
 the same 100 farthest-point-sampled landmarks per pair (the cases of ``ltmg evaluate``) and are
 measured with the same exact geodesic errors. Each method runs in its own process, so its peak
-RSS is its own. ``ours`` runs each case's targets as ``ltmg transfer`` does (with their routes
-and second opinions through the family, each target's seconds including its share of them);
-``ours-direct`` maps each target alone (its direct map only, as ``ltmg transfer`` with one
-target), as the peer maps each pair.
+RSS is its own. ``ours`` runs each case's targets as ``ltmg transfer`` does, with their routes
+and second opinions through the family (``ltmg evaluate``'s run of the case, on the same
+landmarks; each target's seconds include its share of them); ``ours-direct`` maps each target
+alone (its direct map only, as ``ltmg transfer`` with one target), as the peer maps each pair.
 
     python benchmarks/bench_peer.py [DATA ...] [--landmarks 100] [--methods ours,ours-direct,peer] [--json OUT.json]
     python benchmarks/bench_peer.py ../shared/data/sumner --poses 04,05,06,07 --families cat,lion
@@ -32,7 +32,7 @@ from dataclasses import replace
 import numpy as np
 
 from ltmg_core import Params, read_mesh
-from ltmg_core.evaluate import case_landmarks, detect_cases, landmark_errors, summarize, target_truth
+from ltmg_core.evaluate import case_landmarks, detect_cases, evaluate_case, landmark_errors, summarize, target_truth
 from ltmg_core.surface import SurfacePoint
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -44,35 +44,20 @@ def _vertex_point(V, F, v):
     return p.face, p.bary
 
 
-def run_ours(case, target_path, lm, Vs, Fs, source_prepared, params):
-    """One target by its direct map: (Vt, Ft, prepared target, results, map distortion, seconds)."""
+def run_ours(case, target_path, lm, Vs, Fs, source_prepared):
+    """One target by its direct map alone: (Vt, Ft, points, seconds)."""
     from ltmg_core.prepare import prepare_mesh
     from ltmg_core.transfer import Landmark, TargetSession, plan_landmark
 
+    params = Params()
     t0 = time.perf_counter()
     Vt, Ft, _ = read_mesh(target_path)
     target = prepare_mesh(Vt, Ft, params, os.path.basename(target_path))
     session = TargetSession(source_prepared, target, params)
     plans = [plan_landmark(source_prepared, Landmark(f"L{j}", SurfacePoint.at_vertex(Vs, Fs, v)), params)
              for j, v in enumerate(lm)]
-    results = session.transfer_many(plans)
-    return Vt, Ft, target, results, session.map_distortion, time.perf_counter() - t0
-
-
-def through_family(done: list, params) -> None:
-    """As ``ltmg transfer`` does with several targets: routes and second opinions through the
-    family (ltmg_core.family), each target's answers replaced by those it keeps and its seconds
-    by its share of that work. ``done``: the rows of :func:`run_ours`, changed in place."""
-    from ltmg_core.family import reroute
-
-    if len(done) < 2:
-        return
-    t0 = time.perf_counter()
-    routes = reroute([d[3] for d in done], [d[4] for d in done], lambda i: done[i][2], params)
-    share = (time.perf_counter() - t0) / len(done)
-    for i, (_, answers) in enumerate(routes):
-        Vt, Ft, target, _, distortion, secs = done[i]
-        done[i] = (Vt, Ft, target, answers, distortion, secs + share)
+    points = [None if r.point is None else (r.point.face, r.point.bary) for r in session.transfer_many(plans)]
+    return Vt, Ft, points, time.perf_counter() - t0
 
 
 def run_peer(case, target_path, lm):
@@ -122,26 +107,29 @@ def method_main(method: str, cases: list, n: int, out_path: str) -> None:
     if method != "peer":
         one_blas_thread()  # as ltmg transfer runs the engine; the peer keeps its default
     rows = []
+
+    def add(case, target_path, secs, strict, forgiven):
+        rows.append({"set": case.set_name, "target": os.path.basename(target_path), "seconds": secs,
+                     "strict": np.asarray(strict).tolist(), "forgiven": np.asarray(forgiven).tolist()})
+        print(f"{method:5s} {case.set_name:12s} {os.path.basename(target_path):14s} "
+              f"strict<0.05 {np.mean(np.asarray(strict) <= 0.05):6.1%}  {secs:5.1f} s", file=sys.stderr)
+
     for case in cases:
+        if method == "ours":  # as ltmg transfer runs a batch: ltmg evaluate's own run of the case
+            for ev in evaluate_case(case, Params(), n):
+                add(case, ev.target, ev.timings["total"], ev.strict, ev.forgiven)
+            continue
         Vs, Fs, _ = read_mesh(case.source)
+        source = prepare_mesh(Vs, Fs, Params(), os.path.basename(case.source)) if method == "ours-direct" else None
         lm, rows_k = case_landmarks(case, Vs, Fs, n)
-        if method == "peer":
-            found = [run_peer(case, t, lm) for t in case.targets]
-        else:
-            params = Params()
-            source = prepare_mesh(Vs, Fs, params, os.path.basename(case.source))
-            done = [run_ours(case, t, lm, Vs, Fs, source, params) for t in case.targets]
-            if method == "ours":
-                through_family(done, params)
-            found = [(Vt, Ft, [None if r.point is None else (r.point.face, r.point.bary) for r in results], secs)
-                     for Vt, Ft, _, results, _, secs in done]
-        for target_path, (Vt, Ft, points, secs) in zip(case.targets, found, strict=True):
+        for target_path in case.targets:
             truth, mirror = target_truth(case, target_path, rows_k)
+            if method == "ours-direct":
+                Vt, Ft, points, secs = run_ours(case, target_path, lm, Vs, Fs, source)
+            else:
+                Vt, Ft, points, secs = run_peer(case, target_path, lm)
             strict, forgiven = landmark_errors(Vt, Ft, points, truth, mirror, os.path.basename(target_path))
-            rows.append({"set": case.set_name, "target": os.path.basename(target_path), "seconds": secs,
-                         "strict": strict.tolist(), "forgiven": forgiven.tolist()})
-            print(f"{method:5s} {case.set_name:12s} {os.path.basename(target_path):14s} "
-                  f"strict<0.05 {np.mean(strict <= 0.05):6.1%}  {secs:5.1f} s", file=sys.stderr)
+            add(case, target_path, secs, strict, forgiven)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     with open(out_path, "w") as fh:
         json.dump({"rows": rows, "peak_rss_mb": peak_mb}, fh)

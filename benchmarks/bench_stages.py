@@ -21,12 +21,13 @@ import argparse
 import os
 import sys
 import time
+from functools import partial
 
 import numpy as np
 
 from ltmg_core import Landmark, Params, SurfacePoint, eigen_helper, prepare_mesh, read_mesh, solve_helper
 from ltmg_core.evaluate import detect_cases, fps_landmarks
-from ltmg_core.family import most_confident, reroute, second_opinion, through
+from ltmg_core.family import kept_answers, reroute, second_opinion, through
 from ltmg_core.geodesics import GeodesicSolver
 from ltmg_core.threads import one_blas_thread
 from ltmg_core.transfer import TargetSession, plan_landmark, source_anchors, source_symmetry
@@ -144,7 +145,7 @@ def main(argv=None) -> int:
             for i, m in enumerate(vias):
                 others = [] if m is None else [through(sessions[m].target, sessions[i].target, [answers[m]],
                                                        params, legs[i])]
-                most_confident([[answers[i]], *others])
+                kept_answers(partial(list, answers[i:i + 1]), others, params)
             spent_opinions.append(time.perf_counter() - t0)
         print(f"one more landmark on {len(sessions)} prepared targets: median {1000 * np.median(spent):.0f} ms, "
               f"max {1000 * np.max(spent):.0f} ms (20 landmarks); with second opinions, median "

@@ -204,8 +204,8 @@ def test_cli_computes_the_routes_in_its_workers_with_the_same_rows(tmp_path, mon
         assert cli.main(["transfer", *args, "-o", str(out), "--quiet", "--jobs", jobs]) == 0
         with open(out) as fh:
             rows.append(list(csv.DictReader(fh)))
-    # One process measures no leg ahead, and its routes need no target prepared again (kept from
-    # their transfers); the two workers measured the two legs (the route's, from the target with
+    # One process measures its legs itself (not in a pool), and they need no target prepared again
+    # (kept from their transfers); the two workers measured the two legs (the route's, from the target with
     # the milder direct map, is also the far target's second opinion; the other the milder
     # target's second opinion), with their answers.
     assert prepared_again == []
