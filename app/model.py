@@ -16,9 +16,10 @@ import numpy as np
 from qtpy import QtCore, QtGui
 
 from ltmg_core import Params
+from ltmg_core.confidence import REVIEW_SHARE, review_count
 from ltmg_core.landmarks_io import atomic_write_text
 from ltmg_core.surface import SurfacePoint
-from ltmg_core.transfer import REVIEW_SHARE, LandmarkResult, review_count
+from ltmg_core.transfer import LandmarkResult
 
 SESSION_VERSION = 1
 

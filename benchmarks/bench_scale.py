@@ -45,9 +45,10 @@ def run_one(level: int, source_level: int, n_landmarks: int) -> dict:
     from ltmg_core import Landmark, Params, SurfacePoint, clean_mesh, prepare_mesh, read_mesh
     from ltmg_core.evaluate import fps_landmarks
     from ltmg_core.geodesics import GeodesicSolver, sqrt_area
+    from ltmg_core.map_samples import source_anchors
     from ltmg_core.mesh import subdivide_midpoint
     from ltmg_core.threads import one_blas_thread
-    from ltmg_core.transfer import TargetSession, plan_landmark, source_anchors
+    from ltmg_core.transfer import TargetSession, plan_landmark
 
     one_blas_thread()  # as ltmg transfer runs the engine (ltmg_core/threads.py)
 

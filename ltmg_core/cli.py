@@ -26,22 +26,17 @@ import time
 from dataclasses import dataclass
 
 from . import __version__
+from .confidence import review_threshold
 from .errors import LtmgError, MeshError
 from .inputs import load_landmarks
 from .landmarks_io import TRANSFER_COLUMNS, atomic_write_text, format_rows, format_specimens
+from .map_samples import warm_source
 from .mesh import read_mesh
 from .params import Params
 from .prepare import PreparedMesh, Progress, iter_prepare, prepare_mesh
 from .shared_mesh import same_triangulation
 from .threads import one_blas_thread, usable_cores
-from .transfer import (
-    TargetResult,
-    TargetSession,
-    plan_landmark,
-    review_threshold,
-    shared_triangulation_result,
-    warm_source,
-)
+from .transfer import TargetResult, TargetSession, plan_landmark, shared_triangulation_result
 
 EXIT_OK, EXIT_USAGE, EXIT_PARTIAL = 0, 2, 3
 

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .confidence import REVIEW_SHARE, review_count
 from .errors import LtmgError
 from .family import reroute
 from .geodesics import GeodesicSolver, sqrt_area
@@ -38,7 +39,7 @@ from .mesh import non_manifold_edges, read_mesh
 from .params import Params
 from .prepare import prepare_mesh
 from .surface import SurfacePoint
-from .transfer import REVIEW_SHARE, Landmark, TargetSession, plan_landmark, review_count
+from .transfer import Landmark, TargetSession, plan_landmark
 
 log = logging.getLogger(__name__)
 
@@ -458,7 +459,7 @@ LANDMARK_COLUMNS = ("set", "source", "target", "label", "source_vertex", "strict
 
 def write_landmark_rows(evals: list[TargetEvaluation], path: str) -> None:
     """One CSV row per landmark and target: its errors, confidence and diagnostics (the measures
-    of doubt :func:`ltmg_core.transfer.confidence_of` adds up, raw, and a few others), for
+    of doubt :func:`ltmg_core.confidence.confidence_of` adds up, raw, and a few others), for
     studying which answers the confidence flags. A failed landmark's errors are ``inf``."""
     import csv
 

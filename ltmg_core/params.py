@@ -99,7 +99,7 @@ class Params:
         When positive, the final map is refined once more on every source vertex, restarted
         from this basis size: more precise, not more often within 0.05, 0.3-0.5 s more per 5k
         target (0, the default: not done; see
-        :meth:`~ltmg_core.transfer.TargetSession._refine_on_vertices`).
+        :meth:`~ltmg_core.map_session.MapSession._refine_on_vertices`).
     n_anchors : int
         Anchors spread on the source by farthest-point sampling and placed by the refined map.
     anchor_neighbors : int
@@ -212,15 +212,15 @@ class Params:
     torn_mirror_ratio : float
         A torn part is not sent to the other side when its geodesic distances to the body fit
         where it is this many times better than they fit its mirror (on a source with a
-        left-right symmetry; see :meth:`~ltmg_core.transfer.TargetSession._repair_torn`).
+        left-right symmetry; see :meth:`~ltmg_core.map_session.MapSession._repair_torn`).
     body_repair_gain : float
         A mirrored patch placed again from its distances to the body is kept only when they then
         misfit by at least this share less than before (see
-        :meth:`~ltmg_core.transfer.TargetSession._repair_mirrored`).
+        :meth:`~ltmg_core.map_session.MapSession._repair_mirrored`).
     descriptor_tie_break : float
         Of the maps whose distortion is within ``final_margin`` of the least, one whose wave
         kernel disagreement is this share below that map's wins (0: never; see
-        :meth:`~ltmg_core.transfer.TargetSession._least_distortion`).
+        :meth:`~ltmg_core.map_session.MapSession._least_distortion`).
     symmetry_distortion : float
         The source has a left-right symmetry when its map to its mirror copy changes probe
         distances by at most this (TOSCA rest poses 0.007-0.008, posed shapes 0.01-0.1) ...

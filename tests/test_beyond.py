@@ -13,9 +13,10 @@ from ltmg_core.cli import main as cli_main
 from ltmg_core.evaluate import confidence_quality
 from ltmg_core.geodesics import GeodesicSolver
 from ltmg_core.localize import localize
+from ltmg_core.map_samples import source_anchors
 from ltmg_core.mesh import subdivide_midpoint
 from ltmg_core.spectral import NearestRows
-from ltmg_core.transfer import LandmarkResult, TargetSession, bootstrap_subsets, plan_landmark, source_anchors
+from ltmg_core.transfer import LandmarkResult, TargetSession, bootstrap_subsets, plan_landmark
 
 
 def test_on_a_mirror_symmetric_shape_landmarks_land_on_their_own_side():
@@ -260,7 +261,7 @@ def test_confidence_quality_counts_the_wrong_landmarks_among_the_least_confident
 
 
 def test_the_review_share_is_the_least_confident_tenth_rounded_up():
-    from ltmg_core.transfer import review_threshold
+    from ltmg_core.confidence import review_threshold
 
     assert review_threshold([0.5, 0.1, 0.9]) == (1, 0.1)
     count, highest = review_threshold(np.linspace(1.0, 0.0, 11))  # 11 answers: 2 to review
@@ -295,7 +296,7 @@ def test_the_finalists_are_the_best_scored_distinct_maps_within_the_margin():
 def test_a_near_tie_in_distortion_goes_to_the_map_that_keeps_the_wave_kernel_signature():
     from types import SimpleNamespace
 
-    from ltmg_core.transfer import descriptor_disagreement
+    from ltmg_core.map_session import descriptor_disagreement
 
     # The descriptor of four source samples; target samples 0-3 carry it exactly, 4-7 with a
     # disagreement of 2/3 (|1 - 2| / 1.5), 8-11 of 2/11 (|1 - 1.2| / 1.1), 12-15 of 0.17/1.085.

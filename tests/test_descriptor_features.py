@@ -147,7 +147,7 @@ def test_farthest_point_sampling_spreads_over_a_capsule_and_hands_back_its_own_f
 
 
 def test_source_anchors_asked_for_a_few_first_are_the_first_of_all():
-    from ltmg_core.transfer import source_anchors
+    from ltmg_core.map_samples import source_anchors
 
     params = Params(n_anchors=12)
     mesh = prepare_mesh(*capsule(), params, "capsule")

@@ -102,9 +102,9 @@ def test_candidates_include_another_hypothesis_when_the_best_ones_agree():
     # to target point 3 (near-duplicates, as the kept matchings often are); the 17th sends it to
     # target point 1, 0.2 away: it must be tried although it is neither best-scored nor
     # best-screened.
+    from ltmg_core.map_session import candidate_matchings, hypothesis_gap
     from ltmg_core.matching import Matching
     from ltmg_core.params import Params
-    from ltmg_core.transfer import candidate_matchings, hypothesis_gap
 
     x = np.arange(4.0)
     W = np.abs(x[:, None] - x[None, :]) * 0.1  # relative to sqrt(area): 0.1 per step
