@@ -63,7 +63,8 @@ def source_anchors(source: PreparedMesh, params: Params, count: int | None = Non
     """Anchors and refinement samples of a source, cached on the prepared mesh.
 
     ``count``: only the first this many anchors (all ``Params.n_anchors`` by default). A map
-    that places no landmark (a mesh to its mirror copy, :func:`source_symmetry`) needs only its
+    that places no landmark (a mesh to its mirror copy,
+    :func:`~ltmg_core.map_session.source_symmetry`) needs only its
     probes (:func:`probe_count`); when all are asked for later, the farthest-point sampling goes
     on from those, so the anchors are the same either way.
     """

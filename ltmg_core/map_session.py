@@ -82,7 +82,7 @@ class RefinedMap:
     distortion : float
         Its coarse map's probe distortion (plus 1 when that map reversed the turning sense).
     source_samples : (p,) int
-        The source refinement samples (:func:`far_samples` for a far pose).
+        The source refinement samples (:func:`~ltmg_core.map_samples.far_samples` for a far pose).
     """
 
     C: np.ndarray
@@ -198,8 +198,9 @@ class MapSession:
 
     def refined_map(self, accept_below: float | None = None) -> RefinedMap | None:
         """The refined map from source samples to target samples (computed on first use; steps 1
-        and 2 of :meth:`anchors`, or :meth:`_descriptor_start` when too few feature points are
-        matched, then the refinement to the full basis and the repair of its mirrored patches).
+        and 2 of :meth:`~ltmg_core.transfer.TargetSession.anchors`, or :meth:`_descriptor_start`
+        when too few feature points are matched, then the refinement to the full basis and the
+        repair of its mirrored patches).
         None when nothing is matched and a mesh has no wave kernel signature, or when every
         coarse map distorts the probes more than ``accept_below`` (a caller that would refuse
         such a map: its refinement is not made)."""
@@ -551,7 +552,7 @@ class MapSession:
         is nearest in space) and is refined by ZoomOut from the same coarse size as the forward
         map, so it settles where the surfaces say rather than where the forward map did: where
         the two disagree about a landmark, the answer is not pinned down (its round trip, a
-        term of :func:`confidence_of`).
+        term of :func:`~ltmg_core.confidence.confidence_of`).
 
         Parameters
         ----------
@@ -852,7 +853,7 @@ def upper_pairs(k: int) -> tuple[np.ndarray, np.ndarray]:
 
 def candidate_matchings(matchings: list[Matching], screen, target_weights: np.ndarray,
                         params: Params, further: Sequence[Matching] = ()) -> list[Matching]:
-    """The matchings of the full graph that start a refinement (see :meth:`TargetSession.anchors`).
+    """The matchings of the full graph that start a refinement (see :meth:`~ltmg_core.transfer.TargetSession.anchors`).
 
     Parameters
     ----------

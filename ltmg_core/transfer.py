@@ -82,7 +82,7 @@ class LandmarkResult:
     point : SurfacePoint or None
         None when the landmark could not be transferred (see ``status``).
     confidence : float
-        In [0, 1], see :func:`confidence`.
+        In [0, 1], see :func:`~ltmg_core.confidence.confidence`.
     rank : int
         0 for the answer.
     status : str
@@ -139,7 +139,7 @@ class LocatedLandmark:
     nodes : (j,) int
         The anchors it was localized from (rows of :class:`TargetAnchors`).
     residual, bootstrap, map_distortion, map_gap, local_distortion, drift, mirror_ratio : float
-        The terms of its confidence and diagnostics (see :func:`confidence_of`).
+        The terms of its confidence and diagnostics (see :func:`~ltmg_core.confidence.confidence_of`).
     others : tuple
         ``(point, residual, map_gap, disagreement, kind)`` of each alternative asked for.
     """
@@ -276,7 +276,7 @@ class TargetSession(MapSession):
 
         1. Screening: the best-scored matchings go on, and of the others those whose probes,
            placed by their IDW-corrected coordinates, keep their mutual distances best, and the
-           best-scored ones that send some feature point elsewhere (:func:`candidate_matchings`).
+           best-scored ones that send some feature point elsewhere (:func:`~ltmg_core.map_session.candidate_matchings`).
         2. Coarse maps: each of those is started two ways (nearest neighbour in IDW coordinates,
            and a functional map preserving geodesic bumps around the matched feature points) and
            refined to a small basis; the map with the least probe distortion, among those that
@@ -292,7 +292,7 @@ class TargetSession(MapSession):
            near-ties (a few percent apart) that differ where it matters, so the best-scored one
            and up to two others within 6% of it (different maps) are each refined to the full
            basis on 3000 source samples instead of 1000, and the one that changes the distances
-           between 64 probes least wins (:meth:`_finalists`). Measured on those far poses (heat-
+           between 64 probes least wins (:meth:`MapSession._finalists`). Measured on those far poses (heat-
            method errors): within 0.05 68.4 -> 68.5%, within 0.10 88.8 -> 90.8%, mean error
            0.053 -> 0.049, for 9% more time there; the 4 far targets among the 22 TOSCA pairs
            from other sources lose 4 landmarks within 0.10 (96.05 -> 95.86% over the 22). Done
@@ -301,10 +301,10 @@ class TargetSession(MapSession):
            changed or not: per-pair swings of up to 15 points either way), for 11% more time.
         3. It is refined to the full basis, its mirrored and torn parts are repaired (and, if
            ``Params.vertex_refine_k`` asks for it, it is refined once more on every source
-           vertex: :meth:`_refine_on_vertices`), and it places the anchors. Anchors that do not
+           vertex: :meth:`MapSession._refine_on_vertices`), and it places the anchors. Anchors that do not
            map back near themselves, and matched feature points that the map sends away from
            their match, are marked unreliable. A reverse map is refined too
-           (:meth:`_reverse_map`).
+           (:meth:`MapSession._reverse_map`).
         """
         if self._anchors is not None:
             return self._anchors
@@ -365,7 +365,7 @@ class TargetSession(MapSession):
 
     def _local_distortion(self, anchors: TargetAnchors, nodes: np.ndarray) -> float:
         """Mean relative change, under the refined map, of the geodesic distances between some
-        nodes (a landmark's nearest): :meth:`_distortion` around one landmark. Node pairs closer
+        nodes (a landmark's nearest): :meth:`MapSession._distortion` around one landmark. Node pairs closer
         than 0.01 sqrt(area) on the source (a matched tip that is also an anchor) are left out."""
         d_s = self.kappa * anchors.source_fields[np.ix_(nodes, anchors.source_vertices[nodes])]
         d_t = anchors.target_fields[np.ix_(nodes, anchors.target_vertices[nodes])]
