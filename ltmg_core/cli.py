@@ -249,8 +249,9 @@ def _prepared_for_route(path: str, params: Params) -> PreparedMesh:
     return mesh
 
 
-def _worker_leg(params: Params, via_path: str, target_path: str, via: int, to: int, direct, first_leg):
-    """One leg of a route (:func:`ltmg_core.family.measure_leg`); NaN when it cannot be mapped."""
+def _compute_leg(params: Params, via_path: str, target_path: str, via: int, to: int, direct, first_leg):
+    """One leg of a route (:func:`ltmg_core.family.measure_leg`) in this process: a ``--jobs``
+    worker, or the command itself without a pool. NaN when it cannot be mapped."""
     from .family import MeasuredLeg, measure_leg
 
     try:
@@ -482,7 +483,7 @@ def _route_through_family(target_paths, outcomes: list[_TargetOutcome], params: 
         measured = {}
         for done, (m, t) in enumerate(sorted(legs, key=lambda leg: -_kept_recency(target_paths[leg[1]], params)), 1):
             reporter.stage(f"routes through the family: {done} of {len(legs)} legs")
-            measured[(m, t)] = _worker_leg(params, target_paths[m], target_paths[t], m, t, direct, results[m])
+            measured[(m, t)] = _compute_leg(params, target_paths[m], target_paths[t], m, t, direct, results[m])
     for i, (route, answers) in enumerate(reroute(results, direct, prepared, params, measured)):
         if not route.opinions:
             continue
@@ -502,7 +503,7 @@ def _measure_legs(pool, legs, target_paths, direct, results, params: Params, rep
     import concurrent.futures as cf
 
     with _one_thread_each():
-        futures = {pool.submit(_worker_leg, params, target_paths[m], target_paths[t], m, t, direct, results[m]): (m, t)
+        futures = {pool.submit(_compute_leg, params, target_paths[m], target_paths[t], m, t, direct, results[m]): (m, t)
                    for m, t in legs}
     measured = {}
     for done, fut in enumerate(cf.as_completed(futures), 1):
