@@ -208,12 +208,16 @@ def through(intermediate: PreparedMesh, target: PreparedMesh, first_leg: Sequenc
         The intermediate -> target session, if already made.
     """
     session = session or TargetSession(intermediate, target, params)
+    placed = [r for r in first_leg if r.point is not None]
+    # All at once, so that the leg's reverse map is refined beside the localizations.
+    seconds = iter(session.transfer_many([plan_landmark(intermediate, Landmark(r.label, r.point), params)
+                                          for r in placed]))
     out = []
     for r in first_leg:
         if r.point is None:
             out.append(r)
             continue
-        second = session.transfer(plan_landmark(intermediate, Landmark(r.label, r.point), params))
+        second = next(seconds)
         if second.point is None:
             out.append(second)
             continue
