@@ -83,6 +83,7 @@ class MeshView(QtWidgets.QFrame):
     marker_clicked = QtCore.Signal(str)      # label
     marker_pressed = QtCore.Signal(str)              # label
     marker_dropped = QtCore.Signal(str, object)      # label, SurfacePoint
+    resized = QtCore.Signal()                        # the viewport has its new size
 
     def __init__(self, title: str = "", parent=None, min_size=(280, 220)):
         super().__init__(parent)
@@ -128,6 +129,8 @@ class MeshView(QtWidgets.QFrame):
         self.marker_points = np.zeros((0, 3))
         self.marker_labels: list[str] = []
         self.marker_radius = 1.0
+        self._framed: tuple | None = None  # the camera as last framed automatically
+        self._reframe_pending = False
 
     def showEvent(self, event):
         super().showEvent(event)
@@ -181,6 +184,9 @@ class MeshView(QtWidgets.QFrame):
         super().resizeEvent(event)
         w, h = self.width(), self.height()
         self.message.setGeometry(10, h // 2 - 40, w - 20, 80)
+        if not self._reframe_pending:  # once the viewport has its new size
+            self._reframe_pending = True
+            QtCore.QTimer.singleShot(0, self, self._reframe_if_untouched)
 
     def set_title(self, text: str) -> None:
         self.title.setText(text)
@@ -218,7 +224,7 @@ class MeshView(QtWidgets.QFrame):
         self.mesh_actor = self.plotter.add_mesh(mesh, color=MESH_COLOR, smooth_shading=True,
                                                 split_sharp_edges=False, pickable=True, name="mesh")
         self.marker_radius = 0.015 * float(np.linalg.norm(np.ptp(V, axis=0)))
-        self.plotter.reset_camera()
+        self._frame()
         self._warmed = False
         if self.isVisible():
             QtCore.QTimer.singleShot(150, self._warm_up)
@@ -307,8 +313,36 @@ class MeshView(QtWidgets.QFrame):
             self.plotter.render()
 
     def reset_camera(self) -> None:
-        self.plotter.reset_camera()
+        self._frame()
         self.plotter.render()
+
+    def _frame(self) -> None:
+        """The whole mesh in view, for the view's current shape (VTK fits the narrower side)."""
+        self.plotter.reset_camera()
+        self._framed = self._camera_state()
+
+    def _camera_state(self) -> tuple:
+        c = self.plotter.camera
+        return (tuple(c.position), tuple(c.focal_point), tuple(c.up), c.view_angle, c.parallel_scale)
+
+    def _reframe_if_untouched(self) -> None:
+        """After a resize, frame the mesh again for the new shape, unless the user (or a review
+        step) has turned or zoomed the camera since it was framed: a framing made for a wide
+        view cuts a wide mesh off in a tall one."""
+        self._reframe_pending = False
+        if self.V is not None and self._framed == self._camera_state():
+            self._frame()
+            self.plotter.render()
+        self.resized.emit()
+
+    def fit_distance(self, radius: float, view_angle: float) -> float:
+        """How far from its centre the camera sees a sphere of this radius just fill the view's
+        narrower side, as VTK's ResetCamera frames it (a tall view is fitted by its width)."""
+        w, h = self.plotter.interactor.width(), self.plotter.interactor.height()
+        half = np.radians(view_angle) / 2.0
+        if 0 < w < h:
+            half = np.arctan(np.tan(half) * w / h)
+        return float(radius / np.sin(half))
 
     def look_at(self, point: SurfacePoint, closer: float = 2.0) -> None:
         """Turn the camera to a surface point, from outside the surface with nothing of the mesh in

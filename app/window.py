@@ -102,6 +102,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.show_full_graph = False
         self.show_all_alternatives = False  # otherwise only the selected landmark's are drawn
         self.linked_cameras = True
+        self._sync_pending = False
         self._review_at: tuple[int, str] | None = None  # (target index, label) last brought into view for review
         self._target_views: list[MeshView] = []
         self._target_columns = 0
@@ -806,20 +807,36 @@ class MainWindow(QtWidgets.QMainWindow):
                 iren.AddObserver("InteractionEvent", lambda *_, v=v: self._sync_from(v))
                 iren.AddObserver("MouseWheelForwardEvent", lambda *_, v=v: self._sync_later(v))
                 iren.AddObserver("MouseWheelBackwardEvent", lambda *_, v=v: self._sync_later(v))
+                v.resized.connect(self._sync_after_resize)
         if self.linked_cameras:
             self._sync_from(self.source_view)
 
     def _sync_later(self, leader: MeshView) -> None:
         QtCore.QTimer.singleShot(0, lambda: self._sync_from(leader))
 
+    def _sync_after_resize(self) -> None:
+        """Views resized (a target added, the window resized): linked, their framing follows the
+        source's again for their new shapes; once for all of them."""
+        if self.linked_cameras and not self._sync_pending:
+            self._sync_pending = True
+            QtCore.QTimer.singleShot(0, self, self._sync_resized)
+
+    def _sync_resized(self) -> None:
+        self._sync_pending = False
+        self._sync_from(self.source_view)
+
     def _sync_from(self, leader: MeshView) -> None:
+        """Every other view looks from the leader's direction, at its own mesh, as near as the
+        leader is to its own relative to what frames it (so a tall view does not cut a mesh off
+        where a wide one would not)."""
         if not self.linked_cameras or leader.V is None:
             return
         cam = leader.plotter.renderer.GetActiveCamera()
         c0, r0 = bounding_sphere(leader.V)
         direction = np.array(cam.GetDirectionOfProjection())
         up = cam.GetViewUp()
-        zoom = cam.GetDistance() / max(r0, 1e-12)
+        angle = cam.GetViewAngle()
+        zoom = cam.GetDistance() / max(leader.fit_distance(r0, angle), 1e-12)
         offset = (np.array(cam.GetFocalPoint()) - c0) / max(r0, 1e-12)
         for v in self._all_views():
             if v is leader or v.V is None:
@@ -828,7 +845,7 @@ class MainWindow(QtWidgets.QMainWindow):
             other = v.plotter.renderer.GetActiveCamera()
             focal = c + offset * r
             other.SetFocalPoint(*focal)
-            other.SetPosition(*(focal - direction * zoom * r))
+            other.SetPosition(*(focal - direction * zoom * v.fit_distance(r, angle)))
             other.SetViewUp(*up)
             other.SetViewAngle(cam.GetViewAngle())
             v.plotter.renderer.ResetCameraClippingRange()

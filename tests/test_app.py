@@ -729,3 +729,20 @@ def test_a_view_turned_to_a_point_sees_it_past_what_stands_in_front(qtbot):
     view.set_mesh(V2, F2)
     looks_at(SurfacePoint.at_vertex(V2, F2, 10 * 21 + 10))
     assert 0 < view.plotter.renderer.GetActiveCamera().GetPosition()[2] < 0.3  # between the floor and the lid
+
+
+def test_linked_tall_views_show_their_whole_meshes(qtbot, window):
+    """Linked views copy the source's framing relative to what fits each view's own shape: in a
+    tall target view every vertex of its mesh is drawn inside it (the source's distance, copied
+    from its wide view, cut a sitting cat's ear and paws off there)."""
+    win = window(targets=[TARGETS[2], TARGETS[0]])  # cat2 sits: wider than tall
+    qtbot.waitUntil(lambda: all(v.V is not None for v in win._target_views), timeout=WAIT)
+    qtbot.wait(300)  # the views' resizes are handled one event-loop turn later
+    assert win.linked_cameras
+    for view in win._target_views:
+        w, h = view.plotter.interactor.width(), view.plotter.interactor.height()
+        assert w < h  # the case this is about
+        drawn = np.array([(p.x(), p.y()) for p in map(view.widget_position, view.V[::10])])
+        assert drawn[:, 0].min() >= 0 and drawn[:, 0].max() <= w, view.title.text()
+        assert drawn[:, 1].min() >= 0 and drawn[:, 1].max() <= h, view.title.text()
+        assert max(np.ptp(drawn[:, 0]) / w, np.ptp(drawn[:, 1]) / h) > 0.4  # and not lost in the middle
