@@ -33,6 +33,8 @@ class MeshEntry:
     V: np.ndarray
     F: np.ndarray
     warnings: tuple[str, ...] = ()
+    #: The smaller connected components left out when it was read (``CleanReport.dropped_parts``).
+    dropped: tuple[np.ndarray, np.ndarray] | None = field(default=None, compare=False, repr=False)
 
     @property
     def name(self) -> str:

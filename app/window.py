@@ -240,7 +240,8 @@ class MainWindow(QtWidgets.QMainWindow):
             return None
         for w in rep.warnings:
             self.status_text.setText(f"{os.path.basename(path)}: {w}")
-        return MeshEntry(uuid.uuid4().hex, os.path.abspath(path), frozen(V), frozen(F), rep.warnings)
+        return MeshEntry(uuid.uuid4().hex, os.path.abspath(path), frozen(V), frozen(F), rep.warnings,
+                         rep.dropped_parts)
 
     def load_source(self, path: str) -> bool:
         mesh = self._read(path)
@@ -320,7 +321,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self.report_error("open a source mesh first")
             return False
         try:
-            landmarks = snap_landmarks(np.asarray(src.V), np.asarray(src.F), points, name)
+            landmarks = snap_landmarks(np.asarray(src.V), np.asarray(src.F), points, name, dropped=src.dropped)
         except LandmarkFileError as exc:
             self.report_error(str(exc))
             return False

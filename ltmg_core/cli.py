@@ -346,7 +346,7 @@ def cmd_transfer(args) -> int:
     for w in rep.warnings:
         reporter.say(f"ltmg: warning: {os.path.basename(args.source)}: {w}")
     try:
-        landmarks = load_landmarks(args.landmarks, Vs, Fs, mesh=args.source)
+        landmarks = load_landmarks(args.landmarks, Vs, Fs, mesh=args.source, dropped=rep.dropped_parts)
     except LtmgError as exc:
         raise _UsageError(str(exc)) from None
 

@@ -18,7 +18,8 @@ MAX_SNAP_DISTANCE = 0.05
 
 
 def snap_landmarks(V: np.ndarray, F: np.ndarray, points: Sequence[NamedPoint], name: str = "landmarks",
-                   max_distance: float = MAX_SNAP_DISTANCE) -> list[Landmark]:
+                   max_distance: float = MAX_SNAP_DISTANCE,
+                   dropped: tuple[np.ndarray, np.ndarray] | None = None) -> list[Landmark]:
     """Snap named points to the closest surface point.
 
     Parameters
@@ -30,6 +31,9 @@ def snap_landmarks(V: np.ndarray, F: np.ndarray, points: Sequence[NamedPoint], n
         File name for messages.
     max_distance : float
         Largest accepted distance, relative to sqrt(area).
+    dropped : (V', F'), optional
+        The parts of the mesh as given that cleaning dropped (its smaller connected components,
+        :attr:`~ltmg_core.mesh.CleanReport.dropped_parts`): a point on them is refused as such.
 
     Returns
     -------
@@ -47,6 +51,17 @@ def snap_landmarks(V: np.ndarray, F: np.ndarray, points: Sequence[NamedPoint], n
     faces, bary, dist = finder.query(P)
     scale = sqrt_area(V, F)
     worst = int(np.argmax(dist))
+    if dist[worst] > max_distance * scale and dropped is not None:
+        far = np.flatnonzero(dist > max_distance * scale)
+        apart = far[ClosestPointFinder(*dropped).query(P[far])[2] <= max_distance * scale]
+        if len(apart):
+            labels = ", ".join(f"'{points[i].label}'" for i in apart[:5]) + (", ..." if len(apart) > 5 else "")
+            raise LandmarkFileError(
+                f"{name}: {'landmark' if len(apart) == 1 else f'{len(apart)} landmarks'} {labels} "
+                f"{'lies' if len(apart) == 1 else 'lie'} on a separate part of the mesh, not on its largest "
+                f"connected part, the only one used: transfer {'it' if len(apart) == 1 else 'them'} from that "
+                "part as a mesh of its own, or join the parts"
+            )
     if dist[worst] > max_distance * scale:
         raise LandmarkFileError(
             f"{name}: landmark '{points[worst].label}' lies {dist[worst]:.4g} from the surface "
@@ -55,6 +70,8 @@ def snap_landmarks(V: np.ndarray, F: np.ndarray, points: Sequence[NamedPoint], n
     return [Landmark(p.label, SurfacePoint.on(V, F, f, b)) for p, f, b in zip(points, faces, bary, strict=True)]
 
 
-def load_landmarks(path: str | os.PathLike, V: np.ndarray, F: np.ndarray, mesh: str | None = None) -> list[Landmark]:
-    """Read a landmark file and snap its points to the mesh (V, F)."""
-    return snap_landmarks(V, F, read_landmarks(path, mesh=mesh), os.path.basename(os.fspath(path)))
+def load_landmarks(path: str | os.PathLike, V: np.ndarray, F: np.ndarray, mesh: str | None = None,
+                   dropped: tuple[np.ndarray, np.ndarray] | None = None) -> list[Landmark]:
+    """Read a landmark file and snap its points to the mesh (V, F) (see :func:`snap_landmarks`)."""
+    return snap_landmarks(V, F, read_landmarks(path, mesh=mesh), os.path.basename(os.fspath(path)),
+                          dropped=dropped)

@@ -42,6 +42,9 @@ class CleanReport:
     n_flipped_faces: int = 0
     orientable: bool = True
     warnings: tuple[str, ...] = field(default_factory=tuple)
+    #: The smaller components that were dropped, as one mesh ``(V, F)`` (None when there were none),
+    #: so that a landmark placed on one of them can be told from one placed on another mesh.
+    dropped_parts: tuple[np.ndarray, np.ndarray] | None = field(default=None, compare=False, repr=False)
 
 
 def read_mesh(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, CleanReport]:
@@ -168,18 +171,20 @@ def clean_mesh(V, F, weld: bool = False) -> tuple[np.ndarray, np.ndarray, CleanR
     labels = _face_components(F, len(V))
     n_comp = int(labels.max()) + 1
     n_dropped = 0
+    dropped_parts = None
     if n_comp > 1:
         areas = face_areas(V, F)
         comp_area = np.bincount(labels, weights=areas, minlength=n_comp)
         keep = int(np.argmax(comp_area))
         n_dropped = int(np.count_nonzero(labels != keep))
+        dropped_parts = _submesh(V, F[labels != keep])
         F = F[labels == keep]
         msg = (
             f"the mesh has {n_comp} connected components; using the largest "
             f"({comp_area[keep] / comp_area.sum():.0%} of the area), dropping {n_dropped} faces"
         )
         warnings.append(msg)
-        log.warning(msg)
+        log.info(msg)  # a warning for the user in the report: the CLI and the app show it, with the file's name
 
     used = np.zeros(len(V), dtype=bool)
     used[F.ravel()] = True
@@ -207,8 +212,15 @@ def clean_mesh(V, F, weld: bool = False) -> tuple[np.ndarray, np.ndarray, CleanR
         n_flipped_faces=n_flipped,
         orientable=orientable,
         warnings=tuple(warnings),
+        dropped_parts=dropped_parts,
     )
     return np.ascontiguousarray(V), np.ascontiguousarray(F, dtype=np.int64), report
+
+
+def _submesh(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The faces F with only the vertices they use, (V', F') re-indexed."""
+    used, inverse = np.unique(F.ravel(), return_inverse=True)
+    return V[used], inverse.reshape(F.shape).astype(np.int64)
 
 
 def _weld(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:

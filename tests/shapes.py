@@ -162,3 +162,8 @@ def mirror_ambiguous_plane(target) -> tuple:
     face = int(np.argmin(np.linalg.norm(V[F].mean(axis=1) - target, axis=1)))
     sig = direction_signature(fields, F, np.array([face]), G, N)[0]
     return V, F, fields, np.linalg.norm(V[nodes] - target, axis=1), (sig, G, N)
+
+
+def xyz_cells(p) -> str:
+    """A point as the x,y,z cells of a landmark CSV row, exactly (repr of each float)."""
+    return ",".join(repr(float(c)) for c in p)

@@ -17,7 +17,7 @@ if os.environ.get("QT_QPA_PLATFORM", "xcb") == "offscreen":
 
 from conftest import SAMPLE
 from qtpy import QtCore, QtGui
-from shapes import grid, icosphere, write_obj
+from shapes import grid, icosphere, write_obj, xyz_cells
 
 from app.jobs import TransferJob
 from app.main import build_window
@@ -308,6 +308,23 @@ def test_bad_input_gives_a_message_and_loses_nothing(qtbot, window, tmp_path, ca
         assert "another mesh" in win.last_error
     assert [(lm.label, tuple(lm.point.xyz)) for lm in win.model.landmarks] == before
     assert win.model.source is not None and win.model.source.name == "cat0.off"
+
+
+def test_landmarks_on_a_separate_part_of_the_source_are_refused_as_such(qtbot, window, tmp_path):
+    """A source of two connected parts is used by its largest; importing landmarks placed on the
+    other says so (not "another mesh"), and the landmarks already placed stay."""
+    V, F, _ = read_mesh(str(SAMPLE / "cat0.off"))
+    S, G = icosphere(2)
+    ball = 10.0 * S + V.max(axis=0) + 20.0
+    write_obj(tmp_path / "two.obj", np.vstack([V, ball]), np.vstack([F, G + len(V)]))
+    win = window(source=str(tmp_path / "two.obj"))
+    assert "2 connected components" in win.status_text.text()
+    (tmp_path / "ok.csv").write_text(f"label,x,y,z\nA,{xyz_cells(V[0])}\n")
+    assert win.import_landmarks(str(tmp_path / "ok.csv"))
+    (tmp_path / "apart.csv").write_text(f"label,x,y,z\nB,{xyz_cells(ball[0])}\n")
+    assert not win.import_landmarks(str(tmp_path / "apart.csv"))
+    assert "separate part" in win.last_error and "another mesh" not in win.last_error
+    assert [lm.label for lm in win.model.landmarks] == ["A"]
 
 
 def test_session_save_and_restore(qtbot, window, tmp_path):

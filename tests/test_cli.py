@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 from conftest import SAMPLE
-from shapes import icosphere, write_obj
+from shapes import icosphere, write_obj, xyz_cells
 
 from ltmg_core.cli import main
 from ltmg_core.landmarks_io import TRANSFER_COLUMNS
@@ -85,6 +85,25 @@ def test_unusable_input_exits_2_with_one_line_and_no_traceback(tmp_path, make, e
     assert proc.returncode == 2
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and expect in lines[0] and "Traceback" not in proc.stderr
+    assert not (tmp_path / "o.csv").exists()
+
+
+def test_a_landmark_on_a_separate_part_of_the_source_is_refused_as_such(tmp_path):
+    """Only the largest connected part of a mesh is used; a landmark placed on another part (a
+    mandible apart from its skull) is named as lying there, not as belonging to another mesh,
+    and the component warning is printed once, with the file's name."""
+    from ltmg_core import read_mesh
+
+    V, F, _ = read_mesh(SRC)
+    S, G = icosphere(2)
+    ball = 10.0 * S + V.max(axis=0) + 20.0
+    write_obj(tmp_path / "two.obj", np.vstack([V, ball]), np.vstack([F, G + len(V)]))
+    (tmp_path / "lm.csv").write_text(f"label,x,y,z\nA,{xyz_cells(V[0])}\nB,{xyz_cells(ball[0])}\n")
+    proc = run_cli("transfer", str(tmp_path / "two.obj"), str(tmp_path / "lm.csv"), SRC, "-o", str(tmp_path / "o.csv"))
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 2 and "two.obj: the mesh has 2 connected components" in lines[0]
+    assert "landmark 'B' lies on a separate part of the mesh" in lines[1] and "another mesh" not in lines[1]
     assert not (tmp_path / "o.csv").exists()
 
 

@@ -111,11 +111,17 @@ def test_largest_component_is_kept_with_a_warning(caplog):
     V2, F2 = tetrahedron()            # area sqrt(3) ~ 1.73 -> the larger one
     V = np.vstack([V1, V2 + 10.0])
     F = np.vstack([F1, F2 + len(V1)])
-    with caplog.at_level("WARNING"):
+    with caplog.at_level("INFO"):
         Vc, Fc, rep = clean_mesh(V, F)
     assert rep.n_components == 2 and len(Vc) == 4 and len(Fc) == 4
+    # The warning is the report's (the CLI and the app show it with the file's name); logged at
+    # INFO only, so that a --jobs worker does not print it a second time, bare.
     assert "2 connected components" in rep.warnings[0]
-    assert any("connected components" in r.message for r in caplog.records)
+    assert [r.levelname for r in caplog.records if "connected components" in r.message] == ["INFO"]
+    # The dropped part is kept apart, re-indexed: landmarks placed on it can be told as such.
+    Vd, Fd = rep.dropped_parts
+    np.testing.assert_array_equal(Vd, V1)
+    np.testing.assert_array_equal(Fd, F1)
 
 
 def test_degenerate_and_duplicate_faces_are_dropped():
