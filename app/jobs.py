@@ -22,8 +22,8 @@ from ltmg_core import Params, Progress
 from ltmg_core.errors import LtmgError
 from ltmg_core.family import choose_routes, kept_answers, legs_to_measure, through
 from ltmg_core.localize import compile_kernels
+from ltmg_core.map_repair import source_symmetry
 from ltmg_core.map_samples import warm_source
-from ltmg_core.map_session import source_symmetry
 from ltmg_core.prepare import PreparedMesh, iter_prepare
 from ltmg_core.surface import SurfacePoint
 from ltmg_core.threads import one_blas_thread

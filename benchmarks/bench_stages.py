@@ -29,8 +29,8 @@ from ltmg_core import Landmark, Params, SurfacePoint, eigen_helper, prepare_mesh
 from ltmg_core.evaluate import detect_cases, fps_landmarks
 from ltmg_core.family import kept_answers, reroute, second_opinion, through
 from ltmg_core.geodesics import GeodesicSolver
+from ltmg_core.map_repair import source_symmetry
 from ltmg_core.map_samples import source_anchors
-from ltmg_core.map_session import source_symmetry
 from ltmg_core.threads import one_blas_thread
 from ltmg_core.transfer import TargetSession, plan_landmark
 
@@ -67,7 +67,7 @@ def main(argv=None) -> int:
             source_anchors(source, params)
             t_once = time.perf_counter() - t0
             # The left-right symmetry is found when a first target needs it (see
-            # map_session.source_symmetry); it is once per source, so it is timed here.
+            # map_repair.source_symmetry); it is once per source, so it is timed here.
             t0 = time.perf_counter()
             source_symmetry(source, params)
             sources.append((case.set_name, os.path.basename(case.source), len(Vs), t_prepare, t_once,

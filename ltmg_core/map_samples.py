@@ -64,7 +64,7 @@ def source_anchors(source: PreparedMesh, params: Params, count: int | None = Non
 
     ``count``: only the first this many anchors (all ``Params.n_anchors`` by default). A map
     that places no landmark (a mesh to its mirror copy,
-    :func:`~ltmg_core.map_session.source_symmetry`) needs only its
+    :func:`~ltmg_core.map_repair.source_symmetry`) needs only its
     probes (:func:`probe_count`); when all are asked for later, the farthest-point sampling goes
     on from those, so the anchors are the same either way.
     """
@@ -150,7 +150,7 @@ def warm_source(source: PreparedMesh, params: Params) -> None:
     its anchors and refinement samples, their ZoomOut fits (and those on every vertex, of
     :meth:`~ltmg_core.map_session.MapSession._refine_on_vertices`) and the spatial neighbours the reverse maps
     search (its symmetry, needed only by a target with a mirrored patch, is
-    :func:`~ltmg_core.map_session.source_symmetry`). A batch hands the warmed source to its worker processes; the app's
+    :func:`~ltmg_core.map_repair.source_symmetry`). A batch hands the warmed source to its worker processes; the app's
     worker does it while the user is still placing landmarks."""
     if params.method != "refined":
         return

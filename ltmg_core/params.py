@@ -212,11 +212,11 @@ class Params:
     torn_mirror_ratio : float
         A torn part is not sent to the other side when its geodesic distances to the body fit
         where it is this many times better than they fit its mirror (on a source with a
-        left-right symmetry; see :meth:`~ltmg_core.map_session.MapSession._repair_torn`).
+        left-right symmetry; see :meth:`~ltmg_core.map_repair.MapRepairs._repair_torn`).
     body_repair_gain : float
         A mirrored patch placed again from its distances to the body is kept only when they then
         misfit by at least this share less than before (see
-        :meth:`~ltmg_core.map_session.MapSession._repair_mirrored`).
+        :meth:`~ltmg_core.map_repair.MapRepairs._repair_mirrored`).
     descriptor_tie_break : float
         Of the maps whose distortion is within ``final_margin`` of the least, one whose wave
         kernel disagreement is this share below that map's wins (0: never; see

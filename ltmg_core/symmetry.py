@@ -17,7 +17,7 @@ the mirror side, T(x) = truth(sym(x)), then T(sym(x)) = truth(x); when the sourc
 symmetry (a pose that bends its two sides differently), the target's serves: sym_t(T(x)) =
 truth(x). :func:`mirror_copy` gives the
 reflected copy of a mesh, whose orientation-keeping map from the mesh is that symmetry (the engine
-finds it as it finds any map; see ``map_session.source_symmetry``), and :func:`mirrored` the copy of a
+finds it as it finds any map; see ``map_repair.source_symmetry``), and :func:`mirrored` the copy of a
 prepared mesh, which shares everything intrinsic (feature points, distance fields, eigenbasis)
 with it.
 """

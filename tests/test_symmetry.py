@@ -12,8 +12,8 @@ from shapes import bent, creature
 
 from ltmg_core import Params, prepare_mesh, read_mesh
 from ltmg_core.descriptor import grid_samples
+from ltmg_core.map_repair import source_symmetry
 from ltmg_core.map_samples import refinement_samples, sample_fits, source_anchors
-from ltmg_core.map_session import source_symmetry
 from ltmg_core.mesh import face_normals, vertex_normals
 from ltmg_core.orientation import face_gradient_basis, triple_orientation, vertex_gradient_operator
 from ltmg_core.symmetry import map_orientation, mirror_copy, mirrored, mirrored_samples, sample_turning, torn_parts
