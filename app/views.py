@@ -84,8 +84,9 @@ class MeshView(QtWidgets.QFrame):
     marker_pressed = QtCore.Signal(str)              # label
     marker_dropped = QtCore.Signal(str, object)      # label, SurfacePoint
     resized = QtCore.Signal()                        # the viewport has its new size
+    close_requested = QtCore.Signal()                # its close button (a target's view)
 
-    def __init__(self, title: str = "", parent=None, min_size=(280, 220)):
+    def __init__(self, title: str = "", parent=None, min_size=(280, 220), closable: bool = False):
         super().__init__(parent)
         self.setFrameShape(QtWidgets.QFrame.StyledPanel)
         self.setMinimumSize(*min_size)
@@ -102,6 +103,14 @@ class MeshView(QtWidgets.QFrame):
         self.progress.setVisible(False)
         header.addWidget(self.title, 1)
         header.addWidget(self.progress, 0)
+        self.close_button = None
+        if closable:
+            self.close_button = QtWidgets.QToolButton(self)
+            self.close_button.setText("\u00d7")
+            self.close_button.setAutoRaise(True)
+            self.close_button.setToolTip("Remove this target from the session")
+            self.close_button.clicked.connect(self.close_requested)
+            header.addWidget(self.close_button, 0)
         layout.addLayout(header)
         # No periodic re-render (pyvistaqt renders every view 5 times a second by default, which
         # saturates the GUI thread with nine software-rendered views): we render on change.

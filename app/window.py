@@ -267,8 +267,9 @@ class MainWindow(QtWidgets.QMainWindow):
             if mesh is None:
                 continue
             i = self.model.add_target(mesh)
-            view = MeshView(mesh.name, self, min_size=(TARGET_WIDTH, TARGET_HEIGHT))
+            view = MeshView(mesh.name, self, min_size=(TARGET_WIDTH, TARGET_HEIGHT), closable=True)
             view.set_mesh(mesh.V, mesh.F)
+            view.close_requested.connect(lambda key=mesh.key: self.remove_target(key))
             view.ghost_clicked.connect(lambda label, k, key=mesh.key: self._accept_alternative(key, label, k))
             view.marker_clicked.connect(self.model.select)
             view.marker_pressed.connect(self.model.select)
@@ -362,6 +363,48 @@ class MainWindow(QtWidgets.QMainWindow):
             self.model.replace_landmarks(points, "Open session")
         self.add_targets(data.get("targets", []))
         self.model.restore_choices(data.get("choices", []))
+        return True
+
+    def remove_target(self, key: str) -> bool:
+        """Take target ``key`` out of the session (its view's close button): its view, answers and
+        the worker's state of it go. A target whose far route or second opinion went through it
+        is transferred again without it, and the family's routes are decided again.
+
+        The worker's jobs are all cancelled (it cancels by submission order, not by target) and
+        what they were doing for the other targets is asked for again."""
+        m = self.model
+        i = m.target_index(key)
+        if i < 0:
+            return False
+        name = m.targets[i].mesh.name
+        self.worker.cancel_all()
+        self._pending_jobs.clear()
+        self._submit(ForgetJob((key,)))
+        view = self._target_views.pop(i)
+        self.target_grid.removeWidget(view)
+        view.plotter.close()
+        view.deleteLater()
+        m.remove_target(i)
+        for t in m.targets:
+            if t.route == key or key in t.opinions:
+                t.route, t.opinions = None, ()
+                t.versions.clear()  # its answers came through the removed target
+        # Queued paints and progress name targets by their index, which has changed.
+        self._paint_queue = {k: paint for k, paint in self._paint_queue.items() if k[0] != "markers"}
+        self._progress_pending.clear()
+        self._review_at = None
+        self._routed = None
+        for v in self._target_views:
+            v.set_progress(None)
+        self._target_columns = 0  # lay the rest out again, without the gap
+        self._layout_targets()
+        self.empty_hint.setVisible(not self._target_views)
+        self._link_cameras()
+        self.run_transfers()
+        self._repaint_all_markers()
+        self._request_graph_paths()
+        self.status_text.setText(f"removed {name}")
+        self.autosave()
         return True
 
     def clear_targets(self) -> None:

@@ -763,3 +763,36 @@ def test_linked_tall_views_show_their_whole_meshes(qtbot, window):
         assert drawn[:, 0].min() >= 0 and drawn[:, 0].max() <= w, view.title.text()
         assert drawn[:, 1].min() >= 0 and drawn[:, 1].max() <= h, view.title.text()
         assert max(np.ptp(drawn[:, 0]) / w, np.ptp(drawn[:, 1]) / h) > 0.4  # and not lost in the middle
+
+
+def test_a_target_removed_takes_its_view_and_answers_and_the_other_loses_its_second_opinion(qtbot, window, tmp_path):
+    import json
+
+    from ltmg_core import prepare_mesh
+    from ltmg_core.transfer import Landmark, TargetSession, plan_landmark
+
+    win = window(targets=TARGETS[:2], landmarks=str(SAMPLE / "cat0_landmarks.csv"))
+    m = win.model
+    qtbot.waitUntil(lambda: idle(win) and all(len(t.results) == 12 and t.opinions for t in m.targets), timeout=WAIT)
+    removed, kept = m.targets[0].mesh.key, m.targets[1].mesh.key
+    assert m.targets[1].opinions == (removed,)  # cat10's second opinion goes through cat1
+    view = win._target_views[0]
+    qtbot.mouseClick(view.close_button, QtCore.Qt.LeftButton)
+    assert [t.mesh.key for t in m.targets] == [kept] and len(win._target_views) == 1
+    assert win.target_grid.getItemPosition(win.target_grid.indexOf(win._target_views[0]))[:2] == (0, 0)
+    assert [win.table.horizontalHeaderItem(c).text() for c in range(win.table.columnCount())][4:] == ["cat10.off"]
+    qtbot.waitUntil(lambda: idle(win) and len(m.targets[0].results) == 12, timeout=WAIT)
+    # Its answers are now the direct map's alone (no second opinion through the removed target).
+    assert m.targets[0].opinions == () and m.targets[0].route is None
+    params = win._job_params()
+    source, target = (prepare_mesh(e.V, e.F, params) for e in (m.source, m.targets[0].mesh))
+    session = TargetSession(source, target, params)
+    for lm in m.landmarks:
+        direct = session.transfer(plan_landmark(source, Landmark(lm.label, lm.point), params))
+        shown = m.targets[0].results[lm.label]
+        assert shown.point.face == direct.point.face
+        assert shown.confidence == pytest.approx(direct.confidence)
+    assert sorted(win._target_views[0].marker_labels) == sorted(m.labels())
+    with open(win.autosave_path, encoding="utf-8") as fh:
+        saved = json.dumps(json.load(fh))
+    assert "cat1.off" not in saved and "cat10.off" in saved
