@@ -22,6 +22,13 @@ from ltmg_core.surface import SurfacePoint
 from ltmg_core.transfer import LandmarkResult
 
 SESSION_VERSION = 1
+#: ``diagnostics["chosen"]`` of a landmark the user marked missing on a target.
+MISSING = "missing"
+
+
+def missing_result(label: str) -> LandmarkResult:
+    """The answer of a landmark the user marked missing on a target: no position."""
+    return LandmarkResult(label, None, 0.0, status="marked missing on this target", diagnostics={"chosen": MISSING})
 
 
 @dataclass(frozen=True)
@@ -82,6 +89,7 @@ class SessionModel(QtCore.QObject):
     target_changed = QtCore.Signal(int)
     params_changed = QtCore.Signal()
     landmarks_edited = QtCore.Signal(object)  # tuple of labels whose position changed (added/moved)
+    answers_dropped = QtCore.Signal(int)      # a target whose answers of some landmarks are to be computed again
 
     def __init__(self, parent=None):
         super().__init__(parent)
@@ -127,7 +135,9 @@ class SessionModel(QtCore.QObject):
         answers = []
         for i, t in enumerate(self.targets):
             for label, res in t.results.items():
-                if res.point is None or label not in current or t.versions.get(label) != current[label]:
+                if label not in current or t.versions.get(label) != current[label]:
+                    continue
+                if res.point is None and res.diagnostics.get("chosen") != MISSING:
                     continue
                 if res.diagnostics.get("shared_triangulation"):
                     continue
@@ -324,6 +334,34 @@ class SessionModel(QtCore.QObject):
                                             f"Confirm {label} on {t.mesh.name}"))
         return True
 
+    def mark_missing_on_target(self, index: int, label: str) -> bool:
+        """The user says ``label`` is not on target ``index`` (a damaged specimen, a part it lacks;
+        undoable): no position there, exported as missing (NA in the .tps and Morphologika files,
+        no row in the CSV), kept until the landmark moves on the source."""
+        t = self.targets[index] if 0 <= index < len(self.targets) else None
+        res = t.results.get(label) if t else None
+        lm = self.landmark(label)
+        if res is None or lm is None or res.diagnostics.get("chosen") == MISSING:
+            return False
+        missing = missing_result(label)
+        self.undo_stack.push(_AcceptCommand(self, index, label, lm.version, res, missing,
+                                            f"Mark {label} missing on {t.mesh.name}"))
+        return True
+
+    def drop_choice(self, index: int, label: str) -> bool:
+        """Forget the user's choice for ``label`` on target ``index`` (missing, by hand, checked or
+        an alternative): its answer is the engine's again, asked for anew (:attr:`answers_dropped`).
+        Not an undo step (the engine's answer comes later); the choice can be made again."""
+        t = self.targets[index] if 0 <= index < len(self.targets) else None
+        if t is None or label not in t.accepted:
+            return False
+        del t.accepted[label]
+        t.results.pop(label, None)
+        t.versions.pop(label, None)
+        self.target_changed.emit(index)
+        self.answers_dropped.emit(index)
+        return True
+
     def _apply_choice(self, index: int, label: str, version: int, result: LandmarkResult,
                       accepted: tuple[int, LandmarkResult] | None) -> None:
         t = self.targets[index]
@@ -377,7 +415,10 @@ class SessionModel(QtCore.QObject):
         out = []
         for t in self.targets:
             for label, (version, res) in t.accepted.items():
-                if current.get(label) == version and res.point is not None:
+                if current.get(label) == version and res.diagnostics.get("chosen") == MISSING:
+                    out.append({"target": t.mesh.path, "label": label, "kind": MISSING,
+                                "engine_confidence": res.diagnostics.get("engine_confidence")})
+                elif current.get(label) == version and res.point is not None:
                     out.append({"target": t.mesh.path, "label": label, "face": res.point.face,
                                 "bary": [float(b) for b in res.point.bary], "confidence": float(res.confidence),
                                 "kind": str(res.diagnostics.get("chosen", "by hand")),
@@ -392,15 +433,20 @@ class SessionModel(QtCore.QObject):
             try:
                 i = next(k for k, t in enumerate(self.targets) if t.mesh.path == os.path.abspath(str(e["target"])))
                 t, lm = self.targets[i], self.landmark(str(e["label"]))
-                face, bary = int(e["face"]), np.asarray(e["bary"], dtype=float)
-                if lm is None or not 0 <= face < len(t.mesh.F) or bary.shape != (3,) or not np.all(np.isfinite(bary)):
+                if lm is None:
                     continue
-                point = SurfacePoint.on(np.asarray(t.mesh.V), np.asarray(t.mesh.F), face, bary)
                 diagnostics = {"chosen": str(e.get("kind", "by hand"))}
                 if e.get("engine_confidence") is not None:
                     diagnostics["engine_confidence"] = float(e["engine_confidence"])
-                res = LandmarkResult(lm.label, point, float(np.clip(float(e.get("confidence", 1.0)), 0.0, 1.0)),
-                                     diagnostics=diagnostics)
+                if diagnostics["chosen"] == MISSING:
+                    res = replace(missing_result(lm.label), diagnostics=diagnostics)
+                else:
+                    face, bary = int(e["face"]), np.asarray(e["bary"], dtype=float)
+                    if not 0 <= face < len(t.mesh.F) or bary.shape != (3,) or not np.all(np.isfinite(bary)):
+                        continue
+                    point = SurfacePoint.on(np.asarray(t.mesh.V), np.asarray(t.mesh.F), face, bary)
+                    res = LandmarkResult(lm.label, point, float(np.clip(float(e.get("confidence", 1.0)), 0.0, 1.0)),
+                                         diagnostics=diagnostics)
             except (StopIteration, KeyError, ValueError, TypeError):
                 continue
             t.accepted[lm.label] = (lm.version, res)

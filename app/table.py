@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from qtpy import QtCore, QtGui, QtWidgets
 
-from .model import SessionModel
+from .model import MISSING, SessionModel
 from .views import label_color
 
 
@@ -25,6 +25,8 @@ class LandmarkTable(QtWidgets.QTableWidget):
         model.selection_changed.connect(self._select_row)
         self.itemChanged.connect(self._on_item_changed)
         self.itemSelectionChanged.connect(self._on_selection)
+        self.setContextMenuPolicy(QtCore.Qt.CustomContextMenu)
+        self.customContextMenuRequested.connect(self._context_menu)
         self.refresh()
 
     def refresh(self) -> None:
@@ -57,6 +59,8 @@ class LandmarkTable(QtWidgets.QTableWidget):
         res = t.results.get(lm.label)
         if res is None:
             text, tip = ("failed" if t.error else "…"), (t.error or "not transferred yet")
+        elif res.diagnostics.get("chosen") == MISSING:
+            text, tip = "missing", "marked missing on this target (Ctrl+Z to undo)"
         elif res.point is None:
             text, tip = "failed", res.status
         elif res.diagnostics.get("chosen") == "by hand":
@@ -75,6 +79,33 @@ class LandmarkTable(QtWidgets.QTableWidget):
         if res is not None and res.point is not None and res.confidence < 0.3:
             cell.setForeground(QtGui.QBrush(QtGui.QColor("#b00000")))
         self.setItem(row, 4 + j, cell)
+
+    def cell_actions(self, row: int, column: int) -> list[tuple[str, object]]:
+        """What the context menu of a cell offers, ``(text, do)``: on a target's cell, marking
+        that landmark missing there (undoable), and going back to the engine's answer from any
+        choice made there (missing, by hand, checked, an alternative)."""
+        m = self.model
+        j = column - 4
+        if not (0 <= row < len(m.landmarks) and 0 <= j < len(m.targets)):
+            return []
+        label, t = m.landmarks[row].label, m.targets[j]
+        res = t.results.get(label)
+        actions = []
+        if res is not None and res.diagnostics.get("chosen") != MISSING:
+            actions.append((f"Mark {label} missing on {t.mesh.name}", lambda: m.mark_missing_on_target(j, label)))
+        if label in t.accepted:
+            actions.append((f"Use the engine's answer for {label} on {t.mesh.name}", lambda: m.drop_choice(j, label)))
+        return actions
+
+    def _context_menu(self, pos: QtCore.QPoint) -> None:
+        index = self.indexAt(pos)
+        actions = self.cell_actions(index.row(), index.column()) if index.isValid() else []
+        if not actions:
+            return
+        menu = QtWidgets.QMenu(self)
+        for text, do in actions:
+            menu.addAction(text).triggered.connect(do)
+        menu.exec(self.viewport().mapToGlobal(pos))
 
     def _refresh_target(self, j: int) -> None:
         if j >= self.columnCount() - 4:

@@ -40,7 +40,7 @@ from .jobs import (
     TransferJob,
     frozen,
 )
-from .model import MeshEntry, SessionModel, read_session
+from .model import MISSING, MeshEntry, SessionModel, read_session
 from .params_dialog import ParamsDialog
 from .table import LandmarkTable
 from .views import MeshView, ProgressBar, SourceView, bounding_sphere, label_color
@@ -217,6 +217,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.review_previous_action = self._action(r, "Previous least confident", lambda: self.review_step(-1),
                                                    "Shift+N")
         self.review_confirm_action = self._action(r, "Keep this one (checked)", self.confirm_reviewed, "Y")
+        self.review_missing_action = self._action(r, "Missing on this target", self.mark_reviewed_missing, "M")
         t = mb.addMenu("&Transfer")
         self._action(t, "Run now", self.run_transfers, "F5")
         self._action(t, "Cancel", self.cancel, "Esc")
@@ -228,6 +229,7 @@ class MainWindow(QtWidgets.QMainWindow):
         m.selection_changed.connect(self._on_selection)
         m.target_changed.connect(self._repaint_target)
         m.landmarks_edited.connect(self._transfer_labels)
+        m.answers_dropped.connect(lambda _index: self.run_transfers())
         m.undo_stack.indexChanged.connect(self.autosave)
 
     # -- loading -----------------------------------------------------------------------------------
@@ -719,7 +721,7 @@ class MainWindow(QtWidgets.QMainWindow):
                         render=False)
         view.set_markers(np.array(pts).reshape(-1, 3), np.array(colors).reshape(-1, 3), labels, np.array(sizes),
                          sel, self.show_labels)
-        failed = [res for res in t.results.values() if res.point is None]
+        failed = [res for res in t.results.values() if res.point is None and res.diagnostics.get("chosen") != MISSING]
         view.set_error(t.error or (failed[0].status if failed and len(failed) == len(t.results) else None))
 
     def _on_selection(self, label: str) -> None:
@@ -933,11 +935,21 @@ class MainWindow(QtWidgets.QMainWindow):
         (target index, label, confidence) or None
             The next answer under review.
         """
+        return self._conclude_review(self.model.confirm_on_target)
+
+    def mark_reviewed_missing(self) -> tuple[int, str, float] | None:
+        """Mark the landmark under review missing on its target
+        (:meth:`SessionModel.mark_missing_on_target`, undoable: a damaged specimen, a part it
+        lacks) and go on to the next one; returns as :meth:`confirm_reviewed`."""
+        return self._conclude_review(self.model.mark_missing_on_target)
+
+    def _conclude_review(self, decide) -> tuple[int, str, float] | None:
+        """``decide(target index, label)`` on the answer under review, then the next one."""
         if self._review_at is None:
             return self.review_step(1)
         keys = [(i, label) for i, label, _ in self.model.review_queue()]
         pos = keys.index(self._review_at) if self._review_at in keys else 0
-        if not self.model.confirm_on_target(*self._review_at):
+        if not decide(*self._review_at):
             return self.review_step(1)
         queue = self.model.review_queue()
         if not queue:

@@ -796,3 +796,56 @@ def test_a_target_removed_takes_its_view_and_answers_and_the_other_loses_its_sec
     with open(win.autosave_path, encoding="utf-8") as fh:
         saved = json.dumps(json.load(fh))
     assert "cat1.off" not in saved and "cat10.off" in saved
+
+
+def test_a_landmark_marked_missing_on_a_target_is_exported_as_missing_undoable_and_saved(qtbot, window, tmp_path):
+    win = window(targets=TARGETS[:2], landmarks=str(SAMPLE / "cat0_landmarks.csv"))
+    m = win.model
+    qtbot.waitUntil(lambda: idle(win) and all(len(t.results) == 12 for t in m.targets), timeout=WAIT)
+    label = m.landmarks[3].label
+    engine = m.targets[0].results[label]
+    # The table's context menu on that landmark's cell of the first target offers it.
+    [(text, do)] = win.table.cell_actions(3, 4)
+    assert text == f"Mark {label} missing on cat1.off"
+    assert win.table.cell_actions(3, 1) == []  # not on the source's coordinates
+    do()
+    res = m.targets[0].results[label]
+    assert res.point is None and res.diagnostics["chosen"] == "missing"
+    assert win.table.item(3, 4).text() == "missing"
+    assert [text for text, _ in win.table.cell_actions(3, 4)] == [f"Use the engine's answer for {label} on cat1.off"]
+    qtbot.waitUntil(lambda: label not in win._target_views[0].marker_labels, timeout=10_000)
+    assert label in win._target_views[1].marker_labels and not win._target_views[0].message.isVisible()
+    # Exported as missing: no CSV row on that target, NA in the .tps (the source first).
+    out = tmp_path / "out.csv"
+    win.export_landmarks(str(out))
+    with open(out, newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    on_cat1 = [r["label"] for r in rows if r["mesh"].endswith("cat1.off")]
+    assert label not in on_cat1 and len(on_cat1) == 11
+    source, cat1, cat10 = (tmp_path / "out.tps").read_text().strip().split("LM3=12\n")[1:]
+    assert cat1.splitlines()[3] == "NA NA NA" and "NA" not in source + cat10
+    # Saved with the session, and put back from it; undone, the engine's answer is back.
+    saved = [c for c in m.to_json()["choices"] if c["label"] == label]
+    assert saved == [{"target": m.targets[0].mesh.path, "label": label, "kind": "missing",
+                      "engine_confidence": engine.confidence}]
+    m.undo_stack.undo()
+    assert m.targets[0].results[label] == engine and win.table.item(3, 4).text() != "missing"
+    assert m.restore_choices(saved) == 1 and m.targets[0].results[label].point is None
+    m.undo_stack.redo()  # (the restore is not an undo step; redo marks it again, the same)
+    # In review, M marks the answer under review missing and goes on to the next; the queue
+    # counts it with the engine's confidence, so it does not take another in its place.
+    queue = m.review_queue()
+    win.review_step(1)
+    i, first, _ = queue[0]
+    assert win.review_missing_action.shortcut().toString() == "M"
+    win.review_missing_action.trigger()
+    assert m.targets[i].results[first].point is None and m.review_queue() == queue[1:]
+    assert m.selected == queue[1][1]
+    # From the table, back to the engine's answer (asked for again: the same as before).
+    [(text, back)] = win.table.cell_actions(3, 4)  # (still missing there)
+    assert text == f"Use the engine's answer for {label} on cat1.off"
+    back()
+    qtbot.waitUntil(lambda: idle(win) and label in m.targets[0].results, timeout=WAIT)
+    again = m.targets[0].results[label]
+    assert again.point.face == engine.point.face and again.confidence == pytest.approx(engine.confidence)
+    assert label not in m.targets[0].accepted and win.table.cell_actions(3, 4)[0][0].startswith("Mark")
