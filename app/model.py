@@ -297,11 +297,15 @@ class SessionModel(QtCore.QObject):
                 t.versions[res.label] = version
         self.target_changed.emit(index)
 
+    def _answer_on(self, index: int, label: str) -> tuple[TargetState | None, LandmarkResult | None,
+                                                          LandmarkState | None]:
+        """Target ``index`` (None when out of range), its answer for ``label`` and that landmark."""
+        t = self.targets[index] if 0 <= index < len(self.targets) else None
+        return t, (t.results.get(label) if t else None), self.landmark(label)
+
     def accept_alternative(self, index: int, label: str, k: int) -> bool:
         """Take alternative ``k`` of ``label`` on target ``index`` as its answer (undoable)."""
-        t = self.targets[index] if 0 <= index < len(self.targets) else None
-        res = t.results.get(label) if t else None
-        lm = self.landmark(label)
+        _, res, lm = self._answer_on(index, label)
         if res is None or lm is None or not 0 <= k < len(res.alternatives):
             return False
         self.undo_stack.push(_AcceptCommand(self, index, label, lm.version, res, res.with_alternative(k)))
@@ -311,9 +315,7 @@ class SessionModel(QtCore.QObject):
         """The user puts ``label`` at ``point`` on target ``index`` by hand (undoable): it wins
         over the engine's answer, with confidence 1 and no alternatives, until the landmark moves
         on the source."""
-        t = self.targets[index] if 0 <= index < len(self.targets) else None
-        res = t.results.get(label) if t else None
-        lm = self.landmark(label)
+        t, res, lm = self._answer_on(index, label)
         if res is None or lm is None:
             return False
         placed = LandmarkResult(label, point, 1.0, diagnostics={"chosen": "by hand"})
@@ -324,9 +326,7 @@ class SessionModel(QtCore.QObject):
     def confirm_on_target(self, index: int, label: str) -> bool:
         """The user checked the engine's answer for ``label`` on target ``index`` and keeps it
         (undoable): confidence 1, marked "checked", kept until the landmark moves on the source."""
-        t = self.targets[index] if 0 <= index < len(self.targets) else None
-        res = t.results.get(label) if t else None
-        lm = self.landmark(label)
+        t, res, lm = self._answer_on(index, label)
         if res is None or res.point is None or lm is None:
             return False
         checked = LandmarkResult(label, res.point, 1.0, diagnostics={"chosen": "checked"})
@@ -338,9 +338,7 @@ class SessionModel(QtCore.QObject):
         """The user says ``label`` is not on target ``index`` (a damaged specimen, a part it lacks;
         undoable): no position there, exported as missing (NA in the .tps and Morphologika files,
         no row in the CSV), kept until the landmark moves on the source."""
-        t = self.targets[index] if 0 <= index < len(self.targets) else None
-        res = t.results.get(label) if t else None
-        lm = self.landmark(label)
+        t, res, lm = self._answer_on(index, label)
         if res is None or lm is None or res.diagnostics.get("chosen") == MISSING:
             return False
         missing = missing_result(label)
@@ -352,7 +350,7 @@ class SessionModel(QtCore.QObject):
         """Forget the user's choice for ``label`` on target ``index`` (missing, by hand, checked or
         an alternative): its answer is the engine's again, asked for anew (:attr:`answers_dropped`).
         Not an undo step (the engine's answer comes later); the choice can be made again."""
-        t = self.targets[index] if 0 <= index < len(self.targets) else None
+        t, _, _ = self._answer_on(index, label)
         if t is None or label not in t.accepted:
             return False
         del t.accepted[label]

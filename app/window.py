@@ -382,10 +382,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.worker.cancel_all()
         self._pending_jobs.clear()
         self._submit(ForgetJob((key,)))
-        view = self._target_views.pop(i)
-        self.target_grid.removeWidget(view)
-        view.plotter.close()
-        view.deleteLater()
+        self._close_view(self._target_views.pop(i))
         m.remove_target(i)
         for t in m.targets:
             if t.route == key or key in t.opinions:
@@ -409,14 +406,18 @@ class MainWindow(QtWidgets.QMainWindow):
         self.autosave()
         return True
 
+    def _close_view(self, view: MeshView) -> None:
+        """A target view out of the grid, its VTK window closed, the widget deleted."""
+        self.target_grid.removeWidget(view)
+        view.plotter.close()
+        view.deleteLater()
+
     def clear_targets(self) -> None:
         self.worker.cancel_all()
         if self.model.targets:
             self._submit(ForgetJob(tuple(t.mesh.key for t in self.model.targets)))
         for view in self._target_views:
-            self.target_grid.removeWidget(view)
-            view.plotter.close()
-            view.deleteLater()
+            self._close_view(view)
         self._target_views.clear()
         while self.model.targets:
             self.model.remove_target(len(self.model.targets) - 1)

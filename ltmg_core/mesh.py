@@ -190,8 +190,7 @@ def clean_mesh(V, F, weld: bool = False) -> tuple[np.ndarray, np.ndarray, CleanR
     used[F.ravel()] = True
     n_unref = int(np.count_nonzero(~used))
     if n_unref:
-        remap = np.cumsum(used) - 1
-        V, F = V[used], remap[F]
+        V, F = _submesh(V, F)
 
     F, n_flipped, orientable = orient_faces(V, F)
     if not orientable:
@@ -219,8 +218,9 @@ def clean_mesh(V, F, weld: bool = False) -> tuple[np.ndarray, np.ndarray, CleanR
 
 def _submesh(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The faces F with only the vertices they use, (V', F') re-indexed."""
-    used, inverse = np.unique(F.ravel(), return_inverse=True)
-    return V[used], inverse.reshape(F.shape).astype(np.int64)
+    used = np.zeros(len(V), dtype=bool)
+    used[F.ravel()] = True
+    return V[used], (np.cumsum(used) - 1)[F]
 
 
 def _weld(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
