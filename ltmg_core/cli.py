@@ -2,7 +2,10 @@
 
 ``ltmg transfer SOURCE LANDMARKS TARGET [TARGET ...] -o OUT.csv``
     Writes one row per target and landmark:
-    ``target,label,x,y,z,face,b0,b1,b2,confidence,rank,status``.
+    ``target,label,x,y,z,face,b0,b1,b2,confidence,rank,status,part``. ``part`` is 0 for the
+    mesh's largest connected part; a landmark on another part (a mandible beside a skull) is
+    transferred on that part alone to each target's corresponding part, its ``face`` numbered on
+    that part (:mod:`ltmg_core.parts`).
     Exit status: 0 when everything transferred; 3 when some landmarks or targets failed (their
     rows carry the reason in ``status`` and empty coordinates, the other rows are complete);
     2 for unusable input (source mesh, landmark file, options), with a one-line message.
@@ -33,10 +36,11 @@ from .landmarks_io import TRANSFER_COLUMNS, atomic_write_text, format_rows, form
 from .map_samples import warm_source
 from .mesh import read_mesh
 from .params import Params
+from .parts import ambiguous_ranks, corresponding_part, other_parts
 from .prepare import PreparedMesh, Progress, iter_prepare, prepare_mesh
 from .shared_mesh import same_triangulation
 from .threads import one_blas_thread, usable_cores
-from .transfer import TargetResult, TargetSession, plan_landmark, shared_triangulation_result
+from .transfer import TargetResult, TargetSession, plan_landmark, shared_triangulation_result, transfer
 
 EXIT_OK, EXIT_USAGE, EXIT_PARTIAL = 0, 2, 3
 
@@ -102,18 +106,19 @@ def _run_prepare(gen, reporter: _Reporter) -> PreparedMesh:
             reporter.stage(ev.message)
 
 
-def transfer_rows(target_name: str, result: TargetResult) -> list[dict]:
+def transfer_rows(target_name: str, result: TargetResult, part: int = 0) -> list[dict]:
     """CSV rows of one target's result (see the module docstring for the columns): each
-    landmark's answer (rank 0), then its alternatives (rank 1, 2, ...; the mirror one first)."""
+    landmark's answer (rank 0), then its alternatives (rank 1, 2, ...; the mirror one first).
+    ``part``: the target's part they lie on (0, its largest; :mod:`ltmg_core.parts`)."""
     rows = []
     for lm in result.landmarks:
-        row = {"target": target_name, "label": lm.label, "rank": lm.rank, "status": lm.status}
+        row = {"target": target_name, "label": lm.label, "rank": lm.rank, "status": lm.status, "part": part}
         if lm.point is not None:
             row.update(_point_cells(lm.point), confidence=float(lm.confidence))
         rows.append(row)
         for k, (point, conf, _kind) in enumerate(lm.alternatives, start=1):
             rows.append({"target": target_name, "label": lm.label, "rank": k, "status": "ok",
-                         **_point_cells(point), "confidence": float(conf)})
+                         **_point_cells(point), "confidence": float(conf), "part": part})
     return rows
 
 
@@ -124,8 +129,8 @@ def _point_cells(point) -> dict:
                 b2=float(b2))
 
 
-def _failed_rows(target_name: str, labels, reason: str) -> list[dict]:
-    return [{"target": target_name, "label": lab, "rank": 0, "status": reason} for lab in labels]
+def _failed_rows(target_name: str, labels, reason: str, part: int = 0) -> list[dict]:
+    return [{"target": target_name, "label": lab, "rank": 0, "status": reason, "part": part} for lab in labels]
 
 
 @dataclass
@@ -345,33 +350,38 @@ def cmd_transfer(args) -> int:
         raise _UsageError(str(exc)) from None
     for w in rep.warnings:
         reporter.say(f"ltmg: warning: {os.path.basename(args.source)}: {w}")
+    parts = other_parts((Vs, Fs), rep.dropped_parts)
     try:
-        landmarks = load_landmarks(args.landmarks, Vs, Fs, mesh=args.source, dropped=rep.dropped_parts)
+        landmarks = load_landmarks(args.landmarks, Vs, Fs, mesh=args.source, dropped=rep.dropped_parts, parts=parts)
     except LtmgError as exc:
         raise _UsageError(str(exc)) from None
 
     t0 = time.perf_counter()
     pool = _start_workers(args.jobs) if args.jobs > 1 and len(args.targets) > 1 else None
     try:
-        return _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0)
+        return _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0, parts)
     finally:
         _KEPT.clear()
         if pool is not None:
             pool.shutdown(cancel_futures=True)
 
 
-def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0) -> int:
-    labels = [lm.label for lm in landmarks]
+def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0, parts=()) -> int:
+    on_main = [lm for lm in landmarks if lm.part == 0]
+    labels = [lm.label for lm in on_main]
     reporter.start(len(args.targets) + 1, "ltmg")
-    reporter.stage("preparing the source")
-    source = _run_prepare(iter_prepare(Vs, Fs, params, os.path.basename(args.source)), reporter)
-    reporter.advance()
     outcomes: list[_TargetOutcome] = []
-    if source.n_features == 0:
-        outcomes = _featureless_source(args, source, landmarks, params, reporter)  # or a usage error
+    part_rows: list[dict] = []
+    part_failed = False
+    if on_main:
+        reporter.stage("preparing the source")
+        source = _run_prepare(iter_prepare(Vs, Fs, params, os.path.basename(args.source)), reporter)
+    reporter.advance()
+    if on_main and source.n_features == 0:
+        outcomes = _featureless_source(args, source, on_main, params, reporter)  # or a usage error
     try:
-        if not outcomes:
-            plans = [plan_landmark(source, lm, params) for lm in landmarks]
+        if on_main and not outcomes:
+            plans = [plan_landmark(source, lm, params) for lm in on_main]
             if pool is not None:
                 outcomes = _run_parallel(pool, args, source, plans, labels, params, reporter)
             else:
@@ -382,8 +392,10 @@ def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0) -> int:
                     reporter.advance()
             if len(args.targets) > 1:
                 _route_through_family(args.targets, outcomes, params, reporter, pool)
+        part_rows, part_failed = _transfer_parts(args, parts, landmarks, params, reporter)
     finally:
-        rows = [r for o in outcomes if o is not None for r in o.rows]
+        rows = _in_input_order([r for o in outcomes if o is not None for r in o.rows] + part_rows, args.targets,
+                               landmarks)
         atomic_write_text(args.output, format_rows(TRANSFER_COLUMNS, rows))
         _write_specimens(args, landmarks, rows)
         reporter.close()
@@ -400,7 +412,7 @@ def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0) -> int:
             reporter.say(f"ltmg: note: {os.path.basename(target_path)} is far in pose from the source (its map "
                          f"changes distances between probe points by {100 * o.distortion:.0f}%, under 10% for "
                          "ordinary poses): expect more errors there and review its least confident landmarks")
-    failed = any(o.failed for o in outcomes)
+    failed = part_failed or any(o.failed for o in outcomes)
     n_ok = sum(r["status"] == "ok" and r["rank"] == 0 for r in rows)
     n_all = sum(r["rank"] == 0 for r in rows)
     reporter.say(
@@ -409,12 +421,72 @@ def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0) -> int:
     )
     shared = {t for t, o in zip(args.targets, outcomes, strict=False) if o is not None and o.shared}
     count, highest = review_threshold([r["confidence"] for r in rows if r["rank"] == 0 and r["status"] == "ok"
-                                       and r["target"] not in shared])
+                                       and r["target"] not in shared and not r.get("carried")])
     if count:
         reporter.say(f"ltmg: review first the least confident tenth: {count} answer(s) with confidence <= "
                      f"{highest:.2f} (on the evaluation cases that tenth holds nearly half of the landmarks off "
                      "by more than 0.05 sqrt(area))")
     return EXIT_PARTIAL if failed else EXIT_OK
+
+
+def _transfer_parts(args, parts, landmarks, params: Params, reporter) -> tuple[list[dict], bool]:
+    """Rows of the landmarks on the source's other parts, each part transferred on its own to the
+    targets' corresponding parts (:mod:`ltmg_core.parts`; direct maps, no routes through the
+    family), and whether any failed."""
+    on_part: dict[int, list] = {}
+    for lm in landmarks:
+        if lm.part:
+            on_part.setdefault(lm.part, []).append(lm)
+    if not on_part:
+        return [], False
+    target_parts: dict[str, list | str] = {}
+    for path in args.targets:
+        try:
+            Vt, Ft, trep = read_mesh(path)
+            target_parts[path] = other_parts((Vt, Ft), trep.dropped_parts)
+        except LtmgError as exc:
+            target_parts[path] = _short(str(exc), os.path.basename(path))
+    rows, failed = [], False
+    ambiguous = ambiguous_ranks(parts)
+    for rank, lms in sorted(on_part.items()):
+        part = parts[rank - 1]
+        labels = [lm.label for lm in lms]
+        reporter.say(f"ltmg: {len(lms)} landmark(s) on the source's part {rank} ({100 * part.share:.0f}% of its "
+                     "area): transferred on that part alone, to each target's corresponding part"
+                     + (" (another part has nearly its size: check that each target's is the right one)"
+                        if rank in ambiguous else ""))
+        matched = []
+        for path in args.targets:
+            found = target_parts[path]
+            if isinstance(found, str):
+                rows += _failed_rows(path, labels, found, rank)
+                continue
+            found, _ = corresponding_part(part, found, params.shared_triangulation)
+            if found is None:
+                rows += _failed_rows(path, labels, f"no part of this mesh corresponds to the source's part {rank} "
+                                     f"({100 * part.share:.0f}% of its area)", rank)
+            else:
+                matched.append((path, found))
+        if matched:
+            reporter.stage(f"part {rank}: transferring")
+            names = [os.path.basename(path) for path, _ in matched]
+            try:
+                results = transfer((part.V, part.F), lms, [(p.V, p.F) for _, p in matched], params, names)
+                for (path, _), result in zip(matched, results, strict=True):
+                    # (carried rows are exact: not among those the closing hint asks to review)
+                    rows += [dict(r, carried=result.shared_triangulation) for r in transfer_rows(path, result, rank)]
+            except LtmgError as exc:
+                rows += [r for path, _ in matched for r in _failed_rows(path, labels, _short(str(exc), "source"), rank)]
+        failed = failed or len(matched) < len(args.targets)
+    return rows, failed or any(r["status"] != "ok" for r in rows)
+
+
+def _in_input_order(rows: list[dict], targets, landmarks) -> list[dict]:
+    """Rows target by target, each target's landmarks in the order of the landmark file."""
+    target_at = {t: i for i, t in enumerate(targets)}
+    label_at = {lm.label: i for i, lm in enumerate(landmarks)}
+    return sorted(rows, key=lambda r: (target_at.get(r["target"], len(target_at)), label_at.get(r["label"], 0),
+                                       r["rank"]))
 
 
 def _featureless_source(args, source: PreparedMesh, landmarks, params: Params, reporter) -> list[_TargetOutcome]:

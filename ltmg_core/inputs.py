@@ -10,6 +10,7 @@ import numpy as np
 from .errors import LandmarkFileError
 from .geodesics import sqrt_area
 from .landmarks_io import NamedPoint, read_landmarks
+from .parts import MIN_PART_SHARE, MeshPart
 from .surface import ClosestPointFinder, SurfacePoint
 from .transfer import Landmark
 
@@ -19,7 +20,8 @@ MAX_SNAP_DISTANCE = 0.05
 
 def snap_landmarks(V: np.ndarray, F: np.ndarray, points: Sequence[NamedPoint], name: str = "landmarks",
                    max_distance: float = MAX_SNAP_DISTANCE,
-                   dropped: tuple[np.ndarray, np.ndarray] | None = None) -> list[Landmark]:
+                   dropped: tuple[np.ndarray, np.ndarray] | None = None,
+                   parts: Sequence[MeshPart] | None = None) -> list[Landmark]:
     """Snap named points to the closest surface point.
 
     Parameters
@@ -34,6 +36,10 @@ def snap_landmarks(V: np.ndarray, F: np.ndarray, points: Sequence[NamedPoint], n
     dropped : (V', F'), optional
         The parts of the mesh as given that cleaning dropped (its smaller connected components,
         :attr:`~ltmg_core.mesh.CleanReport.dropped_parts`): a point on them is refused as such.
+    parts : sequence of MeshPart, optional
+        The mesh's other parts that landmarks may lie on (:func:`~ltmg_core.parts.other_parts`):
+        a point closer to one of these than to the largest part is snapped to it
+        (``Landmark.part``). Without them, every point is snapped to the largest part.
 
     Returns
     -------
@@ -46,9 +52,17 @@ def snap_landmarks(V: np.ndarray, F: np.ndarray, points: Sequence[NamedPoint], n
     """
     if not points:
         raise LandmarkFileError(f"{name}: no landmarks")
-    finder = ClosestPointFinder(V, F)
     P = np.array([p.xyz for p in points], dtype=float)
-    faces, bary, dist = finder.query(P)
+    meshes = {0: (V, F), **{p.rank: (p.V, p.F) for p in parts or ()}}
+    # Each point on the closest of the parts (a tooth's landmark may lie nearer the jaw's part
+    # than the skull's, though near both).
+    found = [ClosestPointFinder(*mesh).query(P) for mesh in meshes.values()]
+    nearest = np.argmin(np.stack([d for _, _, d in found]), axis=0)
+    rows = np.arange(len(P))
+    faces = np.stack([f for f, _, _ in found])[nearest, rows]
+    bary = np.stack([b for _, b, _ in found])[nearest, rows]
+    dist = np.stack([d for _, _, d in found])[nearest, rows]
+    part = np.array(list(meshes))[nearest]
     scale = sqrt_area(V, F)
     worst = int(np.argmax(dist))
     if dist[worst] > max_distance * scale and dropped is not None:
@@ -56,22 +70,25 @@ def snap_landmarks(V: np.ndarray, F: np.ndarray, points: Sequence[NamedPoint], n
         apart = far[ClosestPointFinder(*dropped).query(P[far])[2] <= max_distance * scale]
         if len(apart):
             labels = ", ".join(f"'{points[i].label}'" for i in apart[:5]) + (", ..." if len(apart) > 5 else "")
-            raise LandmarkFileError(
-                f"{name}: {'landmark' if len(apart) == 1 else f'{len(apart)} landmarks'} {labels} "
-                f"{'lies' if len(apart) == 1 else 'lie'} on a separate part of the mesh, not on its largest "
-                f"connected part, the only one used: transfer {'it' if len(apart) == 1 else 'them'} from that "
-                "part as a mesh of its own, or join the parts"
-            )
+            one = len(apart) == 1
+            where = (f"{'lies' if one else 'lie'} on a separate part of the mesh, not on its largest connected "
+                     "part, the only one used here (the command line, ltmg transfer, transfers landmarks on "
+                     "the other parts part by part)") if parts is None else (
+                     f"{'lies' if one else 'lie'} on a separate part of the mesh smaller than "
+                     f"{MIN_PART_SHARE:.0%} of its area (debris, not transferred)")
+            raise LandmarkFileError(f"{name}: {'landmark' if one else f'{len(apart)} landmarks'} {labels} {where}")
     if dist[worst] > max_distance * scale:
         raise LandmarkFileError(
             f"{name}: landmark '{points[worst].label}' lies {dist[worst]:.4g} from the surface "
             f"({dist[worst] / scale:.0%} of the mesh size); is this file for another mesh?"
         )
-    return [Landmark(p.label, SurfacePoint.on(V, F, f, b)) for p, f, b in zip(points, faces, bary, strict=True)]
+    return [Landmark(p.label, SurfacePoint.on(*meshes[int(k)], f, b), int(k))
+            for p, f, b, k in zip(points, faces, bary, part, strict=True)]
 
 
 def load_landmarks(path: str | os.PathLike, V: np.ndarray, F: np.ndarray, mesh: str | None = None,
-                   dropped: tuple[np.ndarray, np.ndarray] | None = None) -> list[Landmark]:
+                   dropped: tuple[np.ndarray, np.ndarray] | None = None,
+                   parts: Sequence[MeshPart] | None = None) -> list[Landmark]:
     """Read a landmark file and snap its points to the mesh (V, F) (see :func:`snap_landmarks`)."""
     return snap_landmarks(V, F, read_landmarks(path, mesh=mesh), os.path.basename(os.fspath(path)),
-                          dropped=dropped)
+                          dropped=dropped, parts=parts)

@@ -471,7 +471,8 @@ def format_specimens(specimens: Sequence[tuple[str, Sequence[Sequence[float] | N
     return "\n".join(lines) + "\n"
 
 
-TRANSFER_COLUMNS = ("target", "label", "x", "y", "z", "face", "b0", "b1", "b2", "confidence", "rank", "status")
+TRANSFER_COLUMNS = ("target", "label", "x", "y", "z", "face", "b0", "b1", "b2", "confidence", "rank", "status",
+                    "part")
 EXPORT_COLUMNS = ("mesh", "label", "x", "y", "z", "face", "b0", "b1", "b2", "confidence")
 
 

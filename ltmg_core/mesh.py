@@ -6,7 +6,8 @@ Everything downstream can rely on what :func:`clean_mesh` guarantees:
 * finite float64 vertex positions, int64 triangles, no unreferenced vertices;
 * polygons fan-triangulated, faces with a repeated index dropped, exact duplicate
   positions welded (STL stores a triangle soup);
-* one connected component (the one with the largest area, with a warning when others were dropped);
+* one connected component (the one with the largest area, with a warning when there are others,
+  which are kept apart: :attr:`CleanReport.dropped_parts`, :mod:`ltmg_core.parts`);
 * faces consistently oriented, outward when the surface is closed.
 """
 
@@ -168,7 +169,7 @@ def clean_mesh(V, F, weld: bool = False) -> tuple[np.ndarray, np.ndarray, CleanR
     if len(F) == 0:
         raise MeshError("every face is degenerate (repeated corners)")
 
-    labels = _face_components(F, len(V))
+    labels = face_components(F, len(V))
     n_comp = int(labels.max()) + 1
     n_dropped = 0
     dropped_parts = None
@@ -177,11 +178,11 @@ def clean_mesh(V, F, weld: bool = False) -> tuple[np.ndarray, np.ndarray, CleanR
         comp_area = np.bincount(labels, weights=areas, minlength=n_comp)
         keep = int(np.argmax(comp_area))
         n_dropped = int(np.count_nonzero(labels != keep))
-        dropped_parts = _submesh(V, F[labels != keep])
+        dropped_parts = submesh(V, F[labels != keep])
         F = F[labels == keep]
         msg = (
-            f"the mesh has {n_comp} connected components; using the largest "
-            f"({comp_area[keep] / comp_area.sum():.0%} of the area), dropping {n_dropped} faces"
+            f"the mesh has {n_comp} connected components; the engine matches the largest "
+            f"({comp_area[keep] / comp_area.sum():.0%} of the area); {n_dropped} faces lie on the others"
         )
         warnings.append(msg)
         log.info(msg)  # a warning for the user in the report: the CLI and the app show it, with the file's name
@@ -190,7 +191,7 @@ def clean_mesh(V, F, weld: bool = False) -> tuple[np.ndarray, np.ndarray, CleanR
     used[F.ravel()] = True
     n_unref = int(np.count_nonzero(~used))
     if n_unref:
-        V, F = _submesh(V, F)
+        V, F = submesh(V, F)
 
     F, n_flipped, orientable = orient_faces(V, F)
     if not orientable:
@@ -216,8 +217,19 @@ def clean_mesh(V, F, weld: bool = False) -> tuple[np.ndarray, np.ndarray, CleanR
     return np.ascontiguousarray(V), np.ascontiguousarray(F, dtype=np.int64), report
 
 
-def _submesh(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The faces F with only the vertices they use, (V', F') re-indexed."""
+def submesh(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The faces F with only the vertices they use, re-indexed (in their order in V).
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+
+    Returns
+    -------
+    V : (n', 3) float
+    F : (m, 3) int
+    """
     used = np.zeros(len(V), dtype=bool)
     used[F.ravel()] = True
     return V[used], (np.cumsum(used) - 1)[F]
@@ -434,8 +446,20 @@ def two_face_edges(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, i
     return he, order[pair], order[pair + 1], int(counts.max(initial=0))
 
 
-def _face_components(F: np.ndarray, n: int) -> np.ndarray:
-    """Connected components of faces through shared vertices (not only edges)."""
+def face_components(F: np.ndarray, n: int) -> np.ndarray:
+    """Connected components of faces through shared vertices (not only edges).
+
+    Parameters
+    ----------
+    F : (m, 3) int
+    n : int
+        Number of vertices.
+
+    Returns
+    -------
+    (m,) int
+        Component label of each face, 0, 1, ...
+    """
     # Vertices joined by the faces' edges: the components of the vertex-face incidence, without
     # its (n, n) product.
     ends = np.concatenate([F[:, 0], F[:, 1]]), np.concatenate([F[:, 1], F[:, 2]])

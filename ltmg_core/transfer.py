@@ -48,10 +48,15 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class Landmark:
-    """A named point on the source surface."""
+    """A named point on the source surface.
+
+    ``part`` 0 is the mesh's largest connected part, the one the engine works on; k > 0 its k-th
+    other part (:mod:`ltmg_core.parts`), on whose own mesh ``point`` then lies.
+    """
 
     label: str
     point: SurfacePoint
+    part: int = 0
 
 
 @dataclass(frozen=True)

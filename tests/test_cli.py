@@ -34,7 +34,7 @@ def test_transfer_writes_every_row_with_the_contract_columns(tmp_path, capsys):
     rows = read_rows(out)
     assert tuple(rows[0]) == TRANSFER_COLUMNS
     body = rows[1:]
-    assert len(body) == 12 and all(r[0] == tgt and r[-1] == "ok" and r[-2] == "0" for r in body)
+    assert len(body) == 12 and all(r[0] == tgt and r[-2] == "ok" and r[-3] == "0" and r[-1] == "0" for r in body)
     for r in body:
         x, y, z = map(float, r[2:5])
         b = np.array(list(map(float, r[6:9])))
@@ -54,9 +54,9 @@ def test_a_failing_target_gives_exit_3_and_keeps_the_others(tmp_path, sphere_pat
     by_target = {}
     for r in rows:
         by_target.setdefault(r[0], []).append(r)
-    assert all(r[-1] == "ok" for r in by_target[good]) and len(by_target[good]) == 12
-    assert all("no feature points" in r[-1] and r[2] == "" for r in by_target[sphere_path])
-    assert all("no such file" in r[-1] for r in by_target[str(tmp_path / "missing.off")])
+    assert all(r[-2] == "ok" for r in by_target[good]) and len(by_target[good]) == 12
+    assert all("no feature points" in r[-2] and r[2] == "" for r in by_target[sphere_path])
+    assert all("no such file" in r[-2] for r in by_target[str(tmp_path / "missing.off")])
     # The morphometrics file: the source, then each target in order; failed ones all NA.
     blocks = [b.strip().splitlines() for b in tps.read_text().split("LM3=12\n")[1:]]
     assert [b[-1] for b in blocks] == ["ID=cat0", "ID=sphere", "ID=cat10", "ID=missing"]
@@ -88,23 +88,77 @@ def test_unusable_input_exits_2_with_one_line_and_no_traceback(tmp_path, make, e
     assert not (tmp_path / "o.csv").exists()
 
 
-def test_a_landmark_on_a_separate_part_of_the_source_is_refused_as_such(tmp_path):
-    """Only the largest connected part of a mesh is used; a landmark placed on another part (a
-    mandible apart from its skull) is named as lying there, not as belonging to another mesh,
-    and the component warning is printed once, with the file's name."""
+def test_a_landmark_on_a_speck_of_the_source_is_refused_as_such(tmp_path):
+    """A landmark on a connected part smaller than 1% of the mesh's area (scan debris) is named
+    as lying there, not as belonging to another mesh, and the component warning is printed once,
+    with the file's name."""
     from ltmg_core import read_mesh
 
     V, F, _ = read_mesh(SRC)
     S, G = icosphere(2)
-    ball = 10.0 * S + V.max(axis=0) + 20.0
+    ball = 3.0 * S + V.max(axis=0) + 20.0  # 0.6% of the area
     write_obj(tmp_path / "two.obj", np.vstack([V, ball]), np.vstack([F, G + len(V)]))
     (tmp_path / "lm.csv").write_text(f"label,x,y,z\nA,{xyz_cells(V[0])}\nB,{xyz_cells(ball[0])}\n")
     proc = run_cli("transfer", str(tmp_path / "two.obj"), str(tmp_path / "lm.csv"), SRC, "-o", str(tmp_path / "o.csv"))
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 2 and "two.obj: the mesh has 2 connected components" in lines[0]
-    assert "landmark 'B' lies on a separate part of the mesh" in lines[1] and "another mesh" not in lines[1]
+    assert "landmark 'B' lies on a separate part of the mesh smaller than 1% of its area" in lines[1]
+    assert "another mesh" not in lines[1]
     assert not (tmp_path / "o.csv").exists()
+
+
+def test_landmarks_on_another_part_are_transferred_on_that_part_to_the_targets_part(tmp_path):
+    """Source and target each with a half-size copy of themselves beside them (another connected
+    part, 20% of the area): the landmarks on the copy are transferred on it alone, so to the same
+    faces and barycentric coordinates as the same landmarks on the largest part (the engine does
+    not depend on position or scale), rows in the landmark file's order with ``part`` 1. A target
+    without such a part fails those landmarks only; a target with the copy's triangulation gets
+    them carried."""
+    from ltmg_core import read_mesh
+
+    def with_copy(path, name, offset):
+        V, F, _ = read_mesh(path)
+        copy = 0.5 * V + offset
+        write_obj(tmp_path / name, np.vstack([V, copy]), np.vstack([F, F + len(V)]))
+        return str(tmp_path / name)
+
+    offset = np.array([200.0, 0.0, 0.0])
+    src = with_copy(SRC, "src.obj", offset)
+    tgt = with_copy(str(SAMPLE / "cat10.off"), "tgt.obj", -offset)
+    twin = with_copy(SRC, "twin.obj", 2 * offset)  # the copy's triangulation, moved
+    lines = (SAMPLE / "cat0_landmarks.csv").read_text().splitlines()
+    points = [ln.split(",") for ln in lines[1:5]]
+    body = [f"{p[0]},{p[1]},{p[2]},{p[3]}" for p in points]
+    body += [f"{p[0]}_copy,{xyz_cells(0.5 * np.array(p[1:4], dtype=float) + offset)}" for p in points]
+    (tmp_path / "lm.csv").write_text("label,x,y,z\n" + "\n".join(body) + "\n")
+    out = tmp_path / "o.csv"
+    plain = str(SAMPLE / "cat1.off")
+    code = main(["transfer", src, str(tmp_path / "lm.csv"), tgt, plain, twin, "-o", str(out), "--quiet",
+                 "--no-second-opinion"])
+    assert code == 3
+    rows = [dict(zip(TRANSFER_COLUMNS, r, strict=True)) for r in read_rows(out)[1:]]
+    labels = [p[0] for p in points] + [f"{p[0]}_copy" for p in points]
+    assert [r["label"] for r in rows] == labels * 3  # target by target, in the file's order
+    on_tgt = {r["label"]: r for r in rows if r["target"] == tgt}
+    for p in points:
+        main_row, copy_row = on_tgt[p[0]], on_tgt[f"{p[0]}_copy"]
+        assert main_row["part"] == "0" and copy_row["part"] == "1" and copy_row["status"] == "ok"
+        assert copy_row["face"] == main_row["face"]
+        np.testing.assert_allclose([float(copy_row[b]) for b in ("b0", "b1", "b2")],
+                                   [float(main_row[b]) for b in ("b0", "b1", "b2")], atol=1e-9)
+        xyz = np.array([float(main_row[c]) for c in "xyz"])
+        np.testing.assert_allclose([float(copy_row[c]) for c in "xyz"], 0.5 * xyz - offset, atol=1e-6)
+        assert abs(float(copy_row["confidence"]) - float(main_row["confidence"])) < 1e-9
+    on_plain = [r for r in rows if r["target"] == plain]
+    assert all(r["status"] == "ok" for r in on_plain[:4])
+    assert all(r["status"].startswith("no part of this mesh corresponds") and r["x"] == "" for r in on_plain[4:])
+    on_twin = {r["label"]: r for r in rows if r["target"] == twin}
+    for p in points:  # carried: on the twin's copy where its largest part has the landmark, at confidence 1
+        xyz = np.array([float(on_twin[p[0]][c]) for c in "xyz"])
+        np.testing.assert_allclose([float(on_twin[f"{p[0]}_copy"][c]) for c in "xyz"], 0.5 * xyz + 2 * offset,
+                                   atol=1e-6)
+        assert float(on_twin[f"{p[0]}_copy"]["confidence"]) == 1.0
 
 
 def test_progress_goes_to_stderr_unless_quiet(tmp_path):

@@ -7,7 +7,7 @@ from shapes import grid, tetrahedron, write_obj, write_off
 from ltmg_core import MeshError, clean_mesh, read_mesh
 from ltmg_core.mesh import (
     _drop_duplicate_faces,
-    _face_components,
+    face_components,
     face_normals,
     mesh_area,
     orient_faces,
@@ -151,7 +151,7 @@ def test_duplicate_faces_are_the_repeats_of_three_corners_in_any_order(n_vertice
 def test_components_are_joined_through_a_shared_vertex_not_only_an_edge():
     # Two triangles touching at vertex 2, and a third apart: two components.
     F = np.array([[0, 1, 2], [2, 3, 4], [5, 6, 7]])
-    labels = _face_components(F, 8)
+    labels = face_components(F, 8)
     assert labels[0] == labels[1] != labels[2]
 
 

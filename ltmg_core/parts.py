@@ -1,0 +1,132 @@
+"""The other parts of a mesh: landmarks on them transferred part by part (beyond the paper).
+
+Cleaning keeps a mesh's largest connected part for the engine (:func:`~ltmg_core.mesh.clean_mesh`),
+but a specimen may come in several: a skull with its mandible, a character with its eyes and
+teeth. A landmark on another part is transferred on that part alone, as a mesh of its own, to the
+target's corresponding part:
+
+* a target part with the same triangulation at the same place in the file (the frames of one
+  rig): carried on its faces;
+* otherwise the target's part of the same rank by area, when its share of its mesh's area is
+  close to the source part's (within :data:`SHARE_RATIO`): transferred geometrically by the
+  whole engine. Two parts of nearly the same size (a pair of ears) cannot be told apart by size,
+  so landmarks on them are transferred but flagged (:func:`ambiguous_ranks`).
+
+Parts below :data:`MIN_PART_SHARE` of the whole area are scan debris and stay ignored.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from .mesh import clean_mesh, face_areas, face_components, submesh
+from .shared_mesh import same_triangulation
+
+#: Parts smaller than this share of the whole surface are debris, not parts.
+MIN_PART_SHARE = 0.01
+#: Largest ratio between two parts' shares of their meshes' areas for them to correspond.
+SHARE_RATIO = 1.5
+#: Two parts of one mesh whose areas differ by less than this fraction cannot be told apart by size.
+SIZE_TIE = 0.1
+
+
+@dataclass(frozen=True)
+class MeshPart:
+    """One connected part of a mesh other than its largest.
+
+    Attributes
+    ----------
+    rank : int
+        1 for the largest of the other parts, 2 for the next, ...
+    V : (n, 3) float
+    F : (m, 3) int
+        The part cleaned on its own (one component, consistently oriented).
+    share : float
+        Its share of the whole mesh's area (largest part included).
+    first_face : int
+        Its first face's place among the other parts' faces, in the file's order: two frames of
+        one rig have each part at the same place (a pair of eyes has one triangulation).
+    """
+
+    rank: int
+    V: np.ndarray
+    F: np.ndarray
+    share: float
+    first_face: int
+
+
+def other_parts(main: tuple[np.ndarray, np.ndarray], dropped: tuple[np.ndarray, np.ndarray] | None,
+                min_share: float = MIN_PART_SHARE) -> list[MeshPart]:
+    """A mesh's parts other than its largest, largest first.
+
+    Parameters
+    ----------
+    main : (V, F)
+        The largest part, as cleaning kept it.
+    dropped : (V', F') or None
+        The other parts in one mesh (:attr:`~ltmg_core.mesh.CleanReport.dropped_parts`).
+    min_share : float
+        Smaller parts (share of the whole area) are left out.
+
+    Returns
+    -------
+    list of MeshPart
+    """
+    if dropped is None or len(dropped[1]) == 0:
+        return []
+    Vd, Fd = np.asarray(dropped[0], dtype=float), np.asarray(dropped[1], dtype=np.int64)
+    labels = face_components(Fd, len(Vd))
+    areas = np.bincount(labels, weights=face_areas(Vd, Fd))
+    total = float(face_areas(*main).sum() + areas.sum())
+    parts = []
+    for label in np.argsort(-areas, kind="stable"):
+        if areas[label] < min_share * total:
+            break
+        faces = np.flatnonzero(labels == label)
+        V, F, _ = clean_mesh(*submesh(Vd, Fd[faces]))
+        parts.append(MeshPart(len(parts) + 1, V, F, float(areas[label] / total), int(faces[0])))
+    return parts
+
+
+def corresponding_part(part: MeshPart, candidates: list[MeshPart], shared_triangulation: bool = True
+                       ) -> tuple[MeshPart | None, bool]:
+    """The target's part that corresponds to a source part (module docstring).
+
+    Parameters
+    ----------
+    part : MeshPart
+        On the source.
+    candidates : list of MeshPart
+        The target's other parts (:func:`other_parts`).
+    shared_triangulation : bool
+        Look first for a part with the same triangulation at the same place in the file
+        (``Params.shared_triangulation``).
+
+    Returns
+    -------
+    MeshPart or None
+        None when the target has no such part.
+    bool
+        Whether it has the source part's triangulation.
+    """
+    if shared_triangulation:
+        for c in candidates:
+            if c.first_face == part.first_face and same_triangulation(part.V, part.F, c.V, c.F):
+                return c, True
+    same_rank = next((c for c in candidates if c.rank == part.rank), None)
+    if same_rank is None or max(same_rank.share / part.share, part.share / same_rank.share) > SHARE_RATIO:
+        return None, False
+    return same_rank, False
+
+
+def ambiguous_ranks(parts: list[MeshPart]) -> set[int]:
+    """Ranks of the parts whose size is within :data:`SIZE_TIE` of another part's (which one is
+    which then cannot be told by size)."""
+    out = set()
+    for a, b in itertools.pairwise(parts):
+        if b.share > (1.0 - SIZE_TIE) * a.share:
+            out.update((a.rank, b.rank))
+    return out

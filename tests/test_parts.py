@@ -1,0 +1,81 @@
+"""A mesh's other connected parts: found, ranked, paired with a target's, landmarks snapped to them."""
+
+import numpy as np
+import pytest
+from shapes import icosphere
+
+from ltmg_core import NamedPoint, clean_mesh
+from ltmg_core.errors import LandmarkFileError
+from ltmg_core.inputs import snap_landmarks
+from ltmg_core.parts import ambiguous_ranks, corresponding_part, other_parts
+
+
+def spheres(radii, spacing=10.0, subdivisions=None):
+    """Icospheres of the given radii side by side, as one mesh cleaned (the first the largest)."""
+    subdivisions = subdivisions or [2] * len(radii)
+    parts = [icosphere(k, r) for k, r in zip(subdivisions, radii, strict=True)]
+    V = np.vstack([S + np.array([spacing * i, 0.0, 0.0]) for i, (S, _) in enumerate(parts)])
+    offsets = np.cumsum([0] + [len(S) for S, _ in parts[:-1]])
+    F = np.vstack([G + o for (_, G), o in zip(parts, offsets, strict=True)])
+    return clean_mesh(V, F)
+
+
+def test_other_parts_are_ranked_by_area_with_their_shares_and_specks_left_out():
+    # Areas go as r^2: 4 : 1 : 0.25 : 0.0016, so shares 4/5.2516 ... of the whole.
+    V, F, report = spheres([2.0, 1.0, 0.5, 0.04])
+    parts = other_parts((V, F), report.dropped_parts)
+    total = 4.0 + 1.0 + 0.25 + 0.0016
+    assert [p.rank for p in parts] == [1, 2]  # the 0.04 speck is 0.03% of the area: debris
+    np.testing.assert_allclose([p.share for p in parts], [1.0 / total, 0.25 / total], rtol=1e-12)
+    np.testing.assert_allclose(parts[0].V.mean(axis=0), [10.0, 0.0, 0.0], atol=1e-12)  # the radius-1 sphere
+    np.testing.assert_allclose(np.linalg.norm(parts[1].V - [20.0, 0.0, 0.0], axis=1), 0.5, rtol=1e-12)
+    assert len(parts[0].F) == len(icosphere(2)[1])
+    assert other_parts((V, F), None) == []
+
+
+def test_a_target_part_corresponds_by_triangulation_first_then_by_rank_when_its_share_is_close():
+    V, F, report = spheres([2.0, 1.0, 0.9])
+    source = other_parts((V, F), report.dropped_parts)
+    # The frame of a rig: the same triangulation, each part at its place in the file, moved and
+    # resized (a sphere of radius 1.2 has the triangulation of the one of radius 1).
+    Vt, Ft, rt = spheres([2.0, 1.2, 1.1], spacing=12.0)
+    frame = other_parts((Vt, Ft), rt.dropped_parts)
+    assert [corresponding_part(p, frame) for p in source] == [(frame[0], True), (frame[1], True)]
+    # Another specimen (other triangulations): by rank, the largest with the largest (the share
+    # of the radius-1.2 sphere, 1.44 / 7.65 of the area, is 1.09x the source's 1 / 5.81).
+    Vt, Ft, rt = spheres([2.0, 1.1, 1.2], spacing=12.0, subdivisions=[2, 3, 3])
+    other = other_parts((Vt, Ft), rt.dropped_parts)
+    part, shared = corresponding_part(source[0], other)
+    assert not shared and part.rank == 1 and np.isclose(part.V[:, 0].mean(), 24.0)
+    # As given to another rig: the part at the same place in the file, if it has the same
+    # triangulation, whatever its size now.
+    Vt, Ft, rt = spheres([2.0, 1.1, 1.2], spacing=12.0)
+    assert corresponding_part(source[0], other_parts((Vt, Ft), rt.dropped_parts))[0].rank == 2
+    # A target whose first other part has 2.25x the radius-1 sphere's area (radius 1.5): none.
+    Vt, Ft, rt = spheres([2.0, 1.5], subdivisions=[2, 3])
+    assert corresponding_part(source[0], other_parts((Vt, Ft), rt.dropped_parts)) == (None, False)
+    assert corresponding_part(source[1], []) == (None, False)
+
+
+def test_parts_of_nearly_the_same_size_are_named_as_ambiguous():
+    V, F, report = spheres([2.0, 1.0, 0.97, 0.5])
+    parts = other_parts((V, F), report.dropped_parts)
+    assert ambiguous_ranks(parts) == {1, 2}  # 0.94 of the area of part 1; part 3 is a quarter
+    V, F, report = spheres([2.0, 1.0, 0.9])
+    assert ambiguous_ranks(other_parts((V, F), report.dropped_parts)) == set()  # 0.81: told apart
+
+
+def test_landmarks_are_snapped_to_the_closest_part_and_refused_on_debris():
+    V, F, report = spheres([2.0, 1.0, 0.04])
+    parts = other_parts((V, F), report.dropped_parts)
+    points = [NamedPoint("a", (2.0, 0.0, 0.0)), NamedPoint("b", (10.0, 0.0, 1.0)), NamedPoint("c", (9.0, 0.0, 0.0))]
+    lms = snap_landmarks(V, F, points, parts=parts)
+    assert [lm.part for lm in lms] == [0, 1, 1]
+    for lm, p in zip(lms, points, strict=True):
+        assert np.linalg.norm(lm.point.xyz - p.xyz) < 0.01  # on the sphere (the mesh's chords are short)
+    assert np.all(parts[0].F[lms[1].point.face] >= 0) and lms[1].point.face < len(parts[0].F)
+    # Without the parts (the app), every point goes to the largest part, or is refused as on a part.
+    with pytest.raises(LandmarkFileError, match="separate part of the mesh, not on its largest"):
+        snap_landmarks(V, F, points, dropped=report.dropped_parts)
+    with pytest.raises(LandmarkFileError, match="smaller than 1% of its area"):
+        snap_landmarks(V, F, [NamedPoint("d", (20.04, 0.0, 0.0))], dropped=report.dropped_parts, parts=parts)
