@@ -20,6 +20,8 @@ PALETTE = np.array([
 ], dtype=float) / 255.0
 
 MESH_COLOR = (0.86, 0.84, 0.80)
+#: The mesh's other connected parts: shown, but the engine here works on the largest only.
+OTHER_PARTS_COLOR = (0.66, 0.70, 0.76)
 GRAPH_COLOR = (0.15, 0.35, 0.95)
 FEATURE_COLOR = (0.95, 0.2, 0.2)
 
@@ -127,6 +129,7 @@ class MeshView(QtWidgets.QFrame):
         self.V = self.F = None
         self._triangle_frames = None
         self.mesh_actor = None
+        self.others_actor = None
         self._marker_actor = None
         self._label_actor = None
         self._line_actor = None
@@ -221,8 +224,10 @@ class MeshView(QtWidgets.QFrame):
         """The interactor style: camera, clicks, and landmarks dragged along the surface."""
         return _DragStyle(self)
 
-    def set_mesh(self, V: np.ndarray, F: np.ndarray) -> None:
-        for name in ("mesh", "markers", "labels", "graph", "features", "ghosts"):
+    def set_mesh(self, V: np.ndarray, F: np.ndarray, others: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """Show a mesh (its largest connected part, which landmarks lie on) and its ``others``
+        parts, in another colour (a click there places nothing: :attr:`other_part_clicked`)."""
+        for name in ("mesh", "others", "markers", "labels", "graph", "features", "ghosts"):
             self.plotter.remove_actor(name, render=False)
         self._marker_actor = self._label_actor = self._line_actor = self._feature_actor = None
         self._ghost_actor = None
@@ -232,6 +237,11 @@ class MeshView(QtWidgets.QFrame):
         mesh = pv.PolyData(np.asarray(V, dtype=float), _faces_array(F))
         self.mesh_actor = self.plotter.add_mesh(mesh, color=MESH_COLOR, smooth_shading=True,
                                                 split_sharp_edges=False, pickable=True, name="mesh")
+        self.others_actor = None
+        if others is not None and len(others[1]):
+            self.others_actor = self.plotter.add_mesh(
+                pv.PolyData(np.asarray(others[0], dtype=float), _faces_array(others[1])), color=OTHER_PARTS_COLOR,
+                smooth_shading=True, split_sharp_edges=False, pickable=True, name="others")
         self.marker_radius = 0.015 * float(np.linalg.norm(np.ptp(V, axis=0)))
         self._frame()
         self._warmed = False
@@ -445,14 +455,10 @@ class MeshView(QtWidgets.QFrame):
         return QtCore.QPoint(round(x / ratio), round(h - y / ratio))
 
     def pick_surface(self, x: float, y: float) -> SurfacePoint | None:
-        """The surface point under display position (x, y): exact face and barycentric coordinates."""
-        if self.mesh_actor is None:
-            return None
-        picker = vtkCellPicker()
-        picker.SetTolerance(1e-4)
-        picker.PickFromListOn()
-        picker.AddPickList(self.mesh_actor)
-        if not picker.Pick(x, y, 0, self.plotter.renderer):
+        """The surface point under display position (x, y): exact face and barycentric coordinates
+        (None off the mesh, and on its other parts: :meth:`other_part_at`)."""
+        picker = self._pick(x, y)
+        if picker is None or picker.GetActor() is not self.mesh_actor:
             return None
         face = picker.GetCellId()
         if face < 0 or face >= len(self.F):
@@ -461,6 +467,23 @@ class MeshView(QtWidgets.QFrame):
         tri = self.V[self.F[face]]
         bary, _ = closest_points_on_triangles(p[None], tri[None, 0], tri[None, 1], tri[None, 2])
         return SurfacePoint.on(self.V, self.F, face, bary[0])
+
+    def other_part_at(self, x: float, y: float) -> bool:
+        """Whether the surface under display position (x, y) is one of the mesh's other parts."""
+        picker = self._pick(x, y)
+        return picker is not None and self.others_actor is not None and picker.GetActor() is self.others_actor
+
+    def _pick(self, x: float, y: float) -> vtkCellPicker | None:
+        """A cell picker that hit the mesh or its other parts (the nearest) at (x, y), or None."""
+        if self.mesh_actor is None:
+            return None
+        picker = vtkCellPicker()
+        picker.SetTolerance(1e-4)
+        picker.PickFromListOn()
+        picker.AddPickList(self.mesh_actor)
+        if self.others_actor is not None:
+            picker.AddPickList(self.others_actor)
+        return picker if picker.Pick(x, y, 0, self.plotter.renderer) else None
 
     def marker_at(self, x: float, y: float, pixels: float = 10.0) -> int:
         """Index of the marker drawn nearest to display position (x, y), or -1."""
@@ -578,6 +601,7 @@ class SourceView(MeshView):
     """The source mesh: click to place a landmark, drag a landmark to slide it on the surface."""
 
     surface_clicked = QtCore.Signal(object)          # SurfacePoint
+    other_part_clicked = QtCore.Signal()             # a click on one of the mesh's other parts
 
     def __init__(self, parent=None):
         super().__init__("source", parent, min_size=(420, 360))
@@ -590,3 +614,5 @@ class SourceView(MeshView):
         point = self.pick_surface(x, y)
         if point is not None:
             self.surface_clicked.emit(point)
+        elif self.other_part_at(x, y):
+            self.other_part_clicked.emit()

@@ -129,6 +129,7 @@ class MainWindow(QtWidgets.QMainWindow):
     def _build_ui(self) -> None:
         self.source_view = SourceView(self)
         self.source_view.surface_clicked.connect(self._on_surface_clicked)
+        self.source_view.other_part_clicked.connect(self._on_other_part_clicked)
         self.source_view.marker_pressed.connect(self.model.select)
         self.source_view.marker_dropped.connect(self._on_marker_dropped)
         self.table = LandmarkTable(self.model, self)
@@ -253,7 +254,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if self.model.source is not None:
             self._submit(ForgetJob((self.model.source.key,)))
         self.model.set_source(mesh)
-        self.source_view.set_mesh(mesh.V, mesh.F)
+        self.source_view.set_mesh(mesh.V, mesh.F, mesh.dropped)
         self.source_view.set_title(f"source: {mesh.name}")
         self._submit(PrepareJob(MeshData(mesh.key, mesh.name, mesh.V, mesh.F), self._job_params(), None))
         for i in range(len(self.model.targets)):
@@ -270,7 +271,7 @@ class MainWindow(QtWidgets.QMainWindow):
                 continue
             i = self.model.add_target(mesh)
             view = MeshView(mesh.name, self, min_size=(TARGET_WIDTH, TARGET_HEIGHT), closable=True)
-            view.set_mesh(mesh.V, mesh.F)
+            view.set_mesh(mesh.V, mesh.F, mesh.dropped)
             view.close_requested.connect(lambda key=mesh.key: self.remove_target(key))
             view.ghost_clicked.connect(lambda label, k, key=mesh.key: self._accept_alternative(key, label, k))
             view.marker_clicked.connect(self.model.select)
@@ -787,6 +788,11 @@ class MainWindow(QtWidgets.QMainWindow):
                 self._submit(PathsJob(mesh.key, "full:", mesh.V, mesh.F, _complete_pairs(fv)))
 
     # -- user actions -----------------------------------------------------------------------------
+
+    def _on_other_part_clicked(self) -> None:
+        self.status_text.setText("That is another connected part of the source: the app places landmarks on its "
+                                 "largest part only (the command line, ltmg transfer, transfers landmarks on the "
+                                 "other parts, part by part)")
 
     def _on_surface_clicked(self, point: SurfacePoint) -> None:
         label = self.model.add_landmark(point)

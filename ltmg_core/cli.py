@@ -451,22 +451,23 @@ def _transfer_parts(args, parts, landmarks, params: Params, reporter) -> tuple[l
     for rank, lms in sorted(on_part.items()):
         part = parts[rank - 1]
         labels = [lm.label for lm in lms]
-        reporter.say(f"ltmg: {len(lms)} landmark(s) on the source's part {rank} ({100 * part.share:.0f}% of its "
-                     "area): transferred on that part alone, to each target's corresponding part"
-                     + (" (another part has nearly its size: check that each target's is the right one)"
-                        if rank in ambiguous else ""))
-        matched = []
+        matched, by_size = [], False
         for path in args.targets:
             found = target_parts[path]
             if isinstance(found, str):
                 rows += _failed_rows(path, labels, found, rank)
                 continue
-            found, _ = corresponding_part(part, found, params.shared_triangulation)
+            found, carried = corresponding_part(part, found, params.shared_triangulation)
             if found is None:
                 rows += _failed_rows(path, labels, f"no part of this mesh corresponds to the source's part {rank} "
                                      f"({100 * part.share:.0f}% of its area)", rank)
             else:
                 matched.append((path, found))
+                by_size = by_size or not carried
+        reporter.say(f"ltmg: {len(lms)} landmark(s) on the source's part {rank} ({100 * part.share:.0f}% of its "
+                     "area): transferred on that part alone, to each target's corresponding part"
+                     + (" (another part has nearly its size: check that each target's is the right one)"
+                        if rank in ambiguous and by_size else ""))
         if matched:
             reporter.stage(f"part {rank}: transferring")
             names = [os.path.basename(path) for path, _ in matched]

@@ -325,6 +325,16 @@ def test_landmarks_on_a_separate_part_of_the_source_are_refused_as_such(qtbot, w
     assert not win.import_landmarks(str(tmp_path / "apart.csv"))
     assert "separate part" in win.last_error and "another mesh" not in win.last_error
     assert [lm.label for lm in win.model.landmarks] == ["A"]
+    # The ball is shown in its own colour; a click on it places nothing and says why.
+    view = win.source_view
+    assert view.others_actor is not None and view.others_actor.GetMapper().GetInput().GetNumberOfPoints() == len(S)
+    view.plotter.camera.focal_point = ball.mean(axis=0)
+    view.plotter.render()
+    at = view.display_position(ball.mean(axis=0))
+    assert view.pick_surface(*at) is None and view.other_part_at(*at)
+    view.clicked_at(*at)
+    assert [lm.label for lm in win.model.landmarks] == ["A"]
+    assert "another connected part" in win.status_text.text()
 
 
 def test_session_save_and_restore(qtbot, window, tmp_path):
