@@ -28,6 +28,8 @@ import sys
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
 from . import __version__
 from .confidence import review_threshold
 from .errors import LtmgError, MeshError
@@ -297,16 +299,27 @@ def _one_thread_each():
                 os.environ[k] = v
 
 
-def auto_jobs(n_targets: int, cores: int | None = None) -> int:
+#: A target file larger than this (about 15k vertices as OBJ/OFF text, where the engine works on
+#: a simplified proxy) is "large" for :func:`auto_jobs`.
+LARGE_TARGET_BYTES = 1_500_000
+
+
+def auto_jobs(n_targets: int, cores: int | None = None, large: bool = False) -> int:
     """Processes for ``--jobs`` when it is not given: one per core (at most 8: each holds a
-    prepared target) from 4 targets on. Measured on this 2-core machine (TOSCA cats, 100
-    landmarks, one process against two, with the batched heat solves of ltmg_core/heat.py):
-    2 targets 4.4 / 4.9 s, 3 targets 5.2 / 5.8-5.9 s, 4 targets 6.4 / 5.9-6.1 s, 8 targets
-    10.7 / 9.0 s, 10 targets 13.1 / 10.7 s. (With potpourri3d's slower solves,
-    two processes paid from 3 targets on: 6.0 / 5.5 s.)"""
+    prepared target) from 8 targets on, or from 4 when they are ``large`` (reading, cleaning and
+    simplifying a large mesh run on one core; one process runs the rest of the engine on two).
+
+    Measured on this 2-core machine (2026-12-24, 100 landmarks, with second opinions, one
+    process against two): TOSCA cats 4 targets 9.3-10.3 / 11.8-13.4 s, 5 targets 12.0 / 13.7 s,
+    6 targets 13.3-13.6 / 12.8-13.7 s, 8 targets 16.5-18.8 / 15.6-17.8 s, 10 targets 19.8-21.3 /
+    16.6-21.2 s; without second opinions, 4 targets 6.6 / 7.6 s; Sumner horse (8.4k vertices) 4
+    targets 12.9-14.3 / 13.9-14.1 s, 8 targets 23.7 / 25.7 s; the cats subdivided to 80k
+    vertices, 2 targets 11.1 / 12.3 s, 4 targets 32.6-35.1 / 24.6-27.9 s. (Before the steps
+    that run in a thread beside the others and the second opinions, two processes paid from 4
+    targets on.)"""
     if cores is None:
         cores = usable_cores()
-    if n_targets < 4 or cores < 2:
+    if n_targets < (4 if large else 8) or cores < 2:
         return 1
     return min(cores, 8, n_targets)
 
@@ -341,7 +354,7 @@ def cmd_transfer(args) -> int:
         if out_dir and not os.path.isdir(out_dir):
             raise _UsageError(f"{out}: the folder {out_dir} does not exist")
     if args.jobs is None:
-        args.jobs = auto_jobs(len(args.targets))
+        args.jobs = auto_jobs(len(args.targets), large=_median_file_size(args.targets) > LARGE_TARGET_BYTES)
     if args.jobs < 1:
         raise _UsageError("--jobs must be at least 1")
     try:
@@ -364,6 +377,17 @@ def cmd_transfer(args) -> int:
         _KEPT.clear()
         if pool is not None:
             pool.shutdown(cancel_futures=True)
+
+
+def _median_file_size(paths) -> float:
+    """The median size of the files in bytes (0 for one that cannot be read: it fails later)."""
+    sizes = []
+    for path in paths:
+        try:
+            sizes.append(os.path.getsize(path))
+        except OSError:
+            sizes.append(0)
+    return float(np.median(sizes)) if sizes else 0.0
 
 
 def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0, parts=()) -> int:

@@ -194,10 +194,11 @@ def test_a_command_runs_on_one_blas_thread_as_the_workers_do(tmp_path, monkeypat
 def test_transfer_runs_in_parallel_by_default_only_where_it_pays():
     from ltmg_core.cli import auto_jobs
 
-    assert [auto_jobs(n, cores=2) for n in (1, 2, 3, 4, 9)] == [1, 1, 1, 2, 2]
-    assert auto_jobs(6, cores=4) == 4 and auto_jobs(30, cores=32) == 8
-    assert auto_jobs(4, cores=16) == 4 and auto_jobs(3, cores=16) == 1
-    assert auto_jobs(12, cores=1) == 1
+    assert [auto_jobs(n, cores=2) for n in (1, 4, 7, 8, 9)] == [1, 1, 1, 2, 2]
+    assert [auto_jobs(n, cores=2, large=True) for n in (1, 3, 4, 9)] == [1, 1, 2, 2]
+    assert auto_jobs(8, cores=4) == 4 and auto_jobs(30, cores=32) == 8
+    assert auto_jobs(8, cores=16) == 8 and auto_jobs(4, cores=16, large=True) == 4
+    assert auto_jobs(12, cores=1) == 1 and auto_jobs(12, cores=1, large=True) == 1
 
 
 def test_a_tps_landmark_file_gives_the_same_answers_as_the_csv_under_numbered_labels(tmp_path):
