@@ -42,6 +42,8 @@ class MeshEntry:
     warnings: tuple[str, ...] = ()
     #: The smaller connected components left out when it was read (``CleanReport.dropped_parts``).
     dropped: tuple[np.ndarray, np.ndarray] | None = field(default=None, compare=False, repr=False)
+    #: Those of them that are parts, not debris (:func:`ltmg_core.parts.other_parts`), as one mesh: shown.
+    other_parts: tuple[np.ndarray, np.ndarray] | None = field(default=None, compare=False, repr=False)
 
     @property
     def name(self) -> str:

@@ -226,7 +226,7 @@ class MeshView(QtWidgets.QFrame):
 
     def set_mesh(self, V: np.ndarray, F: np.ndarray, others: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """Show a mesh (its largest connected part, which landmarks lie on) and its ``others``
-        parts, in another colour (a click there places nothing: :attr:`other_part_clicked`)."""
+        parts, in another colour (a click there places nothing: :attr:`SourceView.other_part_clicked`)."""
         for name in ("mesh", "others", "markers", "labels", "graph", "features", "ghosts"):
             self.plotter.remove_actor(name, render=False)
         self._marker_actor = self._label_actor = self._line_actor = self._feature_actor = None

@@ -23,6 +23,7 @@ from ltmg_core.landmarks_io import (
 )
 from ltmg_core.mesh import MESH_EXTENSIONS
 from ltmg_core.params import Params
+from ltmg_core.parts import other_parts, parts_mesh
 from ltmg_core.shared_mesh import same_triangulation
 from ltmg_core.surface import SurfacePoint
 from ltmg_core.transfer import Landmark, shared_triangulation_result
@@ -244,7 +245,7 @@ class MainWindow(QtWidgets.QMainWindow):
         for w in rep.warnings:
             self.status_text.setText(f"{os.path.basename(path)}: {w}")
         return MeshEntry(uuid.uuid4().hex, os.path.abspath(path), frozen(V), frozen(F), rep.warnings,
-                         rep.dropped_parts)
+                         rep.dropped_parts, parts_mesh(other_parts((V, F), rep.dropped_parts)))
 
     def load_source(self, path: str) -> bool:
         mesh = self._read(path)
@@ -254,7 +255,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if self.model.source is not None:
             self._submit(ForgetJob((self.model.source.key,)))
         self.model.set_source(mesh)
-        self.source_view.set_mesh(mesh.V, mesh.F, mesh.dropped)
+        self.source_view.set_mesh(mesh.V, mesh.F, mesh.other_parts)
         self.source_view.set_title(f"source: {mesh.name}")
         self._submit(PrepareJob(MeshData(mesh.key, mesh.name, mesh.V, mesh.F), self._job_params(), None))
         for i in range(len(self.model.targets)):
@@ -271,7 +272,7 @@ class MainWindow(QtWidgets.QMainWindow):
                 continue
             i = self.model.add_target(mesh)
             view = MeshView(mesh.name, self, min_size=(TARGET_WIDTH, TARGET_HEIGHT), closable=True)
-            view.set_mesh(mesh.V, mesh.F, mesh.dropped)
+            view.set_mesh(mesh.V, mesh.F, mesh.other_parts)
             view.close_requested.connect(lambda key=mesh.key: self.remove_target(key))
             view.ghost_clicked.connect(lambda label, k, key=mesh.key: self._accept_alternative(key, label, k))
             view.marker_clicked.connect(self.model.select)

@@ -38,7 +38,7 @@ from .landmarks_io import TRANSFER_COLUMNS, atomic_write_text, format_rows, form
 from .map_samples import warm_source
 from .mesh import read_mesh
 from .params import Params
-from .parts import ambiguous_ranks, corresponding_part, other_parts
+from .parts import MIN_PART_VERTICES, ambiguous_ranks, corresponding_parts, other_parts
 from .prepare import PreparedMesh, Progress, iter_prepare, prepare_mesh
 from .shared_mesh import same_triangulation
 from .threads import one_blas_thread, usable_cores
@@ -370,7 +370,8 @@ def cmd_transfer(args) -> int:
         raise _UsageError(str(exc)) from None
 
     t0 = time.perf_counter()
-    pool = _start_workers(args.jobs) if args.jobs > 1 and len(args.targets) > 1 else None
+    on_main = any(lm.part == 0 for lm in landmarks)
+    pool = _start_workers(args.jobs) if args.jobs > 1 and len(args.targets) > 1 and on_main else None
     try:
         return _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0, parts)
     finally:
@@ -395,14 +396,14 @@ def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0, parts=())
     labels = [lm.label for lm in on_main]
     reporter.start(len(args.targets) + 1, "ltmg")
     outcomes: list[_TargetOutcome] = []
-    part_rows: list[dict] = []
-    part_failed = False
+    part_rows: dict[int, list[dict]] = {}
     if on_main:
         reporter.stage("preparing the source")
         source = _run_prepare(iter_prepare(Vs, Fs, params, os.path.basename(args.source)), reporter)
     reporter.advance()
     if on_main and source.n_features == 0:
-        outcomes = _featureless_source(args, source, on_main, params, reporter)  # or a usage error
+        # (a usage error, unless some targets share its triangulation or landmarks lie on other parts)
+        outcomes = _featureless_source(args, source, on_main, params, reporter, fatal=len(on_main) == len(landmarks))
     try:
         if on_main and not outcomes:
             plans = [plan_landmark(source, lm, params) for lm in on_main]
@@ -416,10 +417,9 @@ def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0, parts=())
                     reporter.advance()
             if len(args.targets) > 1:
                 _route_through_family(args.targets, outcomes, params, reporter, pool)
-        part_rows, part_failed = _transfer_parts(args, parts, landmarks, params, reporter)
+        part_rows = _transfer_parts(args, parts, landmarks, params, reporter, report_targets=not on_main)
     finally:
-        rows = _in_input_order([r for o in outcomes if o is not None for r in o.rows] + part_rows, args.targets,
-                               landmarks)
+        rows = _in_input_order(args.targets, outcomes, part_rows, landmarks)
         atomic_write_text(args.output, format_rows(TRANSFER_COLUMNS, rows))
         _write_specimens(args, landmarks, rows)
         reporter.close()
@@ -436,7 +436,7 @@ def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0, parts=())
             reporter.say(f"ltmg: note: {os.path.basename(target_path)} is far in pose from the source (its map "
                          f"changes distances between probe points by {100 * o.distortion:.0f}%, under 10% for "
                          "ordinary poses): expect more errors there and review its least confident landmarks")
-    failed = part_failed or any(o.failed for o in outcomes)
+    failed = any(o.failed for o in outcomes) or any(r["status"] != "ok" for b in part_rows.values() for r in b)
     n_ok = sum(r["status"] == "ok" and r["rank"] == 0 for r in rows)
     n_all = sum(r["rank"] == 0 for r in rows)
     reporter.say(
@@ -453,71 +453,105 @@ def _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0, parts=())
     return EXIT_PARTIAL if failed else EXIT_OK
 
 
-def _transfer_parts(args, parts, landmarks, params: Params, reporter) -> tuple[list[dict], bool]:
-    """Rows of the landmarks on the source's other parts, each part transferred on its own to the
-    targets' corresponding parts (:mod:`ltmg_core.parts`; direct maps, no routes through the
-    family), and whether any failed."""
+def _transfer_parts(args, parts, landmarks, params: Params, reporter, report_targets: bool = False
+                    ) -> dict[int, list[dict]]:
+    """Rows of the landmarks on the source's other parts, target by target (index), each part
+    transferred on its own to the targets' corresponding parts (:mod:`ltmg_core.parts`; direct
+    maps, no routes through the family). ``report_targets``: the targets' warnings and failures
+    are said here (no landmark on the largest part: the main transfer did not read them)."""
     on_part: dict[int, list] = {}
     for lm in landmarks:
         if lm.part:
             on_part.setdefault(lm.part, []).append(lm)
+    rows: dict[int, list[dict]] = {i: [] for i in range(len(args.targets))}
     if not on_part:
-        return [], False
-    target_parts: dict[str, list | str] = {}
+        return rows
+    pairs: list[tuple | str] = []  # per target: (source rank -> (its part, carried), its ambiguous ranks) or why not
     for path in args.targets:
+        name = os.path.basename(path)
         try:
             Vt, Ft, trep = read_mesh(path)
-            target_parts[path] = other_parts((Vt, Ft), trep.dropped_parts)
+            target_parts = other_parts((Vt, Ft), trep.dropped_parts)
+            pairs.append((corresponding_parts(parts, target_parts, params.shared_triangulation),
+                          ambiguous_ranks(target_parts)))
+            if report_targets:
+                for w in trep.warnings:
+                    reporter.say(f"ltmg: warning: {name}: {w}")
         except LtmgError as exc:
-            target_parts[path] = _short(str(exc), os.path.basename(path))
-    rows, failed = [], False
+            pairs.append(_short(str(exc), name))
+            if report_targets:
+                reporter.say(f"ltmg: {exc}" if str(exc).startswith(name) else f"ltmg: {name}: {exc}")
+        if report_targets:
+            reporter.advance()
     ambiguous = ambiguous_ranks(parts)
     for rank, lms in sorted(on_part.items()):
         part = parts[rank - 1]
         labels = [lm.label for lm in lms]
-        matched, by_size = [], False
-        for path in args.targets:
-            found = target_parts[path]
+        where = f"the source's part {rank} ({100 * part.share:.0f}% of the mesh's area)"
+        prepared = None
+        n_done, by_size = 0, False
+        for i, path in enumerate(args.targets):
+            found = pairs[i]
             if isinstance(found, str):
-                rows += _failed_rows(path, labels, found, rank)
+                rows[i] += _failed_rows(path, labels, found, rank)
                 continue
-            found, carried = corresponding_part(part, found, params.shared_triangulation)
-            if found is None:
-                rows += _failed_rows(path, labels, f"no part of this mesh corresponds to the source's part {rank} "
-                                     f"({100 * part.share:.0f}% of its area)", rank)
-            else:
-                matched.append((path, found))
-                by_size = by_size or not carried
-        reporter.say(f"ltmg: {len(lms)} landmark(s) on the source's part {rank} ({100 * part.share:.0f}% of its "
-                     "area): transferred on that part alone, to each target's corresponding part"
-                     + (" (another part has nearly its size: check that each target's is the right one)"
-                        if rank in ambiguous and by_size else ""))
-        if matched:
-            reporter.stage(f"part {rank}: transferring")
-            names = [os.path.basename(path) for path, _ in matched]
+            paired, target_ambiguous = found
+            if rank not in paired:
+                rows[i] += _failed_rows(path, labels, f"no part of this mesh corresponds to {where}", rank)
+                continue
+            target_part, carried = paired[rank]
             try:
-                results = transfer((part.V, part.F), lms, [(p.V, p.F) for _, p in matched], params, names)
-                for (path, _), result in zip(matched, results, strict=True):
-                    # (carried rows are exact: not among those the closing hint asks to review)
-                    rows += [dict(r, carried=result.shared_triangulation) for r in transfer_rows(path, result, rank)]
+                if carried:
+                    result = shared_triangulation_result(lms, target_part.V, target_part.F)
+                else:
+                    if min(len(part.V), len(target_part.V)) < MIN_PART_VERTICES:
+                        raise LtmgError(f"{where} or this mesh's part has fewer than {MIN_PART_VERTICES} vertices: "
+                                        "too coarse to transfer")
+                    if prepared is None:
+                        reporter.stage(f"part {rank}: preparing")
+                        prepared = prepare_mesh(part.V, part.F, params, f"part {rank}")
+                    reporter.stage(f"{os.path.basename(path)}: part {target_part.rank}")
+                    result = transfer(prepared, lms, [(target_part.V, target_part.F)], params)[0]
+                    by_size = by_size or rank in ambiguous or target_part.rank in target_ambiguous
+                # (carried rows are exact: not among those the closing hint asks to review)
+                part_rows = [dict(r, carried=carried) for r in transfer_rows(path, result, target_part.rank)]
+                for r in part_rows:
+                    if r["status"] != "ok":
+                        r["status"] = f"on {where}: {r['status']}"
+                rows[i] += part_rows
+                n_done += 1
             except LtmgError as exc:
-                rows += [r for path, _ in matched for r in _failed_rows(path, labels, _short(str(exc), "source"), rank)]
-        failed = failed or len(matched) < len(args.targets)
-    return rows, failed or any(r["status"] != "ok" for r in rows)
+                rows[i] += _failed_rows(path, labels, _short(str(exc), "source"), rank)
+            except Exception as exc:  # a bug must not lose the other targets
+                log.exception("unexpected error on %s, part %d", path, rank)
+                rows[i] += _failed_rows(path, labels, f"internal error: {exc.__class__.__name__}", rank)
+        if n_done:
+            reporter.say(f"ltmg: {len(lms)} landmark(s) on {where}: transferred on that part alone, to the "
+                         f"corresponding part of {n_done} of {len(args.targets)} target(s)"
+                         + (" (parts of nearly the same size were paired by size: check that each target's is the "
+                            "right one)" if by_size else ""))
+        else:
+            reporter.say(f"ltmg: {len(lms)} landmark(s) on {where}: no target has a part that corresponds to it")
+    return rows
 
 
-def _in_input_order(rows: list[dict], targets, landmarks) -> list[dict]:
-    """Rows target by target, each target's landmarks in the order of the landmark file."""
-    target_at = {t: i for i, t in enumerate(targets)}
+def _in_input_order(targets, outcomes, part_rows: dict[int, list[dict]], landmarks) -> list[dict]:
+    """Rows target by target (in the order given), each target's landmarks in the order of the
+    landmark file, the alternatives after their answer."""
     label_at = {lm.label: i for i, lm in enumerate(landmarks)}
-    return sorted(rows, key=lambda r: (target_at.get(r["target"], len(target_at)), label_at.get(r["label"], 0),
-                                       r["rank"]))
+    out = []
+    for i in range(len(targets)):
+        block = (outcomes[i].rows if i < len(outcomes) and outcomes[i] is not None else []) + part_rows.get(i, [])
+        out += sorted(block, key=lambda r: (label_at.get(r["label"], len(label_at)), r["rank"]))
+    return out
 
 
-def _featureless_source(args, source: PreparedMesh, landmarks, params: Params, reporter) -> list[_TargetOutcome]:
+def _featureless_source(args, source: PreparedMesh, landmarks, params: Params, reporter,
+                        fatal: bool = True) -> list[_TargetOutcome]:
     """A source without feature points cannot be transferred from, but its landmarks can still be
     carried to targets with its triangulation (the instances of an organ's shape model, say):
-    those are, the others fail. A usage error when no target has its triangulation."""
+    those are, the others fail. A usage error when no target has its triangulation (if ``fatal``:
+    not when other landmarks lie on other parts of the source)."""
     reason = (f"{args.source}: no feature points on the source (a shape without tips, such as a sphere, "
               "cannot be handled by this method)")
     outcomes = []
@@ -533,7 +567,7 @@ def _featureless_source(args, source: PreparedMesh, landmarks, params: Params, r
         else:
             outcomes.append(_TargetOutcome(_failed_rows(path, [lm.label for lm in landmarks], why), True, []))
         reporter.advance()
-    if not any(o.shared for o in outcomes):
+    if fatal and not any(o.shared for o in outcomes):
         reporter.close()
         raise _UsageError(reason)
     reporter.say(f"ltmg: {reason}; only the targets with its triangulation get landmarks")
@@ -650,7 +684,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "(faster: one map per target instead of two; by default each landmark keeps the more "
                    "confident of the two answers)")
     t.add_argument("--jobs", type=int, default=None, metavar="N",
-                   help="prepare targets in N processes (default: one per core, up to 8, for 4 targets or more)")
+                   help="prepare targets in N processes (default: one per core, up to 8, for 8 targets or more, "
+                   "or 4 large ones)")
     t.set_defaults(func=cmd_transfer)
 
     from .evaluate import add_evaluate_parser

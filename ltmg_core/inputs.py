@@ -73,7 +73,7 @@ def snap_landmarks(V: np.ndarray, F: np.ndarray, points: Sequence[NamedPoint], n
             one = len(apart) == 1
             where = (f"{'lies' if one else 'lie'} on a separate part of the mesh, not on its largest connected "
                      "part, the only one used here (the command line, ltmg transfer, transfers landmarks on "
-                     "the other parts part by part)") if parts is None else (
+                     f"other parts of at least {MIN_PART_SHARE:.0%} of the area, part by part)") if parts is None else (
                      f"{'lies' if one else 'lie'} on a separate part of the mesh smaller than "
                      f"{MIN_PART_SHARE:.0%} of its area (debris, not transferred)")
             raise LandmarkFileError(f"{name}: {'landmark' if one else f'{len(apart)} landmarks'} {labels} {where}")

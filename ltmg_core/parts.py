@@ -7,10 +7,11 @@ target's corresponding part:
 
 * a target part with the same triangulation at the same place in the file (the frames of one
   rig): carried on its faces;
-* otherwise the target's part of the same rank by area, when its share of its mesh's area is
-  close to the source part's (within :data:`SHARE_RATIO`): transferred geometrically by the
-  whole engine. Two parts of nearly the same size (a pair of ears) cannot be told apart by size,
-  so landmarks on them are transferred but flagged (:func:`ambiguous_ranks`).
+* otherwise the target's part of the same rank by area (if no other part took it), when its
+  share of its mesh's area is close to the source part's (within :data:`SHARE_RATIO`):
+  transferred geometrically by the whole engine (if both have :data:`MIN_PART_VERTICES`). Two
+  parts of nearly the same size (a pair of ears) cannot be told apart by size, so landmarks on
+  them are transferred but flagged (:func:`ambiguous_ranks`).
 
 Parts below :data:`MIN_PART_SHARE` of the whole area are scan debris and stay ignored.
 """
@@ -31,6 +32,8 @@ MIN_PART_SHARE = 0.01
 SHARE_RATIO = 1.5
 #: Two parts of one mesh whose areas differ by less than this fraction cannot be told apart by size.
 SIZE_TIE = 0.1
+#: Fewest vertices of a part transferred geometrically (a few triangles have no shape to match).
+MIN_PART_VERTICES = 100
 
 
 @dataclass(frozen=True)
@@ -91,35 +94,64 @@ def other_parts(main: tuple[np.ndarray, np.ndarray], dropped: tuple[np.ndarray, 
     return parts
 
 
-def corresponding_part(part: MeshPart, candidates: list[MeshPart], shared_triangulation: bool = True
-                       ) -> tuple[MeshPart | None, bool]:
-    """The target's part that corresponds to a source part (module docstring).
+def parts_mesh(parts: list[MeshPart]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The parts as one mesh (to be shown), or None when there are none.
 
     Parameters
     ----------
-    part : MeshPart
+    parts : list of MeshPart
+
+    Returns
+    -------
+    V : (n, 3) float
+    F : (m, 3) int
+    """
+    if not parts:
+        return None
+    offsets = np.cumsum([0] + [len(p.V) for p in parts[:-1]])
+    return np.vstack([p.V for p in parts]), np.vstack([p.F + o for p, o in zip(parts, offsets, strict=True)])
+
+
+def corresponding_parts(parts: list[MeshPart], candidates: list[MeshPart], shared_triangulation: bool = True
+                        ) -> dict[int, tuple[MeshPart, bool]]:
+    """The target's part that corresponds to each source part (module docstring), each target
+    part given to one source part at most.
+
+    Parameters
+    ----------
+    parts : list of MeshPart
         On the source.
     candidates : list of MeshPart
         The target's other parts (:func:`other_parts`).
     shared_triangulation : bool
-        Look first for a part with the same triangulation at the same place in the file
+        First pair the parts with the same triangulation at the same place in the file
         (``Params.shared_triangulation``).
 
     Returns
     -------
-    MeshPart or None
-        None when the target has no such part.
-    bool
-        Whether it has the source part's triangulation.
+    dict of int to (MeshPart, bool)
+        Source part rank -> its target part, and whether that has the source part's
+        triangulation (carried); source parts without one are left out.
     """
+    out: dict[int, tuple[MeshPart, bool]] = {}
+    taken: set[int] = set()
     if shared_triangulation:
-        for c in candidates:
-            if c.first_face == part.first_face and same_triangulation(part.V, part.F, c.V, c.F):
-                return c, True
-    same_rank = next((c for c in candidates if c.rank == part.rank), None)
-    if same_rank is None or max(same_rank.share / part.share, part.share / same_rank.share) > SHARE_RATIO:
-        return None, False
-    return same_rank, False
+        for part in parts:
+            for c in candidates:
+                if c.rank not in taken and c.first_face == part.first_face and same_triangulation(
+                        part.V, part.F, c.V, c.F):
+                    out[part.rank] = (c, True)
+                    taken.add(c.rank)
+                    break
+    by_rank = {c.rank: c for c in candidates}
+    for part in parts:
+        c = by_rank.get(part.rank)
+        if part.rank in out or c is None or c.rank in taken:
+            continue
+        if max(c.share / part.share, part.share / c.share) <= SHARE_RATIO:
+            out[part.rank] = (c, False)
+            taken.add(c.rank)
+    return out
 
 
 def ambiguous_ranks(parts: list[MeshPart]) -> set[int]:

@@ -114,19 +114,11 @@ def test_landmarks_on_another_part_are_transferred_on_that_part_to_the_targets_p
     faces and barycentric coordinates as the same landmarks on the largest part (the engine does
     not depend on position or scale), rows in the landmark file's order with ``part`` 1. A target
     without such a part fails those landmarks only; a target with the copy's triangulation gets
-    them carried."""
-    from ltmg_core import read_mesh
-
-    def with_copy(path, name, offset):
-        V, F, _ = read_mesh(path)
-        copy = 0.5 * V + offset
-        write_obj(tmp_path / name, np.vstack([V, copy]), np.vstack([F, F + len(V)]))
-        return str(tmp_path / name)
-
+    them carried (given twice, it has its rows twice, target by target)."""
     offset = np.array([200.0, 0.0, 0.0])
-    src = with_copy(SRC, "src.obj", offset)
-    tgt = with_copy(str(SAMPLE / "cat10.off"), "tgt.obj", -offset)
-    twin = with_copy(SRC, "twin.obj", 2 * offset)  # the copy's triangulation, moved
+    src = with_copy(tmp_path, SRC, "src.obj", offset)
+    tgt = with_copy(tmp_path, str(SAMPLE / "cat10.off"), "tgt.obj", -offset)
+    twin = with_copy(tmp_path, SRC, "twin.obj", 2 * offset)  # the copy's triangulation, moved
     lines = (SAMPLE / "cat0_landmarks.csv").read_text().splitlines()
     points = [ln.split(",") for ln in lines[1:5]]
     body = [f"{p[0]},{p[1]},{p[2]},{p[3]}" for p in points]
@@ -134,12 +126,13 @@ def test_landmarks_on_another_part_are_transferred_on_that_part_to_the_targets_p
     (tmp_path / "lm.csv").write_text("label,x,y,z\n" + "\n".join(body) + "\n")
     out = tmp_path / "o.csv"
     plain = str(SAMPLE / "cat1.off")
-    code = main(["transfer", src, str(tmp_path / "lm.csv"), tgt, plain, twin, "-o", str(out), "--quiet",
+    code = main(["transfer", src, str(tmp_path / "lm.csv"), tgt, plain, twin, twin, "-o", str(out), "--quiet",
                  "--no-second-opinion"])
     assert code == 3
     rows = [dict(zip(TRANSFER_COLUMNS, r, strict=True)) for r in read_rows(out)[1:]]
     labels = [p[0] for p in points] + [f"{p[0]}_copy" for p in points]
-    assert [r["label"] for r in rows] == labels * 3  # target by target, in the file's order
+    assert [r["label"] for r in rows] == labels * 4  # target by target, in the file's order
+    assert [r["target"] for r in rows[::8]] == [tgt, plain, twin, twin]
     on_tgt = {r["label"]: r for r in rows if r["target"] == tgt}
     for p in points:
         main_row, copy_row = on_tgt[p[0]], on_tgt[f"{p[0]}_copy"]
@@ -159,6 +152,36 @@ def test_landmarks_on_another_part_are_transferred_on_that_part_to_the_targets_p
         np.testing.assert_allclose([float(on_twin[f"{p[0]}_copy"][c]) for c in "xyz"], 0.5 * xyz + 2 * offset,
                                    atol=1e-6)
         assert float(on_twin[f"{p[0]}_copy"]["confidence"]) == 1.0
+
+
+def test_landmarks_all_on_another_part_say_what_became_of_each_target(tmp_path, capsys):
+    """No landmark on the largest part: the targets are still read, their problems said (a
+    missing file), and the part's landmarks transferred to the others, in the target's part
+    numbering."""
+    offset = np.array([200.0, 0.0, 0.0])
+    src = with_copy(tmp_path, SRC, "src.obj", offset)
+    tgt = with_copy(tmp_path, str(SAMPLE / "cat10.off"), "tgt.obj", -offset)
+    points = [ln.split(",") for ln in (SAMPLE / "cat0_landmarks.csv").read_text().splitlines()[1:4]]
+    (tmp_path / "lm.csv").write_text("label,x,y,z\n" + "".join(
+        f"{p[0]},{xyz_cells(0.5 * np.array(p[1:4], dtype=float) + offset)}\n" for p in points))
+    missing = str(tmp_path / "missing.obj")
+    assert main(["transfer", src, str(tmp_path / "lm.csv"), tgt, missing, "-o", str(tmp_path / "o.csv")]) == 3
+    err = capsys.readouterr().err
+    assert "missing.obj" in err and "no such file" in err.lower()
+    assert "3 landmark(s) on the source's part 1 (20% of the mesh's area)" in err
+    assert "to the corresponding part of 1 of 2 target(s)" in err
+    rows = [dict(zip(TRANSFER_COLUMNS, r, strict=True)) for r in read_rows(tmp_path / "o.csv")[1:]]
+    assert [(r["target"], r["status"], r["part"]) for r in rows[:3]] == [(tgt, "ok", "1")] * 3
+    assert all(r["target"] == missing and "no such file" in r["status"].lower() for r in rows[3:])
+
+
+def with_copy(folder, path, name, offset):
+    """The mesh with a half-size copy of itself moved by ``offset``, as another connected part."""
+    from ltmg_core import read_mesh
+
+    V, F, _ = read_mesh(path)
+    write_obj(folder / name, np.vstack([V, 0.5 * V + offset]), np.vstack([F, F + len(V)]))
+    return str(folder / name)
 
 
 def test_progress_goes_to_stderr_unless_quiet(tmp_path):

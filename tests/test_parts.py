@@ -7,7 +7,7 @@ from shapes import icosphere
 from ltmg_core import NamedPoint, clean_mesh
 from ltmg_core.errors import LandmarkFileError
 from ltmg_core.inputs import snap_landmarks
-from ltmg_core.parts import ambiguous_ranks, corresponding_part, other_parts
+from ltmg_core.parts import ambiguous_ranks, corresponding_parts, other_parts, parts_mesh
 
 
 def spheres(radii, spacing=10.0, subdivisions=None):
@@ -30,7 +30,10 @@ def test_other_parts_are_ranked_by_area_with_their_shares_and_specks_left_out():
     np.testing.assert_allclose(parts[0].V.mean(axis=0), [10.0, 0.0, 0.0], atol=1e-12)  # the radius-1 sphere
     np.testing.assert_allclose(np.linalg.norm(parts[1].V - [20.0, 0.0, 0.0], axis=1), 0.5, rtol=1e-12)
     assert len(parts[0].F) == len(icosphere(2)[1])
-    assert other_parts((V, F), None) == []
+    assert other_parts((V, F), None) == [] and parts_mesh([]) is None
+    Vp, Fp = parts_mesh(parts)  # as shown: both spheres, the second's faces after the first's vertices
+    assert len(Vp) == len(parts[0].V) + len(parts[1].V) and np.array_equal(Fp[len(parts[0].F):].min(), len(parts[0].V))
+    np.testing.assert_array_equal(Vp[Fp], np.vstack([parts[0].V[parts[0].F], parts[1].V[parts[1].F]]))
 
 
 def test_a_target_part_corresponds_by_triangulation_first_then_by_rank_when_its_share_is_close():
@@ -40,21 +43,30 @@ def test_a_target_part_corresponds_by_triangulation_first_then_by_rank_when_its_
     # resized (a sphere of radius 1.2 has the triangulation of the one of radius 1).
     Vt, Ft, rt = spheres([2.0, 1.2, 1.1], spacing=12.0)
     frame = other_parts((Vt, Ft), rt.dropped_parts)
-    assert [corresponding_part(p, frame) for p in source] == [(frame[0], True), (frame[1], True)]
+    assert corresponding_parts(source, frame) == {1: (frame[0], True), 2: (frame[1], True)}
     # Another specimen (other triangulations): by rank, the largest with the largest (the share
     # of the radius-1.2 sphere, 1.44 / 7.65 of the area, is 1.09x the source's 1 / 5.81).
     Vt, Ft, rt = spheres([2.0, 1.1, 1.2], spacing=12.0, subdivisions=[2, 3, 3])
     other = other_parts((Vt, Ft), rt.dropped_parts)
-    part, shared = corresponding_part(source[0], other)
-    assert not shared and part.rank == 1 and np.isclose(part.V[:, 0].mean(), 24.0)
-    # As given to another rig: the part at the same place in the file, if it has the same
-    # triangulation, whatever its size now.
+    paired = corresponding_parts(source, other)
+    assert [(r, c.rank, carried) for r, (c, carried) in paired.items()] == [(1, 1, False), (2, 2, False)]
+    assert np.isclose(paired[1][0].V[:, 0].mean(), 24.0)
+    # The parts in another order in the file, with their triangulations: the place in the file
+    # decides, whatever the size now (the radius-1 sphere's part is the second largest here).
     Vt, Ft, rt = spheres([2.0, 1.1, 1.2], spacing=12.0)
-    assert corresponding_part(source[0], other_parts((Vt, Ft), rt.dropped_parts))[0].rank == 2
+    swapped = other_parts((Vt, Ft), rt.dropped_parts)
+    assert {r: (c.rank, carried) for r, (c, carried) in corresponding_parts(source, swapped).items()} == {
+        1: (2, True), 2: (1, True)}
+    # A target part taken by its triangulation is not given to another source part by rank: the
+    # source's part 2 (radius 0.8) has no partner then, though the target's part 2 has its rank.
+    Vs, Fs, rs = spheres([2.0, 1.0, 0.8])
+    Vt, Ft, rt = spheres([2.0, 0.95, 1.0], subdivisions=[2, 2, 3])
+    paired = corresponding_parts(other_parts((Vs, Fs), rs.dropped_parts), other_parts((Vt, Ft), rt.dropped_parts))
+    assert {r: (c.rank, carried) for r, (c, carried) in paired.items()} == {1: (2, True)}
     # A target whose first other part has 2.25x the radius-1 sphere's area (radius 1.5): none.
     Vt, Ft, rt = spheres([2.0, 1.5], subdivisions=[2, 3])
-    assert corresponding_part(source[0], other_parts((Vt, Ft), rt.dropped_parts)) == (None, False)
-    assert corresponding_part(source[1], []) == (None, False)
+    assert corresponding_parts(source[:1], other_parts((Vt, Ft), rt.dropped_parts)) == {}
+    assert corresponding_parts(source, []) == {}
 
 
 def test_parts_of_nearly_the_same_size_are_named_as_ambiguous():
