@@ -466,23 +466,7 @@ def _transfer_parts(args, parts, landmarks, params: Params, reporter, report_tar
     rows: dict[int, list[dict]] = {i: [] for i in range(len(args.targets))}
     if not on_part:
         return rows
-    pairs: list[tuple | str] = []  # per target: (source rank -> (its part, carried), its ambiguous ranks) or why not
-    for path in args.targets:
-        name = os.path.basename(path)
-        try:
-            Vt, Ft, trep = read_mesh(path)
-            target_parts = other_parts((Vt, Ft), trep.dropped_parts)
-            pairs.append((corresponding_parts(parts, target_parts, params.shared_triangulation),
-                          ambiguous_ranks(target_parts)))
-            if report_targets:
-                for w in trep.warnings:
-                    reporter.say(f"ltmg: warning: {name}: {w}")
-        except LtmgError as exc:
-            pairs.append(_short(str(exc), name))
-            if report_targets:
-                reporter.say(f"ltmg: {exc}" if str(exc).startswith(name) else f"ltmg: {name}: {exc}")
-        if report_targets:
-            reporter.advance()
+    pairs = [_target_parts(path, parts, params, reporter if report_targets else None) for path in args.targets]
     ambiguous = ambiguous_ranks(parts)
     for rank, lms in sorted(on_part.items()):
         part = parts[rank - 1]
@@ -533,6 +517,26 @@ def _transfer_parts(args, parts, landmarks, params: Params, reporter, report_tar
         else:
             reporter.say(f"ltmg: {len(lms)} landmark(s) on {where}: no target has a part that corresponds to it")
     return rows
+
+
+def _target_parts(path: str, parts, params: Params, reporter=None) -> tuple[dict, set] | str:
+    """A target's parts that correspond to the source's (source rank -> (part, carried)) and its
+    ranks of nearly equal size, or why it cannot be read; with ``reporter``, its warnings and
+    failure are said and the progress bar advanced."""
+    name = os.path.basename(path)
+    try:
+        Vt, Ft, trep = read_mesh(path)
+    except LtmgError as exc:
+        if reporter:
+            reporter.say(f"ltmg: {exc}" if str(exc).startswith(name) else f"ltmg: {name}: {exc}")
+            reporter.advance()
+        return _short(str(exc), name)
+    if reporter:
+        for w in trep.warnings:
+            reporter.say(f"ltmg: warning: {name}: {w}")
+        reporter.advance()
+    target_parts = other_parts((Vt, Ft), trep.dropped_parts)
+    return corresponding_parts(parts, target_parts, params.shared_triangulation), ambiguous_ranks(target_parts)
 
 
 def _in_input_order(targets, outcomes, part_rows: dict[int, list[dict]], landmarks) -> list[dict]:
