@@ -370,8 +370,8 @@ def cmd_transfer(args) -> int:
         raise _UsageError(str(exc)) from None
 
     t0 = time.perf_counter()
-    on_main = any(lm.part == 0 for lm in landmarks)
-    pool = _start_workers(args.jobs) if args.jobs > 1 and len(args.targets) > 1 and on_main else None
+    any_on_main = any(lm.part == 0 for lm in landmarks)
+    pool = _start_workers(args.jobs) if args.jobs > 1 and len(args.targets) > 1 and any_on_main else None
     try:
         return _transfer_all(args, Vs, Fs, landmarks, params, pool, reporter, t0, parts)
     finally:

@@ -56,12 +56,10 @@ def snap_landmarks(V: np.ndarray, F: np.ndarray, points: Sequence[NamedPoint], n
     meshes = {0: (V, F), **{p.rank: (p.V, p.F) for p in parts or ()}}
     # Each point on the closest of the parts (a tooth's landmark may lie nearer the jaw's part
     # than the skull's, though near both).
-    found = [ClosestPointFinder(*mesh).query(P) for mesh in meshes.values()]
-    nearest = np.argmin(np.stack([d for _, _, d in found]), axis=0)
-    rows = np.arange(len(P))
-    faces = np.stack([f for f, _, _ in found])[nearest, rows]
-    bary = np.stack([b for _, b, _ in found])[nearest, rows]
-    dist = np.stack([d for _, _, d in found])[nearest, rows]
+    faces, bary, dist = (np.stack(a) for a in zip(*(ClosestPointFinder(*mesh).query(P) for mesh in meshes.values()),
+                                                 strict=True))
+    nearest, rows = np.argmin(dist, axis=0), np.arange(len(P))
+    faces, bary, dist = faces[nearest, rows], bary[nearest, rows], dist[nearest, rows]
     part = np.array(list(meshes))[nearest]
     scale = sqrt_area(V, F)
     worst = int(np.argmax(dist))
