@@ -13,7 +13,7 @@ import threading
 import traceback
 from collections import deque
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cache, partial
 
 import numpy as np
@@ -24,10 +24,11 @@ from ltmg_core.family import choose_routes, kept_answers, legs_to_measure, throu
 from ltmg_core.localize import compile_kernels
 from ltmg_core.map_repair import source_symmetry
 from ltmg_core.map_samples import warm_source
-from ltmg_core.prepare import PreparedMesh, iter_prepare
+from ltmg_core.parts import MIN_PART_VERTICES, PartNumbering, corresponding_parts, result_from_parts
+from ltmg_core.prepare import PreparedMesh, iter_prepare, prepare_mesh
 from ltmg_core.surface import SurfacePoint
 from ltmg_core.threads import one_blas_thread
-from ltmg_core.transfer import Landmark, LandmarkResult, TargetSession, plan_landmark
+from ltmg_core.transfer import Landmark, LandmarkResult, TargetSession, plan_landmark, shared_triangulation_result
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +73,7 @@ class TransferBatch:
     map_distortion: float = float("nan")  # of the map behind them (a route's worse leg)
     repaired_share: float = 0.0  # of that map's samples in a part put back (a route's larger)
     descriptor_start: bool = False  # a leg's map started from the wave kernel signature (too few feature points)
+    parts_only: bool = False  # landmarks on the mesh's other parts: the map fields say nothing of the target
 
 
 @dataclass(frozen=True)
@@ -159,10 +161,14 @@ class WorkerState:
         return True
 
     def forget(self, key: str) -> None:
+        def of_mesh(k: str) -> bool:  # the mesh, or one of its other parts (part_key)
+            return k == key or k.startswith(key + "#")
+
         self.idle_work = deque(w for w in self.idle_work if w[0] != key)
-        self.prepared.pop(key, None)
+        for k in [k for k in self.prepared if of_mesh(k)]:
+            del self.prepared[k]
         self.path_solvers.pop(key, None)
-        for k in [k for k in self.sessions if key in k]:
+        for k in [k for k in self.sessions if of_mesh(k[0]) or of_mesh(k[1])]:
             del self.sessions[k]
         for k in [k for k in self.answers if key in k]:
             del self.answers[k]
@@ -202,6 +208,11 @@ class WorkerState:
             for i, res in zip(missing, results, strict=True):
                 known[keys[i][0]] = (keys[i], res)
         return [known[key[0]][1] for key in keys]
+
+
+def part_key(mesh_key: str, rank: int) -> str:
+    """The worker's key of a mesh's other part ``rank`` (:mod:`ltmg_core.parts`)."""
+    return f"{mesh_key}#part{rank}"
 
 
 class PrepareJob(Job):
@@ -274,6 +285,85 @@ class TransferJob(Job):
                                                   state.session(far_via, self.target_key)]
         yield TransferBatch(self.target_key, tuple(out), None, max(leg.map_distortion for leg in legs),
                             max(leg.repaired_share for leg in legs), any(leg.descriptor_start for leg in legs))
+
+
+class PartTransferJob(Job):
+    """Transfer source landmarks that lie on the source's other parts (a mandible beside a skull)
+    to one target: each part on its own, to the target's corresponding part, as ``ltmg transfer``
+    does (:mod:`ltmg_core.parts`: carried where the part has the source part's triangulation,
+    else a direct map between the two parts, each prepared once). Points are in the whole
+    meshes' numbering (:class:`~ltmg_core.parts.PartNumbering`) both ways."""
+
+    kind = "transfer"
+
+    def __init__(self, source_key: str, source: PartNumbering, target_key: str, target_name: str,
+                 target: PartNumbering, target_index: int, params: Params,
+                 landmarks: tuple[tuple[str, int, SurfacePoint], ...]):
+        super().__init__()
+        self.source_key, self.source = source_key, source
+        self.target_key, self.target_name, self.target = target_key, target_name, target
+        self.index, self.params = target_index, params
+        self.landmarks = landmarks  # (label, version, point on the source's whole mesh)
+
+    def run(self, state: WorkerState):
+        state.set_params(self.params)
+        paired = corresponding_parts(list(self.source.parts), list(self.target.parts), self.params.shared_triangulation)
+        on_part: dict[int, list[tuple[int, Landmark]]] = {}
+        for label, version, point in self.landmarks:
+            rank, local = self.source.to_part(point)
+            if rank:
+                on_part.setdefault(rank, []).append((version, Landmark(label, local)))
+        out = []
+        for rank, items in sorted(on_part.items()):
+            part = self.source.parts[rank - 1]
+            where = f"the source's part {rank} ({100 * part.share:.0f}% of the mesh's area)"
+            versions, lms = [v for v, _ in items], [lm for _, lm in items]
+            try:
+                if rank not in paired:
+                    raise LtmgError(f"no part of this mesh corresponds to {where}")
+                target_part, carried = paired[rank]
+                if carried:
+                    results = shared_triangulation_result(lms, target_part.V, target_part.F).landmarks
+                else:
+                    yield Progress("refine", self.index, 0.5, f"{self.target_name}: part {target_part.rank}")
+                    results = self._transfer(state, rank, target_part, lms, where)
+                results = [result_from_parts(res, self.source, rank, self.target, target_part.rank) for res in results]
+            except LtmgError as exc:
+                results = [LandmarkResult(lm.label, None, 0.0, status=str(exc)) for lm in lms]
+            except Exception as exc:  # a bug must not lose the other parts' landmarks
+                log.error("part %d to %s failed:\n%s", rank, self.target_name, traceback.format_exc())
+                results = [LandmarkResult(lm.label, None, 0.0, status=f"internal error: {exc.__class__.__name__}")
+                           for lm in lms]
+            for version, res in zip(versions, results, strict=True):
+                if res.status != "ok" and not res.status.startswith("no part"):
+                    res = replace(res, status=f"on {where}: {res.status}")
+                out.append((version, res))
+        yield TransferBatch(self.target_key, tuple(out), parts_only=True)
+
+    def _transfer(self, state: WorkerState, rank: int, target_part, lms: list[Landmark], where: str
+                  ) -> list[LandmarkResult]:
+        part = self.source.parts[rank - 1]
+        if min(len(part.V), len(target_part.V)) < MIN_PART_VERTICES:
+            raise LtmgError(f"{where} or this mesh's part has fewer than {MIN_PART_VERTICES} vertices: "
+                            "too coarse to transfer")
+        keys = part_key(self.source_key, rank), part_key(self.target_key, target_part.rank)
+        for key, p in zip(keys, (part, target_part), strict=True):
+            if key not in state.prepared:
+                state.prepared[key] = prepare_mesh(p.V, p.F, self.params, key)
+        source, target = (state.prepared[k] for k in keys)
+        if source.n_features == 0 or target.n_features == 0:
+            which = "source's" if source.n_features == 0 else "target's"
+            raise LtmgError(f"no feature points on the {which} part")
+        session = state.session(*keys)
+        plans = []
+        for lm in lms:
+            try:
+                plans.append(plan_landmark(source, lm, self.params))
+            except LtmgError as exc:
+                plans.append(exc)
+        found = iter(session.transfer_many([p for p in plans if not isinstance(p, Exception)]))
+        return [LandmarkResult(lm.label, None, 0.0, status=str(p)) if isinstance(p, Exception) else next(found)
+                for lm, p in zip(lms, plans, strict=True)]
 
 
 class RouteJob(Job):

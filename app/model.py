@@ -18,8 +18,11 @@ from qtpy import QtCore, QtGui
 from ltmg_core import Params
 from ltmg_core.confidence import REVIEW_SHARE, review_count
 from ltmg_core.landmarks_io import atomic_write_text
+from ltmg_core.parts import PartNumbering
 from ltmg_core.surface import SurfacePoint
 from ltmg_core.transfer import LandmarkResult
+
+from .jobs import frozen
 
 SESSION_VERSION = 1
 #: ``diagnostics["chosen"]`` of a landmark the user marked missing on a target.
@@ -42,12 +45,28 @@ class MeshEntry:
     warnings: tuple[str, ...] = ()
     #: The smaller connected components left out when it was read (``CleanReport.dropped_parts``).
     dropped: tuple[np.ndarray, np.ndarray] | None = field(default=None, compare=False, repr=False)
-    #: Those of them that are parts, not debris (:func:`ltmg_core.parts.other_parts`), as one mesh: shown.
-    other_parts: tuple[np.ndarray, np.ndarray] | None = field(default=None, compare=False, repr=False)
+    #: Those of them that are parts, not debris (:func:`ltmg_core.parts.other_parts`), numbered
+    #: after the largest part as one mesh: :attr:`whole_V`, :attr:`whole_F`. Landmarks and answers
+    #: are points of that whole mesh (the engine works on ``V``, ``F``, the largest part).
+    numbering: PartNumbering | None = field(default=None, compare=False, repr=False)
+    whole_V: np.ndarray | None = field(default=None, compare=False, repr=False)
+    whole_F: np.ndarray | None = field(default=None, compare=False, repr=False)
+
+    def __post_init__(self):
+        if self.numbering is None:
+            object.__setattr__(self, "numbering", PartNumbering(len(self.V), len(self.F)))
+        if self.whole_V is None:
+            V, F = self.numbering.whole(np.asarray(self.V), np.asarray(self.F))
+            object.__setattr__(self, "whole_V", frozen(V))
+            object.__setattr__(self, "whole_F", frozen(F))
 
     @property
     def name(self) -> str:
         return os.path.basename(self.path)
+
+    @property
+    def has_parts(self) -> bool:
+        return bool(self.numbering.parts)
 
 
 @dataclass(frozen=True)
@@ -291,6 +310,13 @@ class SessionModel(QtCore.QObject):
         t.error = error
         t.map_distortion, t.repaired_share, t.descriptor_start = map_distortion, repaired_share, descriptor_start
         t.ready = True
+        self.set_part_results(index, batch)
+
+    def set_part_results(self, index: int, batch: list[tuple[int, LandmarkResult]]) -> None:
+        """Store results of landmarks on the meshes' other parts (or any results) without
+        touching what is known of the target's own map; those of an old landmark version are
+        dropped."""
+        t = self.targets[index]
         current = {lm.label: lm.version for lm in self.landmarks}
         for version, res in batch:
             if current.get(res.label) == version:
@@ -442,9 +468,9 @@ class SessionModel(QtCore.QObject):
                     res = replace(missing_result(lm.label), diagnostics=diagnostics)
                 else:
                     face, bary = int(e["face"]), np.asarray(e["bary"], dtype=float)
-                    if not 0 <= face < len(t.mesh.F) or bary.shape != (3,) or not np.all(np.isfinite(bary)):
+                    if not 0 <= face < len(t.mesh.whole_F) or bary.shape != (3,) or not np.all(np.isfinite(bary)):
                         continue
-                    point = SurfacePoint.on(np.asarray(t.mesh.V), np.asarray(t.mesh.F), face, bary)
+                    point = SurfacePoint.on(t.mesh.whole_V, t.mesh.whole_F, face, bary)
                     res = LandmarkResult(lm.label, point, float(np.clip(float(e.get("confidence", 1.0)), 0.0, 1.0)),
                                          diagnostics=diagnostics)
             except (StopIteration, KeyError, ValueError, TypeError):

@@ -127,6 +127,7 @@ class MeshView(QtWidgets.QFrame):
         self.message.setStyleSheet("background: rgba(255,235,235,230); color: #a00000; padding: 6px;")
         self.message.hide()
         self.V = self.F = None
+        self.main_faces = 0
         self._triangle_frames = None
         self.mesh_actor = None
         self.others_actor = None
@@ -224,24 +225,30 @@ class MeshView(QtWidgets.QFrame):
         """The interactor style: camera, clicks, and landmarks dragged along the surface."""
         return _DragStyle(self)
 
-    def set_mesh(self, V: np.ndarray, F: np.ndarray, others: tuple[np.ndarray, np.ndarray] | None = None) -> None:
-        """Show a mesh (its largest connected part, which landmarks lie on) and its ``others``
-        parts, in another colour (a click there places nothing: :attr:`SourceView.other_part_clicked`)."""
+    def set_mesh(self, V: np.ndarray, F: np.ndarray, main_faces: int | None = None) -> None:
+        """Show a mesh: its first ``main_faces`` faces (default all: its largest connected part,
+        which the engine matches), and after them its other parts in another colour (a mandible
+        beside a skull: :class:`~ltmg_core.parts.PartNumbering`'s whole mesh). Points picked on
+        either are points of the whole mesh."""
         for name in ("mesh", "others", "markers", "labels", "graph", "features", "ghosts"):
             self.plotter.remove_actor(name, render=False)
         self._marker_actor = self._label_actor = self._line_actor = self._feature_actor = None
         self._ghost_actor = None
         self.ghost_points, self.ghost_keys = np.zeros((0, 3)), []
         self.V, self.F = V, F
+        self.main_faces = len(F) if main_faces is None else int(main_faces)
         self._triangle_frames = None  # for look_at's line-of-sight tests, made on first use
-        mesh = pv.PolyData(np.asarray(V, dtype=float), _faces_array(F))
+        main_F = np.asarray(F)[:self.main_faces]
+        main_vertices = int(main_F.max()) + 1  # the largest part's vertices come first
+        mesh = pv.PolyData(np.asarray(V, dtype=float)[:main_vertices], _faces_array(main_F))
         self.mesh_actor = self.plotter.add_mesh(mesh, color=MESH_COLOR, smooth_shading=True,
                                                 split_sharp_edges=False, pickable=True, name="mesh")
         self.others_actor = None
-        if others is not None and len(others[1]):
-            self.others_actor = self.plotter.add_mesh(
-                pv.PolyData(np.asarray(others[0], dtype=float), _faces_array(others[1])), color=OTHER_PARTS_COLOR,
-                smooth_shading=True, split_sharp_edges=False, pickable=True, name="others")
+        if self.main_faces < len(F):
+            others = pv.PolyData(np.asarray(V, dtype=float)[main_vertices:],
+                                 _faces_array(np.asarray(F)[self.main_faces:] - main_vertices))
+            self.others_actor = self.plotter.add_mesh(others, color=OTHER_PARTS_COLOR, smooth_shading=True,
+                                                      split_sharp_edges=False, pickable=True, name="others")
         self.marker_radius = 0.015 * float(np.linalg.norm(np.ptp(V, axis=0)))
         self._frame()
         self._warmed = False
@@ -456,22 +463,17 @@ class MeshView(QtWidgets.QFrame):
 
     def pick_surface(self, x: float, y: float) -> SurfacePoint | None:
         """The surface point under display position (x, y): exact face and barycentric coordinates
-        (None off the mesh, and on its other parts: :meth:`other_part_at`)."""
+        on the whole mesh (None off it)."""
         picker = self._pick(x, y)
-        if picker is None or picker.GetActor() is not self.mesh_actor:
+        if picker is None or picker.GetCellId() < 0:
             return None
-        face = picker.GetCellId()
-        if face < 0 or face >= len(self.F):
+        face = picker.GetCellId() + (self.main_faces if picker.GetActor() is self.others_actor else 0)
+        if face >= len(self.F):
             return None
         p = np.array(picker.GetPickPosition())
         tri = self.V[self.F[face]]
         bary, _ = closest_points_on_triangles(p[None], tri[None, 0], tri[None, 1], tri[None, 2])
         return SurfacePoint.on(self.V, self.F, face, bary[0])
-
-    def other_part_at(self, x: float, y: float) -> bool:
-        """Whether the surface under display position (x, y) is one of the mesh's other parts."""
-        picker = self._pick(x, y)
-        return picker is not None and self.others_actor is not None and picker.GetActor() is self.others_actor
 
     def _pick(self, x: float, y: float) -> vtkCellPicker | None:
         """A cell picker that hit the mesh or its other parts (the nearest) at (x, y), or None."""
@@ -601,7 +603,6 @@ class SourceView(MeshView):
     """The source mesh: click to place a landmark, drag a landmark to slide it on the surface."""
 
     surface_clicked = QtCore.Signal(object)          # SurfacePoint
-    other_part_clicked = QtCore.Signal()             # a click on one of the mesh's other parts
 
     def __init__(self, parent=None):
         super().__init__("source", parent, min_size=(420, 360))
@@ -614,5 +615,3 @@ class SourceView(MeshView):
         point = self.pick_surface(x, y)
         if point is not None:
             self.surface_clicked.emit(point)
-        elif self.other_part_at(x, y):
-            self.other_part_clicked.emit()

@@ -23,7 +23,7 @@ from ltmg_core.landmarks_io import (
 )
 from ltmg_core.mesh import MESH_EXTENSIONS
 from ltmg_core.params import Params
-from ltmg_core.parts import other_parts, parts_mesh
+from ltmg_core.parts import PartNumbering, other_parts
 from ltmg_core.shared_mesh import same_triangulation
 from ltmg_core.surface import SurfacePoint
 from ltmg_core.transfer import Landmark, shared_triangulation_result
@@ -31,6 +31,7 @@ from ltmg_core.transfer import Landmark, shared_triangulation_result
 from .jobs import (
     ForgetJob,
     MeshData,
+    PartTransferJob,
     Paths,
     PathsJob,
     PreparedInfo,
@@ -130,7 +131,6 @@ class MainWindow(QtWidgets.QMainWindow):
     def _build_ui(self) -> None:
         self.source_view = SourceView(self)
         self.source_view.surface_clicked.connect(self._on_surface_clicked)
-        self.source_view.other_part_clicked.connect(self._on_other_part_clicked)
         self.source_view.marker_pressed.connect(self.model.select)
         self.source_view.marker_dropped.connect(self._on_marker_dropped)
         self.table = LandmarkTable(self.model, self)
@@ -244,8 +244,9 @@ class MainWindow(QtWidgets.QMainWindow):
             return None
         for w in rep.warnings:
             self.status_text.setText(f"{os.path.basename(path)}: {w}")
+        numbering = PartNumbering(len(V), len(F), tuple(other_parts((V, F), rep.dropped_parts)))
         return MeshEntry(uuid.uuid4().hex, os.path.abspath(path), frozen(V), frozen(F), rep.warnings,
-                         rep.dropped_parts, parts_mesh(other_parts((V, F), rep.dropped_parts)))
+                         rep.dropped_parts, numbering)
 
     def load_source(self, path: str) -> bool:
         mesh = self._read(path)
@@ -255,7 +256,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if self.model.source is not None:
             self._submit(ForgetJob((self.model.source.key,)))
         self.model.set_source(mesh)
-        self.source_view.set_mesh(mesh.V, mesh.F, mesh.other_parts)
+        self.source_view.set_mesh(mesh.whole_V, mesh.whole_F, len(mesh.F))
         self.source_view.set_title(f"source: {mesh.name}")
         self._submit(PrepareJob(MeshData(mesh.key, mesh.name, mesh.V, mesh.F), self._job_params(), None))
         for i in range(len(self.model.targets)):
@@ -272,7 +273,7 @@ class MainWindow(QtWidgets.QMainWindow):
                 continue
             i = self.model.add_target(mesh)
             view = MeshView(mesh.name, self, min_size=(TARGET_WIDTH, TARGET_HEIGHT), closable=True)
-            view.set_mesh(mesh.V, mesh.F, mesh.other_parts)
+            view.set_mesh(mesh.whole_V, mesh.whole_F, len(mesh.F))
             view.close_requested.connect(lambda key=mesh.key: self.remove_target(key))
             view.ghost_clicked.connect(lambda label, k, key=mesh.key: self._accept_alternative(key, label, k))
             view.marker_clicked.connect(self.model.select)
@@ -326,11 +327,12 @@ class MainWindow(QtWidgets.QMainWindow):
             self.report_error("open a source mesh first")
             return False
         try:
-            landmarks = snap_landmarks(np.asarray(src.V), np.asarray(src.F), points, name, dropped=src.dropped)
+            landmarks = snap_landmarks(np.asarray(src.V), np.asarray(src.F), points, name, dropped=src.dropped,
+                                       parts=src.numbering.parts)
         except LandmarkFileError as exc:
             self.report_error(str(exc))
             return False
-        self.model.replace_landmarks([(lm.label, lm.point) for lm in landmarks])
+        self.model.replace_landmarks([(lm.label, src.numbering.from_part(lm.part, lm.point)) for lm in landmarks])
         return True
 
     def import_landmarks(self, path: str) -> bool:
@@ -358,9 +360,9 @@ class MainWindow(QtWidgets.QMainWindow):
             try:
                 face = int(entry["face"])
                 bary = np.asarray(entry["bary"], dtype=float)
-                if not (0 <= face < len(src.F)) or bary.shape != (3,) or not np.all(np.isfinite(bary)):
+                if not (0 <= face < len(src.whole_F)) or bary.shape != (3,) or not np.all(np.isfinite(bary)):
                     raise ValueError
-                points.append((str(entry["label"]), SurfacePoint.on(np.asarray(src.V), np.asarray(src.F), face, bary)))
+                points.append((str(entry["label"]), SurfacePoint.on(src.whole_V, src.whole_F, face, bary)))
             except (KeyError, ValueError, TypeError):
                 self.report_error(f"{os.path.basename(path)}: a landmark does not fit the source mesh; skipped")
         if points:
@@ -458,7 +460,20 @@ class MainWindow(QtWidgets.QMainWindow):
             if self._shares_triangulation(i):
                 self._carry_shared(i, set(labels))
             elif t.prepared and m.source_prepared:
-                self._submit(TransferJob(m.source.key, t.mesh.key, i, self._job_params(), items))
+                self._submit_transfers(i, items)
+
+    def _submit_transfers(self, i: int, items, main: bool = True) -> None:
+        """Transfer some landmarks (``_landmark_tuples``) to target ``i``: those on the source's
+        largest part by the engine's map (with ``main``, even none: the target is then matched
+        and refined), those on its other parts part by part (:class:`PartTransferJob`)."""
+        m, t = self.model, self.model.targets[i]
+        on_parts = tuple(x for x in items if x[2].face >= len(m.source.F))
+        if main:
+            on_main = tuple(x for x in items if x[2].face < len(m.source.F))
+            self._submit(TransferJob(m.source.key, t.mesh.key, i, self._job_params(), on_main))
+        if on_parts:
+            self._submit(PartTransferJob(m.source.key, m.source.numbering, t.mesh.key, t.mesh.name,
+                                         t.mesh.numbering, i, self._job_params(), on_parts))
 
     def _shares_triangulation(self, i: int) -> bool:
         """Target ``i`` has the source's triangulation (frames of one animation, meshes registered
@@ -471,11 +486,16 @@ class MainWindow(QtWidgets.QMainWindow):
         return same_triangulation(m.source.V, m.source.F, t.mesh.V, t.mesh.F)
 
     def _carry_shared(self, i: int, labels=None) -> None:
+        """The landmarks on the source's largest part carried to target ``i``'s (the same
+        triangulation); those on its other parts are transferred part by part (their parts may
+        differ)."""
         m, t = self.model, self.model.targets[i]
         current = [lm for lm in m.landmarks if labels is None or lm.label in labels]
-        result = shared_triangulation_result([Landmark(lm.label, lm.point) for lm in current], t.mesh.V, t.mesh.F)
+        on_main = [lm for lm in current if lm.point.face < len(m.source.F)]
+        result = shared_triangulation_result([Landmark(lm.label, lm.point) for lm in on_main], t.mesh.V, t.mesh.F)
         t.route, t.opinions = None, ()  # (not marked prepared: with another source it is prepared by the worker)
-        m.set_target_results(i, [(lm.version, res) for lm, res in zip(current, result.landmarks, strict=True)], None)
+        m.set_target_results(i, [(lm.version, res) for lm, res in zip(on_main, result.landmarks, strict=True)], None)
+        self._submit_transfers(i, tuple((lm.label, lm.version, lm.point) for lm in current), main=False)
 
     def _set_target_title(self, i: int, via_name: str | None = None) -> None:
         t = self.model.targets[i]
@@ -512,8 +532,7 @@ class MainWindow(QtWidgets.QMainWindow):
             elif m.source_prepared:
                 stale = m.stale_labels(i)
                 if stale or not t.ready:  # an empty transfer still matches and refines the target
-                    self._submit(TransferJob(m.source.key, t.mesh.key, i, self._job_params(),
-                                             self._landmark_tuples(set(stale))))
+                    self._submit_transfers(i, self._landmark_tuples(set(stale)))
         self._route_family()
 
     def _route_family(self) -> None:
@@ -548,7 +567,7 @@ class MainWindow(QtWidgets.QMainWindow):
             if (t.route, t.opinions) != (via, opinions):
                 t.route, t.opinions = via, opinions
                 t.versions.clear()
-                self._submit(TransferJob(m.source.key, key, i, self._job_params(), self._landmark_tuples()))
+                self._submit_transfers(i, self._landmark_tuples())
 
     def cancel(self) -> None:
         self.worker.cancel_all()
@@ -567,7 +586,7 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _on_job_finished(self, job) -> None:
         self._pending_jobs.discard(job)
-        if isinstance(job, PrepareJob | TransferJob):
+        if isinstance(job, PrepareJob | TransferJob | PartTransferJob):
             i = self._job_target(job)
             if 0 <= i < len(self._target_views) and not self._pending_for(i):
                 self._target_views[i].set_progress(None)
@@ -578,7 +597,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self.status_text.setText("ready")
 
     def _job_target(self, job) -> int:
-        key = job.target_key if isinstance(job, TransferJob) else job.mesh.key
+        key = job.target_key if isinstance(job, TransferJob | PartTransferJob) else job.mesh.key
         return self.model.target_index(key)
 
     def _on_worker_restarted(self) -> None:
@@ -603,7 +622,7 @@ class MainWindow(QtWidgets.QMainWindow):
             elif self.model.source and job.mesh.key == self.model.source.key:
                 self.model.source_error = message
                 self.source_view.set_error(message)
-        elif isinstance(job, TransferJob):
+        elif isinstance(job, TransferJob | PartTransferJob):
             i = self.model.target_index(job.target_key)
             if i >= 0:
                 self._target_views[i].set_error(message)
@@ -614,7 +633,7 @@ class MainWindow(QtWidgets.QMainWindow):
             return  # queued before the cancel reached the worker: paint nothing
         m = self.model
         if isinstance(payload, Progress):
-            i = self._job_target(job) if isinstance(job, PrepareJob | TransferJob) else -1
+            i = self._job_target(job) if isinstance(job, PrepareJob | TransferJob | PartTransferJob) else -1
             self._progress_pending[i] = payload.fraction
             self._progress_pending["status"] = (payload.message, payload.fraction)
             if not self._progress_timer.isActive():
@@ -637,19 +656,23 @@ class MainWindow(QtWidgets.QMainWindow):
                 t.feature_vertices = payload.feature_vertices
                 self._paint_features(payload.key)
                 if m.source_prepared and not self._shares_triangulation(i):
-                    self._submit(TransferJob(m.source.key, t.mesh.key, i, self._job_params(), self._landmark_tuples()))
+                    self._submit_transfers(i, self._landmark_tuples())
                     self._route_family()
         elif isinstance(payload, RouteInfo):
             self._apply_routes(payload)
         elif isinstance(payload, TransferBatch):
             i = m.target_index(payload.target_key)
-            if i >= 0 and not self._shares_triangulation(i):  # (a transfer asked for before the source changed)
+            if i >= 0 and payload.parts_only:
+                m.set_part_results(i, list(payload.results))
+            elif i >= 0 and not self._shares_triangulation(i):  # (a transfer asked for before the source changed)
                 m.set_target_results(i, list(payload.results), payload.error, payload.map_distortion,
                                      payload.repaired_share, payload.descriptor_start)
                 t = m.targets[i]
                 self._set_target_title(i, None if t.route is None else self._mesh_name(t.route))
-                if m.selected and any(res.label == m.selected for _, res in payload.results):
-                    self._request_graph_paths(only_key=payload.target_key)
+            else:
+                return
+            if m.selected and any(res.label == m.selected for _, res in payload.results):
+                self._request_graph_paths(only_key=payload.target_key)
         elif isinstance(payload, Paths):
             self._queue_paint(("paths", payload.mesh_key), lambda: self._paint_paths(payload))
 
@@ -664,7 +687,8 @@ class MainWindow(QtWidgets.QMainWindow):
             self.status_progress.setValue(int(100 * fraction))
 
     def _pending_for(self, i: int) -> bool:
-        return any(isinstance(j, TransferJob | PrepareJob) and self._job_target(j) == i for j in self._pending_jobs)
+        return any(isinstance(j, TransferJob | PartTransferJob | PrepareJob) and self._job_target(j) == i
+                   for j in self._pending_jobs)
 
     # -- painting ----------------------------------------------------------------------------------
 
@@ -749,10 +773,10 @@ class MainWindow(QtWidgets.QMainWindow):
                 source_nodes, source_from = res.graph_source, t.mesh.key
             if only_key in (None, t.mesh.key):
                 pairs = _complete_pairs(res.graph_target)
-                self._submit(PathsJob(t.mesh.key, f"graph:{label}", t.mesh.V, t.mesh.F, pairs))
+                self._submit(PathsJob(t.mesh.key, f"graph:{label}", t.mesh.whole_V, t.mesh.whole_F, pairs))
         if source_nodes is not None and only_key in (None, source_from):
             pairs = _complete_pairs(source_nodes)
-            self._submit(PathsJob(m.source.key, f"graph:{label}", m.source.V, m.source.F, pairs))
+            self._submit(PathsJob(m.source.key, f"graph:{label}", m.source.whole_V, m.source.whole_F, pairs))
 
     def _paint_paths(self, paths: Paths) -> None:
         m = self.model
@@ -786,14 +810,9 @@ class MainWindow(QtWidgets.QMainWindow):
             show = self.show_features and fv is not None
             view.set_features(np.asarray(mesh.V)[fv] if show else None)
             if self.show_full_graph and fv is not None and not m.selected:
-                self._submit(PathsJob(mesh.key, "full:", mesh.V, mesh.F, _complete_pairs(fv)))
+                self._submit(PathsJob(mesh.key, "full:", mesh.whole_V, mesh.whole_F, _complete_pairs(fv)))
 
     # -- user actions -----------------------------------------------------------------------------
-
-    def _on_other_part_clicked(self) -> None:
-        self.status_text.setText("That is another connected part of the source: the app places landmarks on its "
-                                 "largest part only (the command line, ltmg transfer, transfers landmarks on the "
-                                 "other parts, part by part)")
 
     def _on_surface_clicked(self, point: SurfacePoint) -> None:
         label = self.model.add_landmark(point)
@@ -1065,10 +1084,8 @@ class MainWindow(QtWidgets.QMainWindow):
         if m.source is not None:
             pts = []
             for lm in m.landmarks:
-                p = lm.point
-                rows.append({"mesh": m.source.path, "label": lm.label, "x": p.xyz[0], "y": p.xyz[1], "z": p.xyz[2],
-                             "face": p.face, "b0": p.bary[0], "b1": p.bary[1], "b2": p.bary[2], "confidence": 1.0})
-                pts.append(NamedPoint(lm.label, tuple(map(float, p.xyz))))
+                rows.append(_export_row(m.source, lm.label, lm.point, 1.0))
+                pts.append(NamedPoint(lm.label, tuple(map(float, lm.point.xyz))))
             per_mesh.append((m.source, pts))
         for t in m.targets:
             pts = []
@@ -1076,11 +1093,8 @@ class MainWindow(QtWidgets.QMainWindow):
                 res = t.results.get(lm.label)
                 if res is None or res.point is None:
                     continue
-                p = res.point
-                rows.append({"mesh": t.mesh.path, "label": lm.label, "x": p.xyz[0], "y": p.xyz[1], "z": p.xyz[2],
-                             "face": p.face, "b0": p.bary[0], "b1": p.bary[1], "b2": p.bary[2],
-                             "confidence": res.confidence})
-                pts.append(NamedPoint(lm.label, tuple(map(float, p.xyz))))
+                rows.append(_export_row(t.mesh, lm.label, res.point, res.confidence))
+                pts.append(NamedPoint(lm.label, tuple(map(float, res.point.xyz))))
             per_mesh.append((t.mesh, pts))
         try:
             atomic_write_text(path, format_rows(EXPORT_COLUMNS, rows))
@@ -1164,6 +1178,16 @@ class MainWindow(QtWidgets.QMainWindow):
         for v in self._all_views():
             v.plotter.close()
         super().closeEvent(event)
+
+
+def _export_row(mesh: MeshEntry, label: str, point: SurfacePoint, confidence: float) -> dict:
+    """A row of the exported CSV: ``face`` numbered on the part the point lies on (``part``: 0
+    for the largest, as ``ltmg transfer`` writes them)."""
+    part, local = mesh.numbering.to_part(point)
+    x, y, z = point.xyz
+    b0, b1, b2 = point.bary
+    return {"mesh": mesh.path, "label": label, "x": x, "y": y, "z": z, "face": local.face, "b0": b0, "b1": b1,
+            "b2": b2, "confidence": confidence, "part": part}
 
 
 def _complete_pairs(vertices) -> tuple[tuple[int, int], ...]:

@@ -473,7 +473,7 @@ def format_specimens(specimens: Sequence[tuple[str, Sequence[Sequence[float] | N
 
 TRANSFER_COLUMNS = ("target", "label", "x", "y", "z", "face", "b0", "b1", "b2", "confidence", "rank", "status",
                     "part")
-EXPORT_COLUMNS = ("mesh", "label", "x", "y", "z", "face", "b0", "b1", "b2", "confidence")
+EXPORT_COLUMNS = ("mesh", "label", "x", "y", "z", "face", "b0", "b1", "b2", "confidence", "part")
 
 
 def format_rows(columns: Sequence[str], rows: Iterable[dict]) -> str:

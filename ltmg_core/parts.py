@@ -19,12 +19,13 @@ Parts below :data:`MIN_PART_SHARE` of the whole area are scan debris and stay ig
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .mesh import clean_mesh, face_areas, face_components, submesh
 from .shared_mesh import same_triangulation
+from .surface import SurfacePoint
 
 #: Parts smaller than this share of the whole surface are debris, not parts.
 MIN_PART_SHARE = 0.01
@@ -162,3 +163,88 @@ def ambiguous_ranks(parts: list[MeshPart]) -> set[int]:
         if b.share > (1.0 - SIZE_TIE) * a.share:
             out.update((a.rank, b.rank))
     return out
+
+
+@dataclass(frozen=True)
+class PartNumbering:
+    """A mesh's largest part and its other parts numbered as one mesh: the largest part's
+    vertices and faces first, then each other part's, by rank (as the app shows and picks them).
+
+    Attributes
+    ----------
+    n_vertices, n_faces : int
+        The largest part's.
+    parts : tuple of MeshPart
+        The other parts, by rank (:func:`other_parts`).
+    """
+
+    n_vertices: int
+    n_faces: int
+    parts: tuple[MeshPart, ...] = ()
+
+    @property
+    def vertex_starts(self) -> np.ndarray:
+        """(k + 1,) int: where each part's vertices start (the largest part's first)."""
+        return np.cumsum([0, self.n_vertices] + [len(p.V) for p in self.parts])[:-1]
+
+    @property
+    def face_starts(self) -> np.ndarray:
+        """(k + 1,) int: where each part's faces start (the largest part's first)."""
+        return np.cumsum([0, self.n_faces] + [len(p.F) for p in self.parts])[:-1]
+
+    def whole(self, V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The whole mesh in this numbering.
+
+        Parameters
+        ----------
+        V : (n, 3) float
+        F : (m, 3) int
+            The largest part.
+
+        Returns
+        -------
+        V : (n', 3) float
+        F : (m', 3) int
+        """
+        if not self.parts:
+            return V, F
+        others = parts_mesh(list(self.parts))
+        return np.vstack([V, others[0]]), np.vstack([F, others[1] + len(V)])
+
+    def part_of(self, face: int) -> int:
+        """The rank of the part a face of the whole mesh lies on (0: the largest)."""
+        return int(np.searchsorted(self.face_starts, int(face), side="right")) - 1
+
+    def to_part(self, point: SurfacePoint) -> tuple[int, SurfacePoint]:
+        """A point of the whole mesh as (rank, the same point in its part's own numbering)."""
+        rank = self.part_of(point.face)
+        return rank, replace(point, face=int(point.face - self.face_starts[rank]))
+
+    def from_part(self, rank: int, point: SurfacePoint) -> SurfacePoint:
+        """A point in part ``rank``'s own numbering as a point of the whole mesh."""
+        return replace(point, face=int(point.face + self.face_starts[rank]))
+
+
+def result_from_parts(result, source: PartNumbering, source_rank: int, target: PartNumbering, target_rank: int):
+    """A landmark's result computed between two parts, in the whole meshes' numbering: its
+    answer and alternatives on the target, its graph's vertices on both meshes.
+
+    Parameters
+    ----------
+    result : LandmarkResult
+    source, target : PartNumbering
+    source_rank, target_rank : int
+        The parts it was computed between.
+
+    Returns
+    -------
+    LandmarkResult
+    """
+    s0, t0 = int(source.vertex_starts[source_rank]), int(target.vertex_starts[target_rank])
+    return replace(
+        result,
+        point=None if result.point is None else target.from_part(target_rank, result.point),
+        alternatives=tuple((target.from_part(target_rank, p), c, kind) for p, c, kind in result.alternatives),
+        graph_source=np.asarray(result.graph_source) + s0,
+        graph_target=np.asarray(result.graph_target) + t0,
+    )

@@ -120,14 +120,14 @@ def test_transferred_markers_and_export_import_round_trip(qtbot, window, tmp_pat
     written = win.export_landmarks(str(out))
     with open(out, newline="") as fh:
         rows = list(csv.DictReader(fh))
-    assert list(rows[0]) == ["mesh", "label", "x", "y", "z", "face", "b0", "b1", "b2", "confidence"]
+    assert list(rows[0]) == ["mesh", "label", "x", "y", "z", "face", "b0", "b1", "b2", "confidence", "part"]
     for t in win.model.targets:
         mine = {r["label"]: r for r in rows if r["mesh"] == t.mesh.path}
         assert len(mine) == 12
         for label, res in t.results.items():
             r = mine[label]
             np.testing.assert_allclose([float(r["x"]), float(r["y"]), float(r["z"])], res.point.xyz)
-            assert int(r["face"]) == res.point.face
+            assert int(r["face"]) == res.point.face and r["part"] == "0"
     stems = {os.path.basename(p) for p in written}
     for stem in ("cat0", "cat1", "cat10"):
         assert {f"{stem}.fcsv", f"{stem}.mrk.json", f"{stem}.pp"} <= stems
@@ -310,31 +310,85 @@ def test_bad_input_gives_a_message_and_loses_nothing(qtbot, window, tmp_path, ca
     assert win.model.source is not None and win.model.source.name == "cat0.off"
 
 
-def test_landmarks_on_a_separate_part_of_the_source_are_refused_as_such(qtbot, window, tmp_path):
-    """A source of two connected parts is used by its largest; importing landmarks placed on the
-    other says so (not "another mesh"), and the landmarks already placed stay."""
+def test_landmarks_on_a_separate_part_of_the_source_are_transferred_on_that_part(qtbot, window, tmp_path):
+    """Source and target each with a half-size copy of themselves beside them (another connected
+    part, 20% of the area), as in the CLI's test: the parts are shown in their own colour, a click
+    on the source's copy places a landmark there, and landmarks imported on the copy land on the
+    target's copy on the same faces and barycentric coordinates as the same landmarks on the
+    largest part; exported with ``part`` 1 and the part's own face numbers, and kept by a saved
+    session. A debris speck (under 1% of the area) is still refused as such."""
+    offset = np.array([200.0, 0.0, 0.0])
     V, F, _ = read_mesh(str(SAMPLE / "cat0.off"))
-    S, G = icosphere(2)
-    ball = 10.0 * S + V.max(axis=0) + 20.0
-    write_obj(tmp_path / "two.obj", np.vstack([V, ball]), np.vstack([F, G + len(V)]))
-    win = window(source=str(tmp_path / "two.obj"))
-    assert "2 connected components" in win.status_text.text()
-    (tmp_path / "ok.csv").write_text(f"label,x,y,z\nA,{xyz_cells(V[0])}\n")
-    assert win.import_landmarks(str(tmp_path / "ok.csv"))
-    (tmp_path / "apart.csv").write_text(f"label,x,y,z\nB,{xyz_cells(ball[0])}\n")
-    assert not win.import_landmarks(str(tmp_path / "apart.csv"))
-    assert "separate part" in win.last_error and "another mesh" not in win.last_error
-    assert [lm.label for lm in win.model.landmarks] == ["A"]
-    # The ball is shown in its own colour; a click on it places nothing and says why.
+    S, G = icosphere(1)
+    speck = 0.5 * S + V.max(axis=0) + 20.0
+    write_obj(tmp_path / "src.obj", np.vstack([V, 0.5 * V + offset, speck]),
+              np.vstack([F, F + len(V), G + 2 * len(V)]))
+    Vt, Ft, _ = read_mesh(TARGETS[1])
+    write_obj(tmp_path / "tgt.obj", np.vstack([Vt, 0.5 * Vt - offset]), np.vstack([Ft, Ft + len(Vt)]))
+    points = [ln.split(",") for ln in (SAMPLE / "cat0_landmarks.csv").read_text().splitlines()[1:4]]
+    body = [f"{p[0]},{p[1]},{p[2]},{p[3]}" for p in points]
+    body += [f"{p[0]}_copy,{xyz_cells(0.5 * np.array(p[1:4], dtype=float) + offset)}" for p in points]
+    (tmp_path / "lm.csv").write_text("label,x,y,z\n" + "\n".join(body) + "\n")
+    # The source's twin, moved (its triangulation, parts included): everything carried exactly.
+    write_obj(tmp_path / "twin.obj", np.vstack([V, 0.5 * V + offset]) + 50.0, np.vstack([F, F + len(V)]))
+    win = window(source=str(tmp_path / "src.obj"), targets=[str(tmp_path / "tgt.obj"), str(tmp_path / "twin.obj")],
+                 landmarks=str(tmp_path / "lm.csv"))
+    src, tgt, twin = win.model.source, win.model.targets[0], win.model.targets[1]
+    assert [p.rank for p in src.numbering.parts] == [1] and len(src.whole_F) == 2 * len(src.F)
     view = win.source_view
-    assert view.others_actor is not None and view.others_actor.GetMapper().GetInput().GetNumberOfPoints() == len(S)
-    view.plotter.camera.focal_point = ball.mean(axis=0)
+    assert view.others_actor is not None and view.others_actor.GetMapper().GetInput().GetNumberOfCells() == len(F)
+    qtbot.waitUntil(lambda: idle(win) and len(tgt.results) == 6 and len(twin.results) == 6, timeout=WAIT)
+    for lm in win.model.landmarks:
+        carried = twin.results[lm.label]
+        assert carried.confidence == 1.0 and carried.point.face == lm.point.face
+        np.testing.assert_allclose(carried.point.xyz, lm.point.xyz + 50.0, atol=1e-9)
+    n_faces = len(tgt.mesh.F)
+    for p in points:
+        main, copy = tgt.results[p[0]], tgt.results[f"{p[0]}_copy"]
+        assert main.status == "ok" and copy.status == "ok"
+        assert main.point.face < n_faces and copy.point.face == main.point.face + n_faces
+        np.testing.assert_allclose(copy.point.bary, main.point.bary, atol=1e-6)
+        np.testing.assert_allclose(copy.point.xyz, 0.5 * main.point.xyz - offset, atol=1e-6 * 200)
+        np.testing.assert_allclose(copy.confidence, main.confidence, atol=1e-6)
+    # Painted where the answers are.
+    tview = win._target_views[0]
+    painted = dict(zip(tview.marker_labels, tview.marker_points, strict=True))
+    np.testing.assert_allclose(painted[f"{points[0][0]}_copy"], tgt.results[f"{points[0][0]}_copy"].point.xyz)
+    # Its minimal graph, drawn on the copies.
+    win.model.select(f"{points[0][0]}_copy")
+    views = [win.source_view, tview]
+    qtbot.waitUntil(lambda: idle(win) and all(v._line_actor is not None for v in views), timeout=WAIT)
+    for v, shift in zip(views, (offset, -offset), strict=True):
+        drawn = np.asarray(v._line_actor.GetMapper().GetInput().GetPoints().GetData())
+        assert np.all(np.linalg.norm(drawn - shift, axis=1) < 0.6 * np.linalg.norm(V, axis=1).max())
+    # Exported on the part's own numbering, as ltmg transfer writes it.
+    out = tmp_path / "out.csv"
+    win.export_landmarks(str(out))
+    with open(out, newline="") as fh:
+        rows = {(r["mesh"], r["label"]): r for r in csv.DictReader(fh)}
+    for mesh in (src, tgt.mesh):
+        for p in points:
+            main, copy = rows[(mesh.path, p[0])], rows[(mesh.path, f"{p[0]}_copy")]
+            assert (main["part"], copy["part"]) == ("0", "1") and copy["face"] == main["face"]
+    # A session keeps them on the part.
+    win.model.save(str(tmp_path / "s.json"))
+    assert win.open_session(str(tmp_path / "s.json"))
+    again = {lm.label: lm.point for lm in win.model.landmarks}
+    assert again[f"{points[0][0]}_copy"].face >= len(win.model.source.F)
+    np.testing.assert_allclose(again[f"{points[0][0]}_copy"].xyz, 0.5 * np.array(points[0][1:4], dtype=float)
+                               + offset, atol=1.0)
+    # A click on the source's copy places a landmark there; a point on the speck is refused.
+    view = win.source_view
+    target = 0.5 * V[int(np.argmax(V[:, 1]))] + offset
+    view.plotter.camera.focal_point = target
+    view.plotter.camera.position = target + np.array([0.0, 400.0, 0.0])
     view.plotter.render()
-    at = view.display_position(ball.mean(axis=0))
-    assert view.pick_surface(*at) is None and view.other_part_at(*at)
-    view.clicked_at(*at)
-    assert [lm.label for lm in win.model.landmarks] == ["A"]
-    assert "another connected part" in win.status_text.text()
+    n = len(win.model.landmarks)
+    view.clicked_at(*view.display_position(target))
+    assert len(win.model.landmarks) == n + 1 and win.model.landmarks[-1].point.face >= len(win.model.source.F)
+    (tmp_path / "speck.csv").write_text(f"label,x,y,z\nB,{xyz_cells(speck[0])}\n")
+    assert not win.import_landmarks(str(tmp_path / "speck.csv"))
+    assert "separate part" in win.last_error and "another mesh" not in win.last_error
 
 
 def test_session_save_and_restore(qtbot, window, tmp_path):

@@ -91,3 +91,39 @@ def test_landmarks_are_snapped_to_the_closest_part_and_refused_on_debris():
         snap_landmarks(V, F, points, dropped=report.dropped_parts)
     with pytest.raises(LandmarkFileError, match="smaller than 1% of its area"):
         snap_landmarks(V, F, [NamedPoint("d", (20.04, 0.0, 0.0))], dropped=report.dropped_parts, parts=parts)
+
+
+def test_a_meshs_parts_are_numbered_as_one_mesh_after_its_largest_part():
+    """The largest part's vertices and faces first, then each other part's by rank: a point of
+    the whole mesh goes to its part's own numbering and back, and a result computed between
+    two parts comes back with its answer, alternatives and graph in the whole meshes' numbering."""
+    from ltmg_core import SurfacePoint
+    from ltmg_core.parts import PartNumbering, result_from_parts
+    from ltmg_core.transfer import LandmarkResult
+
+    V, F, report = spheres([2.0, 1.0, 0.5])
+    parts = other_parts((V, F), report.dropped_parts)
+    numbering = PartNumbering(len(V), len(F), tuple(parts))
+    m = len(F)  # 320 faces per sphere at 2 subdivisions, 162 vertices
+    np.testing.assert_array_equal(numbering.face_starts, [0, m, 2 * m])
+    np.testing.assert_array_equal(numbering.vertex_starts, [0, len(V), 2 * len(V)])
+    Vw, Fw = numbering.whole(V, F)
+    np.testing.assert_array_equal(Vw[Fw[m + 5]], parts[0].V[parts[0].F[5]])
+    np.testing.assert_array_equal(Vw[Fw[2 * m + 7]], parts[1].V[parts[1].F[7]])
+    assert [numbering.part_of(f) for f in (0, m - 1, m, 2 * m - 1, 2 * m)] == [0, 0, 1, 1, 2]
+    point = SurfacePoint.on(Vw, Fw, 2 * m + 7, [0.2, 0.3, 0.5])
+    rank, local = numbering.to_part(point)
+    assert (rank, local.face) == (2, 7)
+    np.testing.assert_allclose(local.xyz, SurfacePoint.on(parts[1].V, parts[1].F, 7, [0.2, 0.3, 0.5]).xyz)
+    assert numbering.from_part(rank, local).face == point.face
+    assert PartNumbering(len(V), len(F)).whole(V, F)[1] is F  # no other parts: the mesh itself
+    # A result from the source's part 2 to a target's part 1 (the same spheres here).
+    on_part = SurfacePoint.on(parts[0].V, parts[0].F, 3, [1.0, 0.0, 0.0])
+    res = LandmarkResult("a", on_part, 0.5, graph_source=np.array([0, 4]), graph_target=np.array([1]),
+                         alternatives=((on_part, 0.2, "mirror"),))
+    whole = result_from_parts(res, numbering, 2, numbering, 1)
+    assert whole.point.face == m + 3 and whole.alternatives[0][0].face == m + 3 and whole.confidence == 0.5
+    np.testing.assert_array_equal(whole.graph_source, [2 * len(V), 2 * len(V) + 4])
+    np.testing.assert_array_equal(whole.graph_target, [len(V) + 1])
+    failed = result_from_parts(LandmarkResult("b", None, 0.0, status="no"), numbering, 2, numbering, 1)
+    assert failed.point is None and failed.status == "no"
