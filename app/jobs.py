@@ -24,7 +24,13 @@ from ltmg_core.family import choose_routes, kept_answers, legs_to_measure, throu
 from ltmg_core.localize import compile_kernels
 from ltmg_core.map_repair import source_symmetry
 from ltmg_core.map_samples import warm_source
-from ltmg_core.parts import MIN_PART_VERTICES, PartNumbering, corresponding_parts, result_from_parts
+from ltmg_core.parts import (
+    MIN_PART_VERTICES,
+    PartNumbering,
+    ambiguous_ranks,
+    corresponding_parts,
+    result_from_parts,
+)
 from ltmg_core.prepare import PreparedMesh, iter_prepare, prepare_mesh
 from ltmg_core.surface import SurfacePoint
 from ltmg_core.threads import one_blas_thread
@@ -74,6 +80,7 @@ class TransferBatch:
     repaired_share: float = 0.0  # of that map's samples in a part put back (a route's larger)
     descriptor_start: bool = False  # a leg's map started from the wave kernel signature (too few feature points)
     parts_only: bool = False  # landmarks on the mesh's other parts: the map fields say nothing of the target
+    note: str | None = None  # something the user should check (parts paired by size alone)
 
 
 @dataclass(frozen=True)
@@ -308,6 +315,8 @@ class PartTransferJob(Job):
     def run(self, state: WorkerState):
         state.set_params(self.params)
         paired = corresponding_parts(list(self.source.parts), list(self.target.parts), self.params.shared_triangulation)
+        ambiguous = ambiguous_ranks(list(self.source.parts)), ambiguous_ranks(list(self.target.parts))
+        by_size = []
         on_part: dict[int, list[tuple[int, Landmark]]] = {}
         for label, version, point in self.landmarks:
             rank, local = self.source.to_part(point)
@@ -327,6 +336,8 @@ class PartTransferJob(Job):
                 else:
                     yield Progress("refine", self.index, 0.5, f"{self.target_name}: part {target_part.rank}")
                     results = self._transfer(state, rank, target_part, lms, where)
+                    if rank in ambiguous[0] or target_part.rank in ambiguous[1]:
+                        by_size.append(rank)
                 results = [result_from_parts(res, self.source, rank, self.target, target_part.rank) for res in results]
             except LtmgError as exc:
                 results = [LandmarkResult(lm.label, None, 0.0, status=str(exc)) for lm in lms]
@@ -338,7 +349,11 @@ class PartTransferJob(Job):
                 if res.status != "ok" and not res.status.startswith("no part"):
                     res = replace(res, status=f"on {where}: {res.status}")
                 out.append((version, res))
-        yield TransferBatch(self.target_key, tuple(out), parts_only=True)
+        note = None
+        if by_size:
+            note = (f"{self.target_name}: the source's part(s) {', '.join(map(str, by_size))} paired with a part of "
+                    "nearly the same size as another: check that the landmarks there are on the right one")
+        yield TransferBatch(self.target_key, tuple(out), parts_only=True, note=note)
 
     def _transfer(self, state: WorkerState, rank: int, target_part, lms: list[Landmark], where: str
                   ) -> list[LandmarkResult]:
@@ -347,9 +362,10 @@ class PartTransferJob(Job):
             raise LtmgError(f"{where} or this mesh's part has fewer than {MIN_PART_VERTICES} vertices: "
                             "too coarse to transfer")
         keys = part_key(self.source_key, rank), part_key(self.target_key, target_part.rank)
-        for key, p in zip(keys, (part, target_part), strict=True):
+        names = f"source part {rank}", f"{self.target_name} part {target_part.rank}"
+        for key, p, name in zip(keys, (part, target_part), names, strict=True):
             if key not in state.prepared:
-                state.prepared[key] = prepare_mesh(p.V, p.F, self.params, key)
+                state.prepared[key] = prepare_mesh(p.V, p.F, self.params, name)
         source, target = (state.prepared[k] for k in keys)
         if source.n_features == 0 or target.n_features == 0:
             which = "source's" if source.n_features == 0 else "target's"
@@ -459,11 +475,11 @@ class PathsJob(Job):
 
 
 def next_job(pending: deque) -> Job:
-    """Take the job to run next: transfers and paths (what the user waits for on prepared meshes)
-    before preparations and routes, each kind in submission order. A target's transfers are asked
-    for once it is prepared, so with many targets opened at once the first is painted while the
-    others are still being prepared, instead of after all of them."""
-    job = next((j for j in pending if isinstance(j, TransferJob | PathsJob)), pending[0])
+    """Take the job to run next: transfers (those of landmarks on other parts too) and paths,
+    what the user waits for, before preparations and routes, each kind in submission order. A
+    target's transfers are asked for once it is prepared, so with many targets opened at once the
+    first is painted while the others are still being prepared, instead of after all of them."""
+    job = next((j for j in pending if isinstance(j, TransferJob | PartTransferJob | PathsJob)), pending[0])
     pending.remove(job)
     return job
 

@@ -57,8 +57,8 @@ class MeshEntry:
             object.__setattr__(self, "numbering", PartNumbering(len(self.V), len(self.F)))
         if self.whole_V is None:
             V, F = self.numbering.whole(np.asarray(self.V), np.asarray(self.F))
-            object.__setattr__(self, "whole_V", frozen(V))
-            object.__setattr__(self, "whole_F", frozen(F))
+            object.__setattr__(self, "whole_V", frozen(V) if self.numbering.parts else self.V)
+            object.__setattr__(self, "whole_F", frozen(F) if self.numbering.parts else self.F)
 
     @property
     def name(self) -> str:

@@ -467,7 +467,9 @@ class MainWindow(QtWidgets.QMainWindow):
         largest part by the engine's map (with ``main``, even none: the target is then matched
         and refined), those on its other parts part by part (:class:`PartTransferJob`)."""
         m, t = self.model, self.model.targets[i]
-        on_parts = tuple(x for x in items if x[2].face >= len(m.source.F))
+        asked = {(label, version) for j in self._pending_jobs if isinstance(j, PartTransferJob)
+                 and j.target_key == t.mesh.key and not j.cancelled.is_set() for label, version, _ in j.landmarks}
+        on_parts = tuple(x for x in items if x[2].face >= len(m.source.F) and (x[0], x[1]) not in asked)
         if main:
             on_main = tuple(x for x in items if x[2].face < len(m.source.F))
             self._submit(TransferJob(m.source.key, t.mesh.key, i, self._job_params(), on_main))
@@ -566,8 +568,10 @@ class MainWindow(QtWidgets.QMainWindow):
             self._set_target_title(i, None if via is None else names[via])
             if (t.route, t.opinions) != (via, opinions):
                 t.route, t.opinions = via, opinions
-                t.versions.clear()
-                self._submit_transfers(i, self._landmark_tuples())
+                on_main = tuple(x for x in self._landmark_tuples() if x[2].face < len(m.source.F))
+                for label, _, _ in on_main:  # (the answers on other parts do not go through routes)
+                    t.versions.pop(label, None)
+                self._submit_transfers(i, on_main)
 
     def cancel(self) -> None:
         self.worker.cancel_all()
@@ -664,6 +668,8 @@ class MainWindow(QtWidgets.QMainWindow):
             i = m.target_index(payload.target_key)
             if i >= 0 and payload.parts_only:
                 m.set_part_results(i, list(payload.results))
+                if payload.note:
+                    self.status_text.setText(payload.note)
             elif i >= 0 and not self._shares_triangulation(i):  # (a transfer asked for before the source changed)
                 m.set_target_results(i, list(payload.results), payload.error, payload.map_distortion,
                                      payload.repaired_share, payload.descriptor_start)

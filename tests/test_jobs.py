@@ -193,13 +193,49 @@ def test_the_worker_process_ends_when_the_window_dies_without_stopping_it(tmp_pa
 def test_the_worker_runs_transfers_and_paths_before_preparations_each_in_order():
     from collections import deque
 
-    from app.jobs import PathsJob, RouteJob, next_job
+    from app.jobs import PartTransferJob, PathsJob, RouteJob, next_job
+    from ltmg_core.parts import PartNumbering
 
     mesh = MeshData("m", "m", np.zeros((3, 3)), np.array([[0, 1, 2]]))
     p = Params()
+    numbering = PartNumbering(3, 1)
     jobs = [PrepareJob(mesh, p, 0), PrepareJob(mesh, p, 1), TransferJob("s", "a", 0, p, ()),
             PathsJob("m", "graph:L1", mesh.V, mesh.F, ()), RouteJob("s", ("a", "b"), p),
-            TransferJob("s", "b", 1, p, ())]
+            TransferJob("s", "b", 1, p, ()), PartTransferJob("s", numbering, "a", "a", numbering, 0, p, ())]
     pending = deque(jobs)
     order = [next_job(pending) for _ in jobs]
-    assert [jobs.index(j) for j in order] == [2, 3, 5, 0, 1, 4]
+    assert [jobs.index(j) for j in order] == [2, 3, 5, 6, 0, 1, 4]
+
+
+def test_a_part_transfer_pairs_parts_by_rank_and_says_when_their_sizes_are_too_close_to_tell():
+    """Source and target each with two copies of a cat beside the cat (half size and 48%, areas
+    within 10% of each other): a landmark on the first copy is transferred to the target's first copy,
+    in the whole target's numbering, with a note to check the pairing; one on a part the target
+    lacks fails with the reason."""
+    from app.jobs import PartTransferJob
+    from ltmg_core import SurfacePoint, clean_mesh
+    from ltmg_core.parts import PartNumbering, other_parts
+
+    def with_copies(name, scales):
+        V, F, _ = read_mesh(str(SAMPLE / name))
+        Vs = [V] + [s * V + [300.0 * (k + 1), 0.0, 0.0] for k, s in enumerate(scales)]
+        Fs = [F + k * len(V) for k in range(len(Vs))]
+        W, G, report = clean_mesh(np.vstack(Vs), np.vstack(Fs))
+        return PartNumbering(len(W), len(G), tuple(other_parts((W, G), report.dropped_parts)))
+
+    source = with_copies("cat0.off", (0.5, 0.48, 0.3))
+    target = with_copies("cat10.off", (0.5, 0.48))
+    assert [len(p.V) for p in source.parts] == [5000] * 3 and [len(p.V) for p in target.parts] == [5000] * 2
+    part = source.parts[0]
+    on_first = source.from_part(1, SurfacePoint.at_vertex(part.V, part.F, 100))
+    on_third = source.from_part(3, SurfacePoint.at_vertex(source.parts[2].V, source.parts[2].F, 100))
+    job = PartTransferJob("s", source, "t", "t.obj", target, 0, Params(),
+                          (("a", 1, on_first), ("c", 2, on_third)))
+    out = list(job.run(WorkerState()))
+    assert isinstance(out[0], Progress)
+    batch = out[-1]
+    assert batch.parts_only and "part(s) 1 paired" in batch.note and "nearly the same size" in batch.note
+    (va, a), (vc, c) = batch.results
+    assert (va, a.status, vc) == (1, "ok", 2)
+    assert target.part_of(a.point.face) == 1 and 0 < a.confidence <= 1
+    assert c.point is None and c.status.startswith("no part of this mesh corresponds to the source's part 3")
