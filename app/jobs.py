@@ -31,7 +31,7 @@ from ltmg_core.parts import (
     corresponding_parts,
     result_from_parts,
 )
-from ltmg_core.prepare import PreparedMesh, iter_prepare, prepare_mesh
+from ltmg_core.prepare import PreparedMesh, iter_prepare
 from ltmg_core.surface import SurfacePoint
 from ltmg_core.threads import one_blas_thread
 from ltmg_core.transfer import Landmark, LandmarkResult, TargetSession, plan_landmark, shared_triangulation_result
@@ -335,7 +335,7 @@ class PartTransferJob(Job):
                     results = shared_triangulation_result(lms, target_part.V, target_part.F).landmarks
                 else:
                     yield Progress("refine", self.index, 0.5, f"{self.target_name}: part {target_part.rank}")
-                    results = self._transfer(state, rank, target_part, lms, where)
+                    results = yield from self._transfer(state, rank, target_part, lms, where)
                     if rank in ambiguous[0] or target_part.rank in ambiguous[1]:
                         by_size.append(rank)
                 results = [result_from_parts(res, self.source, rank, self.target, target_part.rank) for res in results]
@@ -355,8 +355,9 @@ class PartTransferJob(Job):
                     "nearly the same size as another: check that the landmarks there are on the right one")
         yield TransferBatch(self.target_key, tuple(out), parts_only=True, note=note)
 
-    def _transfer(self, state: WorkerState, rank: int, target_part, lms: list[Landmark], where: str
-                  ) -> list[LandmarkResult]:
+    def _transfer(self, state: WorkerState, rank: int, target_part, lms: list[Landmark], where: str):
+        """The landmarks on source part ``rank`` transferred to ``target_part`` (a generator of
+        the parts' preparation progress, returning the results: a large part can be cancelled)."""
         part = self.source.parts[rank - 1]
         if min(len(part.V), len(target_part.V)) < MIN_PART_VERTICES:
             raise LtmgError(f"{where} or this mesh's part has fewer than {MIN_PART_VERTICES} vertices: "
@@ -365,7 +366,7 @@ class PartTransferJob(Job):
         names = f"source part {rank}", f"{self.target_name} part {target_part.rank}"
         for key, p, name in zip(keys, (part, target_part), names, strict=True):
             if key not in state.prepared:
-                state.prepared[key] = prepare_mesh(p.V, p.F, self.params, name)
+                state.prepared[key] = yield from iter_prepare(p.V, p.F, self.params, name, self.index)
         source, target = (state.prepared[k] for k in keys)
         if source.n_features == 0 or target.n_features == 0:
             which = "source's" if source.n_features == 0 else "target's"

@@ -232,7 +232,9 @@ def test_a_part_transfer_pairs_parts_by_rank_and_says_when_their_sizes_are_too_c
     job = PartTransferJob("s", source, "t", "t.obj", target, 0, Params(),
                           (("a", 1, on_first), ("c", 2, on_third)))
     out = list(job.run(WorkerState()))
-    assert isinstance(out[0], Progress)
+    # The parts' preparations report (and can be cancelled) between their stages.
+    messages = [p.message for p in out if isinstance(p, Progress)]
+    assert any(m.startswith("source part 1") for m in messages) and any(m.startswith("t.obj part 1") for m in messages)
     batch = out[-1]
     assert batch.parts_only and "part(s) 1 paired" in batch.note and "nearly the same size" in batch.note
     (va, a), (vc, c) = batch.results
