@@ -64,10 +64,6 @@ class MeshEntry:
     def name(self) -> str:
         return os.path.basename(self.path)
 
-    @property
-    def has_parts(self) -> bool:
-        return bool(self.numbering.parts)
-
 
 @dataclass(frozen=True)
 class LandmarkState:
