@@ -249,7 +249,8 @@ class MeshView(QtWidgets.QFrame):
                                  _faces_array(np.asarray(F)[self.main_faces:] - main_vertices))
             self.others_actor = self.plotter.add_mesh(others, color=OTHER_PARTS_COLOR, smooth_shading=True,
                                                       split_sharp_edges=False, pickable=True, name="others")
-        self.marker_radius = 0.015 * float(np.linalg.norm(np.ptp(V, axis=0)))
+        # Sized by the largest part: a mandible set apart from its skull does not make them larger.
+        self.marker_radius = 0.015 * float(np.linalg.norm(np.ptp(np.asarray(V)[:main_vertices], axis=0)))
         self._frame()
         self._warmed = False
         if self.isVisible():

@@ -337,6 +337,8 @@ def test_landmarks_on_a_separate_part_of_the_source_are_transferred_on_that_part
     assert [p.rank for p in src.numbering.parts] == [1] and len(src.whole_F) == 2 * len(src.F)
     view = win.source_view
     assert view.others_actor is not None and view.others_actor.GetMapper().GetInput().GetNumberOfCells() == len(F)
+    # Markers sized by the largest part, not by the span of the parts set apart.
+    assert view.marker_radius == pytest.approx(0.015 * np.linalg.norm(np.ptp(np.asarray(src.V), axis=0)))
     qtbot.waitUntil(lambda: idle(win) and len(tgt.results) == 6 and len(twin.results) == 6, timeout=WAIT)
     for lm in win.model.landmarks:
         carried = twin.results[lm.label]
