@@ -503,7 +503,11 @@ class MainWindow(QtWidgets.QMainWindow):
         t = self.model.targets[i]
         name, shared = t.mesh.name, self._shares_triangulation(i)
         if shared:
-            name += " (source's triangulation: exact)"
+            # (answers on other parts are carried only where those parts share it too)
+            mapped = any(r.point is not None and "shared_triangulation" not in r.diagnostics
+                         and "chosen" not in r.diagnostics for r in t.results.values())
+            name += " (source's triangulation: exact on its largest part)" if mapped else \
+                " (source's triangulation: exact)"
         elif via_name is not None:
             name += f" (through {via_name})"
         if not shared and t.map_distortion > self.model.params.wks_distortion:
@@ -668,6 +672,8 @@ class MainWindow(QtWidgets.QMainWindow):
             i = m.target_index(payload.target_key)
             if i >= 0 and payload.parts_only:
                 m.set_part_results(i, list(payload.results))
+                t = m.targets[i]
+                self._set_target_title(i, None if t.route is None else self._mesh_name(t.route))
                 if payload.note:
                     self.status_text.setText(payload.note)
             elif i >= 0 and not self._shares_triangulation(i):  # (a transfer asked for before the source changed)

@@ -331,19 +331,27 @@ def test_landmarks_on_a_separate_part_of_the_source_are_transferred_on_that_part
     (tmp_path / "lm.csv").write_text("label,x,y,z\n" + "\n".join(body) + "\n")
     # The source's twin, moved (its triangulation, parts included): everything carried exactly.
     write_obj(tmp_path / "twin.obj", np.vstack([V, 0.5 * V + offset]) + 50.0, np.vstack([F, F + len(V)]))
-    win = window(source=str(tmp_path / "src.obj"), targets=[str(tmp_path / "tgt.obj"), str(tmp_path / "twin.obj")],
+    # The source's largest part with another copy beside it: that part is mapped, not carried.
+    write_obj(tmp_path / "half.obj", np.vstack([V, 0.5 * Vt + offset]), np.vstack([F, Ft + len(V)]))
+    win = window(source=str(tmp_path / "src.obj"),
+                 targets=[str(tmp_path / n) for n in ("tgt.obj", "twin.obj", "half.obj")],
                  landmarks=str(tmp_path / "lm.csv"))
-    src, tgt, twin = win.model.source, win.model.targets[0], win.model.targets[1]
+    src, tgt, twin, half = win.model.source, *win.model.targets
     assert [p.rank for p in src.numbering.parts] == [1] and len(src.whole_F) == 2 * len(src.F)
     view = win.source_view
     assert view.others_actor is not None and view.others_actor.GetMapper().GetInput().GetNumberOfCells() == len(F)
     # Markers sized by the largest part, not by the span of the parts set apart.
     assert view.marker_radius == pytest.approx(0.015 * np.linalg.norm(np.ptp(np.asarray(src.V), axis=0)))
-    qtbot.waitUntil(lambda: idle(win) and len(tgt.results) == 6 and len(twin.results) == 6, timeout=WAIT)
+    qtbot.waitUntil(lambda: idle(win) and all(len(t.results) == 6 for t in (tgt, twin, half)), timeout=WAIT)
     for lm in win.model.landmarks:
         carried = twin.results[lm.label]
         assert carried.confidence == 1.0 and carried.point.face == lm.point.face
         np.testing.assert_allclose(carried.point.xyz, lm.point.xyz + 50.0, atol=1e-9)
+    assert all(half.results[p[0]].confidence == 1.0 for p in points)  # carried on the largest part
+    mapped = [half.results[f"{p[0]}_copy"] for p in points]
+    assert all(r.status == "ok" and r.confidence < 1.0 and r.point.face >= len(half.mesh.F) for r in mapped)
+    assert win._target_views[1].title.text().endswith("(source's triangulation: exact)")
+    assert win._target_views[2].title.text().endswith("(source's triangulation: exact on its largest part)")
     n_faces = len(tgt.mesh.F)
     for p in points:
         main, copy = tgt.results[p[0]], tgt.results[f"{p[0]}_copy"]
