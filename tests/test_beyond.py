@@ -202,8 +202,31 @@ def test_a_subdivided_target_gives_the_same_answers_on_its_finer_surface(prepare
         assert b.point is not None and 0 <= b.point.face < len(F)
         np.testing.assert_allclose(b.point.xyz, b.point.bary @ V[F[b.point.face]], atol=1e-9)
         moved.append(np.linalg.norm(a.point.xyz - b.point.xyz) / target.scale)
-    # Measured: median 0.017; one of the 12 moved 0.19 (the proxy's map differs there).
+    # Measured: median 0.0065, at most 0.041 (before the proxy's jitter, proxy._jittered: a
+    # median 0.017, one of the 12 moved 0.19, where the stalled simplifier's proxy differed).
     assert np.median(moved) < 0.03
+
+
+def test_a_flat_tessellation_is_simplified_to_the_proxys_size():
+    """Subdivided at its edges' midpoints, a mesh is flat between its first edges: every collapse
+    there costs zero and the simplifier stalls (fast-simplification alone stops at 6578 vertices
+    of this 41k-vertex polyhedron, for 500 asked). Jittered by a thousandth of an edge first
+    (proxy._jittered), it reaches them, the same proxy on every run, on the same surface."""
+    from shapes import icosphere
+
+    from ltmg_core.proxy import simplify
+
+    V, F = icosphere(1)  # 42 vertices on the unit sphere, 80 flat faces
+    for _ in range(5):
+        V, F = subdivide_midpoint(V, F)
+    assert len(V) == 40962
+    Vs, Fs = simplify(V, F, 500)
+    assert 400 <= len(Vs) <= 1.25 * 500
+    again = simplify(V, F, 500)
+    assert np.array_equal(Vs, again[0]) and np.array_equal(Fs, again[1])
+    # On the polyhedron (its vertices no farther out than the sphere, no nearer than its faces).
+    r = np.linalg.norm(Vs, axis=1)
+    assert r.max() < 1.0 + 1e-3 and r.min() > 0.79
 
 
 def test_cli_alternatives_follow_each_answer_and_jobs_change_nothing(tmp_path):
