@@ -50,7 +50,9 @@ def _jittered(V: np.ndarray, F: np.ndarray, share: float = JITTER) -> np.ndarray
     edge length. On a flat tessellation (a mesh subdivided at its edges' midpoints) every
     collapse costs zero and the simplifier stalls: a 1.28M-vertex subdivided TOSCA cat stopped at
     348k vertices after 118 s instead of 12.8k; moved by 0.001 of an edge, it reaches 12.8k in
-    8.4 s. The proxy is a working copy, so a thousandth of an edge changes nothing it measures."""
+    8.4 s. The surface moves by a thousandth of an edge, far below anything the engine measures;
+    the collapses chosen do change, so the proxy is another triangulation of it (most answers
+    alike, a fragile pose's by a few landmarks either way: docs/measurements.md)."""
     edges = V[F[:, 0]] - V[F[:, 1]]
     step = share * float(np.mean(np.linalg.norm(edges, axis=1)))
     rng = np.random.default_rng(0)  # the same proxy on every run
