@@ -25,10 +25,12 @@ from ltmg_core.localize import compile_kernels
 from ltmg_core.map_repair import source_symmetry
 from ltmg_core.map_samples import warm_source
 from ltmg_core.parts import (
-    MIN_PART_VERTICES,
     PartNumbering,
     ambiguous_ranks,
+    check_transferable,
     corresponding_parts,
+    no_corresponding_part,
+    part_status,
     result_from_parts,
 )
 from ltmg_core.prepare import PreparedMesh, iter_prepare
@@ -325,17 +327,18 @@ class PartTransferJob(Job):
         out = []
         for rank, items in sorted(on_part.items()):
             part = self.source.parts[rank - 1]
-            where = f"the source's part {rank} ({100 * part.share:.0f}% of the mesh's area)"
             versions, lms = [v for v, _ in items], [lm for _, lm in items]
+            if rank not in paired:
+                out += [(v, LandmarkResult(lm.label, None, 0.0, status=no_corresponding_part(part)))
+                        for v, lm in items]
+                continue
             try:
-                if rank not in paired:
-                    raise LtmgError(f"no part of this mesh corresponds to {where}")
                 target_part, carried = paired[rank]
                 if carried:
                     results = shared_triangulation_result(lms, target_part.V, target_part.F).landmarks
                 else:
                     yield Progress("refine", self.index, 0.5, f"{self.target_name}: part {target_part.rank}")
-                    results = yield from self._transfer(state, rank, target_part, lms, where)
+                    results = yield from self._transfer(state, rank, target_part, lms)
                     if rank in ambiguous[0] or target_part.rank in ambiguous[1]:
                         by_size.append(rank)
                 results = [result_from_parts(res, self.source, rank, self.target, target_part.rank) for res in results]
@@ -345,23 +348,19 @@ class PartTransferJob(Job):
                 log.error("part %d to %s failed:\n%s", rank, self.target_name, traceback.format_exc())
                 results = [LandmarkResult(lm.label, None, 0.0, status=f"internal error: {exc.__class__.__name__}")
                            for lm in lms]
-            for version, res in zip(versions, results, strict=True):
-                if res.status != "ok" and not res.status.startswith("no part"):
-                    res = replace(res, status=f"on {where}: {res.status}")
-                out.append((version, res))
+            out += [(version, replace(res, status=part_status(res.status, part)))
+                    for version, res in zip(versions, results, strict=True)]
         note = None
         if by_size:
             note = (f"{self.target_name}: the source's part(s) {', '.join(map(str, by_size))} paired with a part of "
                     "nearly the same size as another: check that the landmarks there are on the right one")
         yield TransferBatch(self.target_key, tuple(out), parts_only=True, note=note)
 
-    def _transfer(self, state: WorkerState, rank: int, target_part, lms: list[Landmark], where: str):
+    def _transfer(self, state: WorkerState, rank: int, target_part, lms: list[Landmark]):
         """The landmarks on source part ``rank`` transferred to ``target_part`` (a generator of
         the parts' preparation progress, returning the results: a large part can be cancelled)."""
         part = self.source.parts[rank - 1]
-        if min(len(part.V), len(target_part.V)) < MIN_PART_VERTICES:
-            raise LtmgError(f"{where} or this mesh's part has fewer than {MIN_PART_VERTICES} vertices: "
-                            "too coarse to transfer")
+        check_transferable(part, target_part)
         keys = part_key(self.source_key, rank), part_key(self.target_key, target_part.rank)
         names = f"source part {rank}", f"{self.target_name} part {target_part.rank}"
         for key, p, name in zip(keys, (part, target_part), names, strict=True):

@@ -38,7 +38,15 @@ from .landmarks_io import TRANSFER_COLUMNS, atomic_write_text, format_rows, form
 from .map_samples import warm_source
 from .mesh import read_mesh
 from .params import Params
-from .parts import MIN_PART_VERTICES, ambiguous_ranks, corresponding_parts, other_parts
+from .parts import (
+    ambiguous_ranks,
+    check_transferable,
+    corresponding_parts,
+    no_corresponding_part,
+    other_parts,
+    part_place,
+    part_status,
+)
 from .prepare import PreparedMesh, Progress, iter_prepare, prepare_mesh
 from .shared_mesh import same_triangulation
 from .threads import one_blas_thread, usable_cores
@@ -471,7 +479,7 @@ def _transfer_parts(args, parts, landmarks, params: Params, reporter, report_tar
     for rank, lms in sorted(on_part.items()):
         part = parts[rank - 1]
         labels = [lm.label for lm in lms]
-        where = f"the source's part {rank} ({100 * part.share:.0f}% of the mesh's area)"
+        where = part_place(part)
         prepared = None
         n_done, by_size = 0, False
         for i, path in enumerate(args.targets):
@@ -481,16 +489,14 @@ def _transfer_parts(args, parts, landmarks, params: Params, reporter, report_tar
                 continue
             paired, target_ambiguous = found
             if rank not in paired:
-                rows[i] += _failed_rows(path, labels, f"no part of this mesh corresponds to {where}", rank)
+                rows[i] += _failed_rows(path, labels, no_corresponding_part(part), rank)
                 continue
             target_part, carried = paired[rank]
             try:
                 if carried:
                     result = shared_triangulation_result(lms, target_part.V, target_part.F)
                 else:
-                    if min(len(part.V), len(target_part.V)) < MIN_PART_VERTICES:
-                        raise LtmgError(f"{where} or this mesh's part has fewer than {MIN_PART_VERTICES} vertices: "
-                                        "too coarse to transfer")
+                    check_transferable(part, target_part)
                     if prepared is None:
                         reporter.stage(f"part {rank}: preparing")
                         prepared = prepare_mesh(part.V, part.F, params, f"part {rank}")
@@ -500,12 +506,11 @@ def _transfer_parts(args, parts, landmarks, params: Params, reporter, report_tar
                 # (carried rows are exact: not among those the closing hint asks to review)
                 part_rows = [dict(r, carried=carried) for r in transfer_rows(path, result, target_part.rank)]
                 for r in part_rows:
-                    if r["status"] != "ok":
-                        r["status"] = f"on {where}: {r['status']}"
+                    r["status"] = part_status(r["status"], part)
                 rows[i] += part_rows
                 n_done += 1
             except LtmgError as exc:
-                rows[i] += _failed_rows(path, labels, _short(str(exc), "source"), rank)
+                rows[i] += _failed_rows(path, labels, part_status(_short(str(exc), "source"), part), rank)
             except Exception as exc:  # a bug must not lose the other targets
                 log.exception("unexpected error on %s, part %d", path, rank)
                 rows[i] += _failed_rows(path, labels, f"internal error: {exc.__class__.__name__}", rank)

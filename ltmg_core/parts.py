@@ -23,6 +23,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .errors import TransferError
 from .mesh import clean_mesh, face_areas, face_components, submesh
 from .shared_mesh import same_triangulation
 from .surface import SurfacePoint
@@ -153,6 +154,29 @@ def corresponding_parts(parts: list[MeshPart], candidates: list[MeshPart], share
             out[part.rank] = (c, False)
             taken.add(c.rank)
     return out
+
+
+def part_place(part: MeshPart) -> str:
+    """How messages name a source part: "the source's part 1 (20% of the mesh's area)"."""
+    return f"the source's part {part.rank} ({100 * part.share:.0f}% of the mesh's area)"
+
+
+def no_corresponding_part(part: MeshPart) -> str:
+    """The status of a landmark on source ``part`` on a target without a corresponding part."""
+    return f"no part of this mesh corresponds to {part_place(part)}"
+
+
+def check_transferable(part: MeshPart, target_part: MeshPart) -> None:
+    """Raise :class:`~ltmg_core.errors.TransferError` when either part is too coarse to be
+    transferred geometrically (:data:`MIN_PART_VERTICES`)."""
+    if min(len(part.V), len(target_part.V)) < MIN_PART_VERTICES:
+        raise TransferError(f"it or this mesh's part has fewer than {MIN_PART_VERTICES} vertices: too coarse to "
+                            "transfer")
+
+
+def part_status(status: str, part: MeshPart) -> str:
+    """A landmark's status on source ``part``: a failure says which part it was on."""
+    return status if status == "ok" else f"on {part_place(part)}: {status}"
 
 
 def ambiguous_ranks(parts: list[MeshPart]) -> set[int]:

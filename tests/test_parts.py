@@ -127,3 +127,19 @@ def test_a_meshs_parts_are_numbered_as_one_mesh_after_its_largest_part():
     np.testing.assert_array_equal(whole.graph_target, [len(V) + 1])
     failed = result_from_parts(LandmarkResult("b", None, 0.0, status="no"), numbering, 2, numbering, 1)
     assert failed.point is None and failed.status == "no"
+
+
+def test_what_the_cli_and_the_app_say_of_a_part():
+    """The statuses both give a landmark on another part: which part, and why it failed."""
+    from ltmg_core.errors import TransferError
+    from ltmg_core.parts import check_transferable, no_corresponding_part, part_status
+
+    V, F, report = spheres([2.0, 1.0, 0.5], subdivisions=[2, 2, 0])
+    big, coarse = other_parts((V, F), report.dropped_parts)
+    place = "the source's part 1 (19% of the mesh's area)"
+    assert no_corresponding_part(big) == f"no part of this mesh corresponds to {place}"
+    assert part_status("ok", big) == "ok"
+    assert part_status("no feature points", big) == f"on {place}: no feature points"
+    check_transferable(big, big)  # 162 vertices each
+    with pytest.raises(TransferError, match="fewer than 100 vertices"):
+        check_transferable(big, coarse)  # an icosahedron: 12
