@@ -49,6 +49,18 @@ class MapRepairs:
         0.10 99.2 -> 99.9%; the evaluation cases, Sumner cat and lion poses 04-07 and horse poses
         04-09 unchanged (no repair kept; the Sumner horse has no clean symmetry).
 
+        Nor is a repair kept when the repaired map tears off (:func:`torn_parts`) more of the
+        samples than the patch it moved, or than the map did before: turning a patch back
+        should leave the map whole, not send a larger part of it elsewhere. TOSCA dog1 ->
+        dog6, whose 9% patch turned back by the symmetry kept its turning sense (0.63, the rest
+        0.70) and the distortion grew within the margin (0.119 -> 0.140), but the map then
+        tore off 44% of the samples, which the torn repair sent to the other side: 73 -> 57%
+        within 0.05, max 0.20 -> 0.76. Refused now; the repairs kept on the other 125 TOSCA
+        pairs of ``test_pairs.txt`` beyond the evaluation's (tearing off at most 8%: dog10 ->
+        dog2, whose front legs the torn repair then sends back), the evaluation cases, the
+        Sumner poses 04-10 and the synthetic humanoid's far poses are the same (2026-12-24,
+        100 landmarks, exact errors).
+
         A patch the symmetry cannot turn back (a head mirrored front to back: the left-right
         symmetry makes that a half turn) is also restarted where its geodesic distances to the
         probe anchors on the body put it (:meth:`_body_start`), under the same tests, and kept
@@ -96,6 +108,12 @@ class MapRepairs:
             C2, refined2 = self._refine_full(src, tsamp, start)  # as the refinement it repairs
             _, turning2 = mirrored_patch(s, t, src.samples, tsamp[refined2], p)
             turns_back = turning2[patch].mean() >= turning[~patch].mean() - p.mirror_margin
+            if turns_back:  # and it tears off no more of the map than the patch it moved
+                torn = self._torn_parts(src, tsamp, refined2)[1].mean()
+                turns_back = torn <= max(patch.mean(), self._torn_parts(src, tsamp, refined)[1].mean())
+                if not turns_back:
+                    log.debug("%s: %s, the map tears off %.0f%% of the samples, more than the patch: not kept",
+                              t.name, how, 100 * torn)
             misfit = None
             if from_body and turns_back:  # it must fit the body better than the map did
                 was, misfit = (self._body_misfit(src, tsamp, r, patch, body_probes()) for r in (refined, refined2))
@@ -185,13 +203,10 @@ class MapRepairs:
         the repairs kept elsewhere came at ratios 1.0-1.3 (dog6 from dog1 by the mirror start,
         cat6, Sumner lion 05 and 06 from the body). Same answers.
         """
-        s, t, p = self.source, self.target, self.params
+        t, p = self.target, self.params
         if not p.mirror_repair:
             return C, refined
-        P_s, nearest = s.V[src.samples], sample_neighbourhoods(s, src.samples, p)
-        parts = torn_parts(P_s, t.V[tsamp[refined]], stretch=p.torn_stretch, nearest=nearest)
-        sizes = np.bincount(parts)
-        flip = (parts > 0) & (sizes[parts] >= p.torn_min_share * len(parts))
+        parts, flip = self._torn_parts(src, tsamp, refined)
         if not np.any(flip):
             return C, refined
         # The target's symmetry first: a leg sent onto the other one that was mapped right
@@ -209,7 +224,7 @@ class MapRepairs:
             if start is None:
                 continue
             C2, refined2 = self._refine_full(src, tsamp, start)
-            parts2 = torn_parts(P_s, t.V[tsamp[refined2]], stretch=p.torn_stretch, nearest=nearest)
+            parts2, _ = self._torn_parts(src, tsamp, refined2)
             joined = float(np.mean(parts2[flip] == 0))
             before, after, bounded = self._repair_distortion(src, C, C2) if joined >= 0.5 else (np.nan, np.nan, False)
             kept = joined >= 0.5 and bounded
@@ -220,6 +235,16 @@ class MapRepairs:
                 self.repaired_share = max(self.repaired_share, float(flip.mean()))
                 return C2, refined2
         return C, refined
+
+    def _torn_parts(self, src: SourceAnchors, tsamp: np.ndarray, refined: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The parts the map holds together (:func:`~ltmg_core.symmetry.torn_parts`, 0 the
+        largest), (p,) int, and the samples in the others of at least ``Params.torn_min_share``
+        of the samples (the torn parts), (p,) bool."""
+        s, t, p = self.source, self.target, self.params
+        parts = torn_parts(s.V[src.samples], t.V[tsamp[refined]], stretch=p.torn_stretch,
+                           nearest=sample_neighbourhoods(s, src.samples, p))
+        sizes = np.bincount(parts)
+        return parts, (parts > 0) & (sizes[parts] >= p.torn_min_share * len(parts))
 
     def _body_probes(self, src: SourceAnchors, C: np.ndarray, body: np.ndarray) -> tuple | None:
         """The probe anchors on the body (of the first ``Params.n_final_probes`` anchors, those

@@ -204,6 +204,23 @@ def test_a_cat_whose_turned_head_was_mirrored_gets_it_back(shared_dir):
     assert np.mean(errors[True] <= 0.05) >= np.mean(errors[False] <= 0.05) + 0.03
 
 
+def test_a_turn_back_that_tears_the_map_apart_is_refused(shared_dir, caplog):
+    """TOSCA dog1 -> dog6: the map mirrors 9% of the samples; turned back by the symmetry, that
+    patch keeps its turning sense, but the map then tears off 44% of the samples (and the torn
+    repair after it sends them to the other side: 73 -> 57% of 100 landmarks within 0.05)."""
+    from test_pipeline import _errors
+
+    params = Params()
+    source, target, plans, truth = shared_tosca_pair(shared_dir, "dog1", "dog6", 60, params)
+    session = TargetSession(source, target, params)
+    with caplog.at_level("DEBUG", logger="ltmg_core.map_repair"):
+        errors = _errors(target, [session.transfer(plan) for plan in plans], truth)
+    assert "more than the patch: not kept" in caplog.text
+    assert session.repaired_share == 0.0
+    # Measured on these 60: 77% within 0.05, max 0.20 (with the repairs: 63%, max 0.76).
+    assert np.mean(errors <= 0.05) >= 0.72 and errors.max() < 0.3
+
+
 def test_cli_says_which_target_had_a_mirrored_part_turned_back(shared_dir, tmp_path, capsys):
     from ltmg_core.cli import main as cli_main
 
