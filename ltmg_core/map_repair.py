@@ -202,6 +202,18 @@ class MapRepairs:
         centaur1, horse6 and horse7 from horse5), where it never held the part to the body;
         the repairs kept elsewhere came at ratios 1.0-1.3 (dog6 from dog1 by the mirror start,
         cat6, Sumner lion 05 and 06 from the body). Same answers.
+
+        Placed from the body, a part is kept only if its wave kernel signature then differs by at
+        most ``Params.torn_descriptor_ratio`` times what it did where it was: in a far pose the
+        distances to the body change, and a part the map had right (a turned head that only looks
+        torn at its neck) was sent astray. Measured (2026-12-24, 100 landmarks, exact errors,
+        direct maps): refused on the five TOSCA pairs of ``test_pairs.txt`` where the body start
+        was kept (the signature 3-19 times worse there): cat1 -> cat6 67 -> 69% within 0.05, max
+        0.73 -> 0.42; cat1 -> cat8 66 -> 67%, 0.67 -> 0.34; cat10 -> cat3 78 -> 83%; cat3 -> cat6
+        73 -> 77%, 0.70 -> 0.18; cat4 -> cat6 64 -> 71%, 0.66 -> 0.37; cat10 -> cat4 92% either
+        way. Kept on Sumner cat 06 (0.97 -> 0.02) and lion 05 (0.70 -> 0.33); refused on lion 06
+        (2.6 times), 80 -> 78% within 0.05, max 0.26 -> 0.25, mean 0.038 -> 0.037. The synthetic
+        creature's tail sent onto a leg (a cylinder onto a cylinder, 0.094 -> 0.108) is kept.
         """
         t, p = self.target, self.params
         if not p.mirror_repair:
@@ -214,20 +226,24 @@ class MapRepairs:
         # leg is that same side.
         # The body's probes and their fields, found once for the check and the body start.
         body_probes = functools.cache(lambda: self._body_probes(src, C, parts == 0))
-        starts = (("sent to the other side",
+        starts = (("sent to the other side", False,
                    lambda: self._mirror_start(src, tsamp, C, refined, flip, target_first=True)),
-                  ("placed from the body", lambda: self._body_start(src, tsamp, refined, flip, body_probes())))
+                  ("placed from the body", True, lambda: self._body_start(src, tsamp, refined, flip, body_probes())))
         if self._fits_where_it_is(src, tsamp, refined, flip, body_probes):
             starts = starts[1:]
-        for how, make_start in starts:
+        for how, from_body, make_start in starts:
             start = make_start()
             if start is None:
                 continue
             C2, refined2 = self._refine_full(src, tsamp, start)
             parts2, _ = self._torn_parts(src, tsamp, refined2)
             joined = float(np.mean(parts2[flip] == 0))
-            before, after, bounded = self._repair_distortion(src, C, C2) if joined >= 0.5 else (np.nan, np.nan, False)
-            kept = joined >= 0.5 and bounded
+            # Placed from the body, the part must keep its shape (its descriptor) about as well as
+            # where it was: in a far pose the distances to the body change, and a part the map had
+            # right (a turned head only looking torn at the neck) would be sent astray.
+            holds = joined >= 0.5 and (not from_body or self._keeps_descriptor(src, tsamp, refined, refined2, flip))
+            before, after, bounded = self._repair_distortion(src, C, C2) if holds else (np.nan, np.nan, False)
+            kept = holds and bounded
             log.debug("%s: torn parts of %.0f%% of the samples; %s %.0f%% of them hold to the body, "
                       "distortion %.3f -> %.3f: %s", t.name, 100 * flip.mean(), how, 100 * joined, before, after,
                       "kept" if kept else "not kept")
@@ -235,6 +251,22 @@ class MapRepairs:
                 self.repaired_share = max(self.repaired_share, float(flip.mean()))
                 return C2, refined2
         return C, refined
+
+    def _keeps_descriptor(self, src: SourceAnchors, tsamp: np.ndarray, refined: np.ndarray, refined2: np.ndarray,
+                          which: np.ndarray) -> bool:
+        """Whether the samples of ``which`` (bool) keep their wave kernel signature under the map
+        ``refined2`` within ``Params.torn_descriptor_ratio`` times as well as under ``refined``
+        (True when a mesh has none)."""
+        from .map_session import descriptor_disagreement  # map_session imports this module
+
+        s, t = self.source, self.target
+        if s.wave_kernel is None or t.wave_kernel is None:
+            return True
+        ws = s.wave_kernel[src.samples[which]]
+        was, now = (descriptor_disagreement(ws, t.wave_kernel[tsamp[r[which]]]) for r in (refined, refined2))
+        log.debug("%s: the torn parts' wave kernel signature differs by %.3f where they are, %.3f placed from the "
+                  "body", t.name, was, now)
+        return now <= self.params.torn_descriptor_ratio * was
 
     def _torn_parts(self, src: SourceAnchors, tsamp: np.ndarray, refined: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The parts the map holds together (:func:`~ltmg_core.symmetry.torn_parts`, 0 the

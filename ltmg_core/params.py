@@ -213,6 +213,10 @@ class Params:
         A torn part is not sent to the other side when its geodesic distances to the body fit
         where it is this many times better than they fit its mirror (on a source with a
         left-right symmetry; see :meth:`~ltmg_core.map_repair.MapRepairs._repair_torn`).
+    torn_descriptor_ratio : float
+        A torn part placed again from its distances to the body is kept only when its wave kernel
+        signature then differs by at most this many times what it did where it was (see
+        :meth:`~ltmg_core.map_repair.MapRepairs._repair_torn`).
     body_repair_gain : float
         A mirrored patch placed again from its distances to the body is kept only when they then
         misfit by at least this share less than before (see
@@ -308,6 +312,7 @@ class Params:
     torn_stretch: float = 3.0
     torn_min_share: float = 0.01
     torn_mirror_ratio: float = 1.5
+    torn_descriptor_ratio: float = 2.0
     body_repair_gain: float = 0.05
     descriptor_tie_break: float = 0.2
     symmetry_distortion: float = 0.05

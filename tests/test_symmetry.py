@@ -221,6 +221,26 @@ def test_a_turn_back_that_tears_the_map_apart_is_refused(shared_dir, caplog):
     assert np.mean(errors <= 0.05) >= 0.72 and errors.max() < 0.3
 
 
+def test_a_head_that_only_looks_torn_stays_where_its_shape_is(shared_dir):
+    """TOSCA cat3 -> cat6 (its head turned): the map holds the head apart from the body at the
+    neck, but had it right; placed from its distances to the body (which this pose changes), its
+    wave kernel signature would differ 12 times more, so it stays."""
+    from test_pipeline import _errors
+
+    errors, shares = {}, {}
+    for ratio in (Params().torn_descriptor_ratio, np.inf):
+        params = Params(torn_descriptor_ratio=ratio)
+        source, target, plans, truth = shared_tosca_pair(shared_dir, "cat3", "cat6", 60, params)
+        session = TargetSession(source, target, params)
+        errors[ratio] = _errors(target, [session.transfer(plan) for plan in plans], truth)
+        shares[ratio] = session.repaired_share
+    kept, moved = errors.values()
+    assert shares[np.inf] > 0.02 and shares[Params().torn_descriptor_ratio] == 0.0
+    # Measured on these 60: 77% within 0.05, max 0.18; with the head moved 73%, max 0.70.
+    assert kept.max() < 0.3 < moved.max()
+    assert np.mean(kept <= 0.05) >= np.mean(moved <= 0.05)
+
+
 def test_cli_says_which_target_had_a_mirrored_part_turned_back(shared_dir, tmp_path, capsys):
     from ltmg_core.cli import main as cli_main
 
