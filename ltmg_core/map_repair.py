@@ -254,9 +254,10 @@ class MapRepairs:
 
     def _keeps_descriptor(self, src: SourceAnchors, tsamp: np.ndarray, refined: np.ndarray, refined2: np.ndarray,
                           which: np.ndarray) -> bool:
-        """Whether the samples of ``which`` (bool) keep their wave kernel signature under the map
-        ``refined2`` within ``Params.torn_descriptor_ratio`` times as well as under ``refined``
-        (True when a mesh has none)."""
+        """Whether the wave kernel signatures of the samples of ``which`` (bool) and of their
+        images under the map ``refined2`` differ by at most ``Params.torn_descriptor_ratio`` times
+        what they do under ``refined`` (:func:`~ltmg_core.map_session.descriptor_disagreement`;
+        True when a mesh has none)."""
         from .map_session import descriptor_disagreement  # map_session imports this module
 
         s, t = self.source, self.target
