@@ -205,8 +205,8 @@ class MapRepairs:
 
         Placed from the body, a part is kept only if its wave kernel signature then differs by at
         most ``Params.torn_descriptor_ratio`` times what it did where it was: in a far pose the
-        distances to the body change, and a part the map had right (a turned head that only looks
-        torn at its neck) was sent astray. Measured (2026-12-24, 100 landmarks, exact errors,
+        distances to the body change, and a part the map had right (a raised forepaw that only looks
+        torn at its wrist) was sent astray. Measured (2026-12-24, 100 landmarks, exact errors,
         direct maps): refused on the five TOSCA pairs of ``test_pairs.txt`` where the body start
         was kept (the signature 3-19 times worse there): cat1 -> cat6 67 -> 69% within 0.05, max
         0.73 -> 0.42; cat1 -> cat8 66 -> 67%, 0.67 -> 0.34; cat10 -> cat3 78 -> 83%; cat3 -> cat6
@@ -240,7 +240,7 @@ class MapRepairs:
             joined = float(np.mean(parts2[flip] == 0))
             # Placed from the body, the part must keep its shape (its descriptor) about as well as
             # where it was: in a far pose the distances to the body change, and a part the map had
-            # right (a turned head only looking torn at the neck) would be sent astray.
+            # right (a raised forepaw only looking torn at the wrist) would be sent astray.
             holds = joined >= 0.5 and (not from_body or self._keeps_descriptor(src, tsamp, refined, refined2, flip))
             before, after, bounded = self._repair_distortion(src, C, C2) if holds else (np.nan, np.nan, False)
             kept = holds and bounded

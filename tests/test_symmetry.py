@@ -221,10 +221,10 @@ def test_a_turn_back_that_tears_the_map_apart_is_refused(shared_dir, caplog):
     assert np.mean(errors <= 0.05) >= 0.72 and errors.max() < 0.3
 
 
-def test_a_head_that_only_looks_torn_stays_where_its_shape_is(shared_dir):
-    """TOSCA cat3 -> cat6 (its head turned): the map holds the head apart from the body at the
-    neck, but had it right; placed from its distances to the body (which this pose changes), its
-    wave kernel signature would differ 12 times more, so it stays."""
+def test_a_paw_that_only_looks_torn_stays_where_its_shape_is(shared_dir):
+    """TOSCA cat3 -> cat6: the map holds cat3's raised forepaw apart from the body at the wrist,
+    but had it right; placed from its distances to the body (which this pose changes), its wave
+    kernel signature would differ 12 times more, so it stays."""
     from test_pipeline import _errors
 
     errors, shares = {}, {}
@@ -236,7 +236,7 @@ def test_a_head_that_only_looks_torn_stays_where_its_shape_is(shared_dir):
         shares[ratio] = session.repaired_share
     kept, moved = errors.values()
     assert shares[np.inf] > 0.02 and shares[Params().torn_descriptor_ratio] == 0.0
-    # Measured on these 60: 77% within 0.05, max 0.18; with the head moved 73%, max 0.70.
+    # Measured on these 60: 77% within 0.05, max 0.18; with the paw moved 73%, max 0.70.
     assert kept.max() < 0.3 < moved.max()
     assert np.mean(kept <= 0.05) >= np.mean(moved <= 0.05)
 
