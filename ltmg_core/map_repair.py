@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 from .map_samples import SourceAnchors, probe_count, sample_neighbourhoods, source_anchors
 from .params import Params
 from .prepare import PreparedMesh
-from .spectral import LazyNearestRows, NearestRows, map_points
+from .spectral import LazyNearestRows, NearestRows, descriptor_disagreement, map_points
 from .symmetry import mirrored, mirrored_samples, sample_turning, torn_parts
 
 log = logging.getLogger(__name__)
@@ -95,6 +95,7 @@ class MapRepairs:
         if patch.mean() < p.mirror_min_share or patch.all():
             return C, refined
         body_probes = functools.cache(lambda: self._body_probes(src, C, ~patch))
+        torn_before = functools.cache(lambda: self._torn_parts(src, tsamp, refined)[1].mean())
         starts = (("turned back by the symmetry", False, lambda: self._mirror_start(src, tsamp, C, refined, patch)),
                   ("placed from the body", True,
                    lambda: self._body_start(src, tsamp, refined, patch, body_probes())))
@@ -110,7 +111,7 @@ class MapRepairs:
             turns_back = turning2[patch].mean() >= turning[~patch].mean() - p.mirror_margin
             if turns_back:  # and it tears off no more of the map than the patch it moved
                 torn = self._torn_parts(src, tsamp, refined2)[1].mean()
-                turns_back = torn <= max(patch.mean(), self._torn_parts(src, tsamp, refined)[1].mean())
+                turns_back = torn <= max(patch.mean(), torn_before())
                 if not turns_back:
                     log.debug("%s: %s, the map tears off %.0f%% of the samples, more than the patch: not kept",
                               t.name, how, 100 * torn)
@@ -256,10 +257,8 @@ class MapRepairs:
                           which: np.ndarray) -> bool:
         """Whether the wave kernel signatures of the samples of ``which`` (bool) and of their
         images under the map ``refined2`` differ by at most ``Params.torn_descriptor_ratio`` times
-        what they do under ``refined`` (:func:`~ltmg_core.map_session.descriptor_disagreement`;
+        what they do under ``refined`` (:func:`~ltmg_core.spectral.descriptor_disagreement`;
         True when a mesh has none)."""
-        from .map_session import descriptor_disagreement  # map_session imports this module
-
         s, t = self.source, self.target
         if s.wave_kernel is None or t.wave_kernel is None:
             return True

@@ -41,6 +41,7 @@ from .prepare import PreparedMesh
 from .spectral import (
     NearestRows,
     WeightedLeastSquares,
+    descriptor_disagreement,
     fmap_from_functions,
     map_points,
     oriented_fmap,
@@ -529,7 +530,7 @@ class MapSession(MapRepairs):
         between the landmarks by 14%, more than the chosen map does), the map that distorts
         the probes least (0.1190) slid the body and sent a forepaw astray, and one at 0.1192
         did not; the descriptor tells them apart (0.121 against 0.079,
-        :func:`descriptor_disagreement`). Measured (100 landmarks, exact errors): cat1 -> cat2
+        :func:`~ltmg_core.spectral.descriptor_disagreement`). Measured (100 landmarks, exact errors): cat1 -> cat2
         59 -> 72% within 0.05, max 0.685 -> 0.105 (pyFM's map: 80%, 0.21); dog1 -> dog5 87 ->
         89%; the 34 other targets of the evaluation and of the 22 other TOSCA partners
         unchanged (a far pose chooses among its finalists as before: :meth:`_finalists`).
@@ -643,14 +644,6 @@ def candidate_matchings(matchings: list[Matching], screen, target_weights: np.nd
         if (values[i] if i in values else screen(m)) <= limit:
             chosen.append(m)
     return chosen
-
-
-def descriptor_disagreement(source_wks: np.ndarray, target_wks: np.ndarray) -> float:
-    """Mean relative L1 difference between the wave kernel signatures of points and of their
-    images under a map, ``(p, E)`` each: 0 when the map keeps the descriptor."""
-    diff = np.abs(source_wks - target_wks).sum(axis=1)
-    size = 0.5 * (np.abs(source_wks).sum(axis=1) + np.abs(target_wks).sum(axis=1))
-    return float(np.mean(diff / np.maximum(size, 1e-12)))
 
 
 def hypothesis_gap(a: Matching, b: Matching, target_weights: np.ndarray) -> float:

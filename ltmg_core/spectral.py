@@ -111,6 +111,14 @@ def wave_kernel_signature(evals: np.ndarray, evecs: np.ndarray, vertex_area: np.
     return wks / np.sqrt(np.maximum((wks**2 * area[:, None]).sum(axis=0), 1e-300))[None, :]
 
 
+def descriptor_disagreement(source_wks: np.ndarray, target_wks: np.ndarray) -> float:
+    """Mean relative L1 difference between the wave kernel signatures of points and of their
+    images under a map, ``(p, E)`` each: 0 when the map keeps the descriptor."""
+    diff = np.abs(source_wks - target_wks).sum(axis=1)
+    size = 0.5 * (np.abs(source_wks).sum(axis=1) + np.abs(target_wks).sum(axis=1))
+    return float(np.mean(diff / np.maximum(size, 1e-12)))
+
+
 def nearest_rows(queries: np.ndarray, points: np.ndarray, chunk: int = 2048) -> np.ndarray:
     """Index of the nearest row of ``points`` for each row of ``queries`` (brute force, BLAS).
 

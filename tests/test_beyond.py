@@ -319,7 +319,7 @@ def test_the_finalists_are_the_best_scored_distinct_maps_within_the_margin():
 def test_a_near_tie_in_distortion_goes_to_the_map_that_keeps_the_wave_kernel_signature():
     from types import SimpleNamespace
 
-    from ltmg_core.map_session import descriptor_disagreement
+    from ltmg_core.spectral import descriptor_disagreement
 
     # The descriptor of four source samples; target samples 0-3 carry it exactly, 4-7 with a
     # disagreement of 2/3 (|1 - 2| / 1.5), 8-11 of 2/11 (|1 - 1.2| / 1.1), 12-15 of 0.17/1.085.
