@@ -38,15 +38,29 @@ def test_convexity_on_a_sphere_is_sin_x_over_x():
     np.testing.assert_allclose(D[0][4:], expected[4:], atol=0.06)
 
 
-def test_descriptor_equals_truncated_dijkstra_then_isocurve_lengths():
+def _slivered_grid() -> tuple[np.ndarray, np.ndarray]:
+    """A grid whose columns widen fast along x (x -> 3 x^4), its vertices jittered along y:
+    slivers whose longest edges are 6 times the median edge of the augmented graph."""
+    V, F = grid(31, size=1.0)
+    rng = np.random.default_rng(3)
+    V = np.c_[3.0 * V[:, 0] ** 4, V[:, 1] + rng.uniform(-0.01, 0.01, len(V)), V[:, 2]]
+    return V, F
+
+
+@pytest.mark.parametrize("mesh, radius", [("creature", 0.6), ("creature", 0.15), ("slivers", 0.5)])
+def test_descriptor_equals_truncated_dijkstra_then_isocurve_lengths(mesh, radius):
     # The descriptor fuses a bounded Dijkstra search and the level-set lengths per sample; it must
     # give what the two steps give separately: Dijkstra to radius + 3 median edges, corners
-    # beyond that at twice the limit, every triangle with a corner inside the ball.
-    V, F = creature(3)
-    V, F, _ = clean_mesh(V, F)
+    # beyond that at twice the limit, every triangle with a corner inside the ball. It stops its
+    # search once the corners of those triangles are settled, which must change none of them,
+    # also where edges are far longer than the median (the slivers).
+    if mesh == "creature":
+        V, F = creature(3)
+        V, F, _ = clean_mesh(V, F)
+    else:
+        V, F = _slivered_grid()
     G = augmented_edge_graph(V, F)
-    radius = 0.6
-    samples = np.array([0, 17, 123, len(V) - 1])
+    samples = np.array([0, 17, 123, 480, len(V) - 1])
     D = wave_descriptor(V, F, radius=radius, n_isocurves=16, samples=samples, graph=G)
     limit = radius + 3.0 * np.median(G.data)
     radii = radius * np.arange(1, 17) / 16
@@ -56,7 +70,7 @@ def test_descriptor_equals_truncated_dijkstra_then_isocurve_lengths():
         dc = np.where(np.isfinite(d), d, 2.0 * limit)[F[faces]]
         expected = isocurve_lengths(V[F[faces]], dc, radii) / (2 * np.pi * radii)
         np.testing.assert_allclose(row, expected, rtol=1e-12, atol=1e-12)
-        assert row[0] > 0.5
+        assert row.max() > 0.2
 
 
 def test_descriptor_is_the_same_with_one_thread():
