@@ -110,6 +110,7 @@ class MapSession(MapRepairs):
         self._idw: dict[tuple, np.ndarray] = {}
         self._refined: RefinedMap | None = None
         self._field_cache: dict[int, np.ndarray] = {}
+        self._screen_cache: dict[tuple, np.ndarray] = {}
         self.repaired_share = 0.0  # share of the refined map's samples in a part put back (mirrored or torn)
         self._node_cost = descriptor_cost(source, target) if target.n_features and source.n_features else None
         # Source lengths are compared with target lengths in units of sqrt(area): the method
@@ -243,7 +244,8 @@ class MapSession(MapRepairs):
             # starts from the wave kernel signature alone, made to keep the turning sense.
             candidates.append(self._descriptor_start(src, Bt_c, tsamp_c, k_coarse, fits, nearest))
         self._prefetch_corrected(matchings)  # every one is screened or started from
-        matchings = candidate_matchings(matchings, lambda m: self._screen(src, m), t.weights / t.scale, p, further)
+        matchings = candidate_matchings(matchings, lambda m: self._screen(src, m), t.weights / t.scale, p, further,
+                                        prefetch=lambda screened: self._prefetch_screens(src, screened))
         # A far pose (its best map so far distorts the probes more than the evaluation poses'
         # ever do) gets a third start per matching, aided by the wave kernel signature.
         far_pose = False
@@ -559,13 +561,17 @@ class MapSession(MapRepairs):
 
     def _target_fields(self, vertices: np.ndarray) -> np.ndarray:
         """Target distance fields of some vertices; candidate maps share most probe images."""
-        missing = list(dict.fromkeys(int(v) for v in vertices if int(v) not in self._field_cache))
-        if missing:  # one batch: shared with the solve helper (ltmg_core/solve_helper.py)
-            self._field_cache.update(zip(missing, self.target.solver.from_vertices(missing), strict=True))
+        self._solve_fields(vertices)
         out = np.empty((len(vertices), len(self.target.V)))
         for i, v in enumerate(vertices):
             out[i] = self._field_cache[int(v)]
         return out
+
+    def _solve_fields(self, vertices: np.ndarray) -> None:
+        """The target distance fields of those of ``vertices`` not cached yet, solved (and cached)."""
+        missing = list(dict.fromkeys(int(v) for v in vertices if int(v) not in self._field_cache))
+        if missing:  # one batch: shared with the solve helper (ltmg_core/solve_helper.py)
+            self._field_cache.update(zip(missing, self.target.solver.from_vertices(missing), strict=True))
 
     def _probe_distortion(self, src: SourceAnchors, probes: np.ndarray, images: np.ndarray) -> float:
         d_t = self._target_fields(images)[:, images]
@@ -576,14 +582,30 @@ class MapSession(MapRepairs):
 
     def _screen(self, src: SourceAnchors, m: Matching) -> float:
         """Probe distortion of a matching's IDW coordinates alone (no refinement): a cheap first cut."""
-        s_nodes, t_nodes = m.pairs()
-        corrected = self.corrected_fields(s_nodes, t_nodes)
         probes = np.arange(min(self.params.n_screen_probes, len(src.vertices)))
-        coords = self.kappa * s_nodes_fields(self.source, s_nodes, src.vertices[probes])
-        # For a dozen probes one product (|x|^2 - 2 x.c per vertex) is 3-7x cheaper than a k-d tree.
-        sq_norms = np.einsum("kn,kn->n", corrected, corrected)
-        images = np.argmin(sq_norms[:, None] - 2.0 * (corrected.T @ coords), axis=0)
-        return self._probe_distortion(src, probes, images)
+        return self._probe_distortion(src, probes, self._screen_images(src, m))
+
+    def _screen_images(self, src: SourceAnchors, m: Matching) -> np.ndarray:
+        """Target vertices of the first ``Params.n_screen_probes`` probe anchors by a matching's
+        IDW coordinates (cached), (n_screen_probes,) int."""
+        s_nodes, t_nodes = m.pairs()
+        key = _node_key(s_nodes, t_nodes)
+        if key not in self._screen_cache:
+            corrected = self.corrected_fields(s_nodes, t_nodes)
+            probes = np.arange(min(self.params.n_screen_probes, len(src.vertices)))
+            coords = self.kappa * s_nodes_fields(self.source, s_nodes, src.vertices[probes])
+            # For a dozen probes one product (|x|^2 - 2 x.c per vertex) is 3-7x cheaper than a k-d tree.
+            sq_norms = np.einsum("kn,kn->n", corrected, corrected)
+            self._screen_cache[key] = np.argmin(sq_norms[:, None] - 2.0 * (corrected.T @ coords), axis=0)
+        return self._screen_cache[key]
+
+    def _prefetch_screens(self, src: SourceAnchors, matchings: Sequence[Matching]) -> None:
+        """The probe images of several matchings' screens solved in one batch of heat solves
+        (a dozen sources at a time cost twice as much per source, :mod:`ltmg_core.heat`); the
+        same fields, and the same screens, as one by one."""
+        images = [self._screen_images(src, m) for m in matchings]
+        if images:
+            self._solve_fields(np.concatenate(images))
 
 
 def _node_key(s_nodes: np.ndarray, t_nodes: np.ndarray) -> tuple[tuple[int, ...], tuple[int, ...]]:
@@ -601,7 +623,7 @@ def upper_pairs(k: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def candidate_matchings(matchings: list[Matching], screen, target_weights: np.ndarray,
-                        params: Params, further: Sequence[Matching] = ()) -> list[Matching]:
+                        params: Params, further: Sequence[Matching] = (), prefetch=None) -> list[Matching]:
     """The matchings of the full graph that start a refinement (see :meth:`~ltmg_core.transfer.TargetSession.anchors`).
 
     Parameters
@@ -616,6 +638,9 @@ def candidate_matchings(matchings: list[Matching], screen, target_weights: np.nd
     further : sequence of Matching
         The next best-scored matchings, considered only as other hypotheses (screened only when
         they are one).
+    prefetch : callable, optional
+        Called once with the matchings that are screened in any case, before their screens (to
+        prepare them together).
 
     Returns
     -------
@@ -630,6 +655,8 @@ def candidate_matchings(matchings: list[Matching], screen, target_weights: np.nd
     if len(matchings) <= p.max_candidate_maps:
         return list(matchings)
     top = matchings[: p.max_candidate_maps - p.screened_maps]
+    if prefetch is not None:
+        prefetch(matchings[len(top):])
     screened = sorted(((screen(m), i) for i, m in enumerate(matchings[len(top):], start=len(top))))
     chosen = top + [matchings[i] for _, i in screened[: p.screened_maps]]
     values = {i: v for v, i in screened}

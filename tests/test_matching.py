@@ -136,9 +136,41 @@ def test_candidates_include_another_hypothesis_when_the_best_ones_agree():
         return screen(m)
 
     extra_same = Matching(np.array([0, -1, 3, 2]), 2.5, 3)
-    chosen = candidate_matchings(same, counting, W, params, further=[extra_same, other])
+    prefetched = []
+    chosen = candidate_matchings(same, counting, W, params, further=[extra_same, other], prefetch=prefetched.append)
     assert chosen[-1] is other and len(chosen) == 5
     assert sum(m is other for m in asked) == 1 and all(m is not extra_same for m in asked)
+    # The matchings screened in any case are handed over once, before their screens, so that
+    # their probe images are solved in one batch: all but the two best-scored.
+    assert len(prefetched) == 1 and [id(m) for m in prefetched[0]] == [id(m) for m in same[2:]]
+    assert asked[: len(same) - 2] == same[2:]
+
+
+def test_screens_solve_their_probe_images_in_one_batch_and_score_as_one_by_one():
+    # MapSession._prefetch_screens: the probe images of every screened matching solved at once
+    # must give each matching the screen it gets alone (the fields of a batch are each source's).
+    from shapes import creature
+
+    from ltmg_core import Params, clean_mesh, prepare_mesh
+    from ltmg_core.map_samples import source_anchors
+    from ltmg_core.map_session import MapSession
+
+    V, F = creature(3)
+    V, F, _ = clean_mesh(V, F)
+    params = Params(n_anchors=32)
+    source = prepare_mesh(V, F, params, "source")
+    target = prepare_mesh(V * 1.3, F, params, "target")
+    found = MapSession(source, target, params).matchings(np.arange(source.n_features), 8)
+    assert len(found) >= 3
+    src = source_anchors(source, params)
+    alone = [MapSession(source, target, params)._screen(src, m) for m in found]
+    batched = MapSession(source, target, params)
+    solves = target.solver.n_solves
+    batched._prefetch_screens(src, found)
+    solved_once = target.solver.n_solves - solves
+    assert [batched._screen(src, m) for m in found] == alone
+    assert target.solver.n_solves - solves == solved_once  # the screens themselves solved nothing more
+    assert 0 < solved_once <= params.n_screen_probes * len(found)
 
 
 def _brute_force_scores(Ws, Wt, tol, node_cost, max_unmatched, unmatched_penalty):
