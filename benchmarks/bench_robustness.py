@@ -1,5 +1,6 @@
 """Accuracy when the targets are not clean: noise, holes, parts that touch, coarser meshes, other
-units and poses in space, other proportions, a part missing.
+units and poses in space, other proportions, a part missing, and all of a scan's at once (dense,
+noisy, with holes).
 
 The cases of ``ltmg evaluate`` on TOSCA-5k (each class's first shape to its first two partners,
 100 farthest-point-sampled landmarks with ground truth). Each target is perturbed, the landmarks
@@ -27,7 +28,7 @@ from scipy.spatial import cKDTree
 from ltmg_core import Landmark, Params, SurfacePoint, clean_mesh, prepare_mesh, read_mesh
 from ltmg_core.evaluate import case_landmarks, landmark_errors, summarize, target_truth, tosca_cases
 from ltmg_core.geodesics import GeodesicSolver, sqrt_area
-from ltmg_core.mesh import vertex_normals
+from ltmg_core.mesh import subdivide_midpoint, vertex_normals
 from ltmg_core.proxy import simplify
 from ltmg_core.surface import ClosestPointFinder
 from ltmg_core.threads import one_blas_thread
@@ -105,9 +106,19 @@ def stretched(V, F, rng, factors=(1.2, 1.0, 0.85)):
     return centre + ((V - centre) @ axes.T * np.asarray(factors)) @ axes, F
 
 
+def scan_like(V, F, rng, levels=2, sigma=0.005):
+    """As a captured frame: the 5 holes of the holes row, then 16 times denser (midpoint
+    subdivision twice: 80k vertices from 5k), then the noise row's noise relative to the edge
+    length (sigma sqrt(area) / 2^levels: as rough)."""
+    V, F = holes(V, F, rng)
+    for _ in range(levels):
+        V, F = subdivide_midpoint(V, F)
+    return noise(V, F, rng, sigma / 2**levels)
+
+
 PERTURBATIONS = {"clean": None, "noise 0.5%": noise, "5 holes": holes, "touching parts": contact,
                  "2000 vertices": coarser, "rotated, x1000": moved,
-                 "stretched": stretched, "missing part": missing_part}
+                 "stretched": stretched, "missing part": missing_part, "scan-like": scan_like}
 
 
 def back_to_clean(xyz, perturbed_V, clean_V):
