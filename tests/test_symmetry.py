@@ -372,3 +372,19 @@ def test_a_head_mirrored_front_to_back_is_placed_again_from_the_body():
     assert np.all(errors < 0.05), np.round(errors, 3)
     without, _ = _humanoid_head_errors(Params(body_repair_gain=1.0))  # the body start never kept
     assert np.mean(without > 0.1) > 0.3, np.round(without, 3)
+
+
+def test_a_body_start_finds_the_same_nearest_vertices_as_a_k_d_tree():
+    # MapRepairs._body_start places each sample at the target vertex whose distances to the body
+    # probes match its own best: a scan in float64 must pick what an exact k-d tree picks, in the
+    # few dozen dimensions of those distances and in a few, in chunks or not.
+    from ltmg_core.map_repair import _nearest_columns
+
+    rng = np.random.default_rng(5)
+    for dims, n, q in ((48, 5000, 600), (6, 3000, 40)):
+        points, queries = rng.random((dims, n)), rng.random((dims, q))
+        expected = cKDTree(points.T).query(queries.T)[1]
+        np.testing.assert_array_equal(_nearest_columns(queries, points), expected)
+        np.testing.assert_array_equal(_nearest_columns(queries, points, chunk=7), expected)
+    # A query at a point is that point.
+    np.testing.assert_array_equal(_nearest_columns(points[:, [3, 17]], points), [3, 17])
