@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 from .map_samples import SourceAnchors, probe_count, sample_neighbourhoods, source_anchors
 from .params import Params
 from .prepare import PreparedMesh
-from .spectral import LazyNearestRows, NearestRows, descriptor_disagreement, map_points
+from .spectral import LazyNearestRows, NearestRows, descriptor_disagreement, map_points, nearest_columns
 from .symmetry import mirrored, mirrored_samples, sample_turning, torn_parts
 
 log = logging.getLogger(__name__)
@@ -336,22 +336,9 @@ class MapRepairs:
         probes, fields = found
         coords_s = self.kappa * src.fields[np.ix_(probes, src.samples[which])]
         start = refined.copy()
-        start[which] = _nearest_columns(coords_s, fields[:, tsamp])
+        # A scan: in the body probes' few dozen dimensions a k-d tree over the target is no faster.
+        start[which] = nearest_columns(coords_s, fields[:, tsamp])
         return start
-
-
-def _nearest_columns(queries: np.ndarray, points: np.ndarray, chunk: int = 256) -> np.ndarray:
-    """For each column of ``queries`` (b, q), the index of the nearest column of ``points``
-    (b, n), by a scan in float64 (|p|^2 - 2 q.p): in the few dozen dimensions of the body
-    probes' distances a k-d tree is no faster than a scan, and building one over a 5k target's
-    vertices took 20 ms; (q,) int."""
-    P = np.ascontiguousarray(points.T)
-    norms = np.einsum("ij,ij->i", P, P)
-    Q = np.ascontiguousarray(queries.T)
-    out = np.empty(len(Q), dtype=np.int64)
-    for a in range(0, len(Q), chunk):
-        out[a:a + chunk] = np.argmin(norms[None, :] - 2.0 * (Q[a:a + chunk] @ P.T), axis=1)
-    return out
 
 
 def mirrored_patch(source: PreparedMesh, target: PreparedMesh, samples: np.ndarray, images: np.ndarray,

@@ -44,6 +44,7 @@ from .spectral import (
     descriptor_disagreement,
     fmap_from_functions,
     map_points,
+    nearest_columns,
     oriented_fmap,
     zoomout,
 )
@@ -595,8 +596,7 @@ class MapSession(MapRepairs):
             probes = np.arange(min(self.params.n_screen_probes, len(src.vertices)))
             coords = self.kappa * s_nodes_fields(self.source, s_nodes, src.vertices[probes])
             # For a dozen probes one product (|x|^2 - 2 x.c per vertex) is 3-7x cheaper than a k-d tree.
-            sq_norms = np.einsum("kn,kn->n", corrected, corrected)
-            self._screen_cache[key] = np.argmin(sq_norms[:, None] - 2.0 * (corrected.T @ coords), axis=0)
+            self._screen_cache[key] = nearest_columns(coords, corrected)
         return self._screen_cache[key]
 
     def _prefetch_screens(self, src: SourceAnchors, matchings: Sequence[Matching]) -> None:

@@ -119,6 +119,29 @@ def descriptor_disagreement(source_wks: np.ndarray, target_wks: np.ndarray) -> f
     return float(np.mean(diff / np.maximum(size, 1e-12)))
 
 
+def nearest_columns(queries: np.ndarray, points: np.ndarray, chunk: int = 256) -> np.ndarray:
+    """Index of the nearest column of ``points`` for each column of ``queries``, by a scan in
+    float64 (|p|^2 - 2 q.p, one product per block of queries): for a few dozen dimensions or
+    fewer and a few thousand points or more, where building a k-d tree costs more than the scan.
+
+    Parameters
+    ----------
+    queries : (d, q) float
+    points : (d, p) float
+    chunk : int
+        Queries per block (memory O(chunk * p)).
+
+    Returns
+    -------
+    (q,) int
+    """
+    norms = np.einsum("kn,kn->n", points, points)
+    out = np.empty(queries.shape[1], dtype=np.int64)
+    for a in range(0, queries.shape[1], chunk):
+        out[a:a + chunk] = np.argmin(norms[:, None] - 2.0 * (points.T @ queries[:, a:a + chunk]), axis=0)
+    return out
+
+
 def nearest_rows(queries: np.ndarray, points: np.ndarray, chunk: int = 2048) -> np.ndarray:
     """Index of the nearest row of ``points`` for each row of ``queries`` (brute force, BLAS).
 

@@ -376,9 +376,10 @@ def test_a_head_mirrored_front_to_back_is_placed_again_from_the_body():
 
 def test_a_body_start_finds_the_same_nearest_vertices_as_a_k_d_tree():
     # MapRepairs._body_start places each sample at the target vertex whose distances to the body
-    # probes match its own best: a scan in float64 must pick what an exact k-d tree picks, in the
-    # few dozen dimensions of those distances and in a few, in chunks or not.
-    from ltmg_core.map_repair import _nearest_columns
+    # probes match its own best (spectral.nearest_columns, also the screens' probe images): a scan
+    # in float64 must pick what an exact k-d tree picks, in the few dozen dimensions of those
+    # distances and in a few, in chunks or not.
+    from ltmg_core.spectral import nearest_columns as _nearest_columns
 
     rng = np.random.default_rng(5)
     for dims, n, q in ((48, 5000, 600), (6, 3000, 40)):
