@@ -99,14 +99,17 @@ class MapRepairs:
         starts = (("turned back by the symmetry", False, lambda: self._mirror_start(src, tsamp, C, refined, patch)),
                   ("placed from the body", True,
                    lambda: self._body_start(src, tsamp, refined, patch, body_probes())))
-        repairs = []  # (how, C, refined, its body misfit or None) of the repairs that pass
+        made = []  # (how, from_body, start) of the starts there are
         for how, from_body, make_start in starts:
             start = make_start()
             if start is None:
                 log.debug("%s: mirrored patch of %.0f%% of the samples, not %s (no clean symmetry, or too few "
                           "probes on the body)", t.name, 100 * patch.mean(), how)
-                continue
-            C2, refined2 = self._refine_full(src, tsamp, start)  # as the refinement it repairs
+            else:
+                made.append((how, from_body, start))
+        refinements = self._refine_all(src, tsamp, [start for *_, start in made])  # as the refinement it repairs
+        repairs = []  # (how, C, refined, its body misfit or None) of the repairs that pass
+        for (how, from_body, _), (C2, refined2) in zip(made, refinements, strict=True):
             _, turning2 = mirrored_patch(s, t, src.samples, tsamp[refined2], p)
             turns_back = turning2[patch].mean() >= turning[~patch].mean() - p.mirror_margin
             if turns_back:  # and it tears off no more of the map than the patch it moved

@@ -456,14 +456,26 @@ class MapSession(MapRepairs):
             coarse = NearestRows(Bt_c[:, :k_coarse] @ C.T)(s.basis[src.samples, :k_coarse])
         return self._refine_full(src, tsamp, csub[coarse])
 
-    def _refine_full(self, src: SourceAnchors, tsamp: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _refine_full(self, src: SourceAnchors, tsamp: np.ndarray, start: np.ndarray,
+                     halves: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """ZoomOut from just above the coarse basis to the full one on ``src.samples``, each
-        sample starting at ``start`` (index into ``tsamp``) and searching around its image."""
+        sample starting at ``start`` (index into ``tsamp``) and searching around its image.
+        Each step shared out with a second thread unless ``halves`` is False (a caller that
+        runs two of them at once)."""
         s, t, p = self.source, self.target, self.params
         return zoomout(s.basis[src.samples], t.basis[tsamp], start, min(p.coarse_k, p.spectral_k) + p.zoomout_step,
                        p.spectral_k, p.zoomout_step, neighbours=spatial_neighbours(t, tsamp, p.zoomout_neighbours),
                        weights=s.vertex_area[src.samples], source_fit=sample_fits(s, src.samples, p.spectral_k),
-                       halves=True)  # the final refinements and repairs run alone, the other core idle
+                       halves=halves)
+
+    def _refine_all(self, src: SourceAnchors, tsamp: np.ndarray,
+                    starts: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """:meth:`_refine_full` of each start; several at once in two threads, each refinement
+        on a core of its own instead of shared out (:func:`~ltmg_core.threads.map_beside`):
+        the same maps as one by one."""
+        if len(starts) < 2:
+            return [self._refine_full(src, tsamp, start) for start in starts]
+        return map_beside(lambda start: self._refine_full(src, tsamp, start, halves=False), starts)
 
     def _refine_on_vertices(self, src: SourceAnchors, tsamp: np.ndarray, C: np.ndarray,
                             refined: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -144,6 +144,22 @@ def test_a_map_mirrored_on_the_head_is_turned_back_and_a_right_one_is_left_alone
     assert right_side(front & lateral) > 0.4
 
 
+def test_a_repairs_restarts_refined_at_once_are_the_maps_refined_one_by_one(creatures):
+    # MapSession._refine_all: a mirrored patch's two restarts, refined in two threads at once,
+    # must be the refinements each gets alone (shared out in halves), to the bit.
+    params, source, target, mirror = creatures
+    session = TargetSession(source, target, params)
+    src = source_anchors(source, params)
+    tsamp = refinement_samples(target, params.zoomout_target_samples)
+    front = source.V[src.samples, 0] > 0.7
+    starts = [src.samples.copy(), np.where(front, mirror[src.samples], src.samples)]
+    one_by_one = [session._refine_full(src, tsamp, start) for start in starts]
+    at_once = session._refine_all(src, tsamp, starts)
+    assert not np.array_equal(one_by_one[0][1], one_by_one[1][1])
+    for (C, images), (C2, images2) in zip(one_by_one, at_once, strict=True):
+        assert np.array_equal(C, C2) and np.array_equal(images, images2)
+
+
 def test_torn_parts_are_the_blocks_a_map_sends_away_from_their_neighbours():
     g = np.arange(10.0)
     P = np.array([(x, y, 0.0) for x in g for y in g])
