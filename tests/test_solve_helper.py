@@ -42,7 +42,9 @@ def test_helper_fields_are_the_fields_solved_here(sphere, helper):
     here = heat_solver(V, F)
     sources = np.arange(0, 2562, 97)  # 27 sources
     expected = [np.asarray(here.compute_distance(int(v))) for v in sources]
-    fields = helper.share("sphere", V, F, sources, _slow(here))
+    # 0.2 s a source here: room for the helper to start even on a loaded machine (it is up in
+    # about a second; at 0.02 s the 27 were all solved here once, with the cores busy).
+    fields = helper.share("sphere", V, F, sources, _slow(here, 0.2))
     assert helper.solved_by_helper > 0, "the helper solved nothing"
     for got, want in zip(fields, expected, strict=True):
         assert np.array_equal(got, want)  # to the bit
