@@ -353,11 +353,13 @@ class MapSession(MapRepairs):
     def _score_mirrored(self, src: SourceAnchors, candidates: list, deferred: dict) -> None:
         """Score the deferred mirror maps of ``candidates`` (in place; ``deferred`` emptied) when
         they could matter. A mirror map scores its distortion plus 1, so when another candidate
-        scores below 1 / (1 + ``Params.final_margin``) it can neither be the best nor come
-        within the margin of it: the choices are those of scoring every map, without the heat
-        solves of its probe images (up to 100 fewer on a target)."""
+        scores below 1 / (1 + margin) it can neither be the best nor come within the margin of
+        it (``Params.final_margin`` or ``Params.descriptor_margin``, the larger): the choices are
+        those of scoring every map, without the heat solves of its probe images (up to 100 fewer
+        on a target)."""
         others = [c[0] for i, c in enumerate(candidates) if i not in deferred]
-        if not deferred or (others and min(others) * (1.0 + self.params.final_margin) < 1.0):
+        margin = max(self.params.final_margin, self.params.descriptor_margin)
+        if not deferred or (others and min(others) * (1.0 + margin) < 1.0):
             return
         for i, C in deferred.items():
             _, m, coarse = candidates[i]
@@ -537,8 +539,8 @@ class MapSession(MapRepairs):
 
     def _least_distortion(self, src: SourceAnchors, tsamp_c: np.ndarray, candidates: list) -> tuple:
         """The candidate whose map distorts the probes least, or, among those within
-        ``Params.final_margin`` of it (a near tie), the one whose map keeps the wave kernel
-        signature best when it keeps it by ``Params.descriptor_tie_break`` (a share) better.
+        ``Params.descriptor_margin`` of it, the one whose map keeps the wave kernel signature
+        best when it keeps it by ``Params.descriptor_tie_break`` (a share) better.
 
         Near-tied maps can differ where it matters. On a target that is not an isometry of the
         source (another individual: TOSCA cat1 -> cat2, whose true map changes the distances
@@ -549,13 +551,29 @@ class MapSession(MapRepairs):
         59 -> 72% within 0.05, max 0.685 -> 0.105 (pyFM's map: 80%, 0.21); dog1 -> dog5 87 ->
         89%; the 34 other targets of the evaluation and of the 22 other TOSCA partners
         unchanged (a far pose chooses among its finalists as before: :meth:`_finalists`).
+
+        The margin was the near tie's 6% (``Params.final_margin``) until 2026-12-24; 20% since.
+        A target of other proportions is not an isometry either, and there the map that keeps the
+        descriptor can distort the probes more than 6% beyond the least: TOSCA cat0 -> cat1
+        stretched 20% along its length and thinned 15% (``benchmarks/bench_robustness.py``),
+        where the chosen map (0.116) slid the body and one at 0.135 did not (the descriptor
+        0.182 against 0.092), 50 -> 79% within 0.05. Measured (100 landmarks, heat-method
+        errors, direct maps): the 134 pairs of TOSCA's ``test_pairs.txt`` stretched so, 81.9 ->
+        82.7% (7 pairs changed: cat1 48 -> 89%, dog6 62 -> 86%, cat2 53 -> 72%, cat6 86 -> 97%,
+        cat10 72 -> 78%, cat3 77 -> 82%, cat5 88 -> 86%); the stretched row of
+        ``bench_robustness.py`` 88.9 -> 92.5%, max 0.35 -> 0.12. As given, the 14 evaluation
+        targets the same (with the second opinions of ``ltmg evaluate``, exact errors, one leg
+        changes: Sumner lion 03 97 -> 95%); the 25 Sumner poses after each family's first,
+        horse 07 97 -> 98%; the 134 TOSCA pairs 89.1 -> 88.8%, from one pair, cat2 -> cat3 70
+        -> 29%, where the map that keeps the descriptor better (0.087 against 0.129, its
+        distortion 0.139 against 0.117) is the worse one (one more pair 82 -> 81%).
         """
         best = min(candidates, key=lambda c: c[0])
         s, t, p = self.source, self.target, self.params
         if p.descriptor_tie_break <= 0 or s.wave_kernel is None or t.wave_kernel is None or not np.isfinite(best[0]):
             return best
         ws = s.wave_kernel[src.samples]
-        near = [best] + [c for c in candidates if c is not best and c[0] <= best[0] * (1.0 + p.final_margin)]
+        near = [best] + [c for c in candidates if c is not best and c[0] <= best[0] * (1.0 + p.descriptor_margin)]
         kept = [descriptor_disagreement(ws, t.wave_kernel[tsamp_c[c[2]]]) for c in near]
         i = int(np.argmin(kept))
         if kept[i] < (1.0 - p.descriptor_tie_break) * kept[0]:

@@ -222,9 +222,12 @@ class Params:
         misfit by at least this share less than before (see
         :meth:`~ltmg_core.map_repair.MapRepairs._repair_mirrored`).
     descriptor_tie_break : float
-        Of the maps whose distortion is within ``final_margin`` of the least, one whose wave
+        Of the maps whose distortion is within ``descriptor_margin`` of the least, one whose wave
         kernel disagreement is this share below that map's wins (0: never; see
         :meth:`~ltmg_core.map_session.MapSession._least_distortion`).
+    descriptor_margin : float
+        How much more than the least a map may distort the probes and still be taken for
+        keeping the wave kernel signature better (a share of the least).
     symmetry_distortion : float
         The source has a left-right symmetry when its map to its mirror copy changes probe
         distances by at most this (TOSCA rest poses 0.007-0.008, posed shapes 0.01-0.1) ...
@@ -315,6 +318,7 @@ class Params:
     torn_descriptor_ratio: float = 2.0
     body_repair_gain: float = 0.05
     descriptor_tie_break: float = 0.2
+    descriptor_margin: float = 0.2
     symmetry_distortion: float = 0.05
     symmetry_mirrored_share: float = 0.1
 

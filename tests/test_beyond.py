@@ -331,7 +331,7 @@ def test_a_near_tie_in_distortion_goes_to_the_map_that_keeps_the_wave_kernel_sig
     assert descriptor_disagreement(ws, wt[12:]) == pytest.approx(0.17 / 1.085)
 
     def choose(candidates, **changes):
-        params = Params().replace(final_margin=0.06, descriptor_tie_break=0.2).replace(**changes)
+        params = Params().replace(descriptor_margin=0.06, descriptor_tie_break=0.2).replace(**changes)
         session = SimpleNamespace(source=SimpleNamespace(wave_kernel=ws), target=SimpleNamespace(wave_kernel=wt,
                                   name="t"), params=params)
         src = SimpleNamespace(samples=np.arange(4))
@@ -342,6 +342,11 @@ def test_a_near_tie_in_distortion_goes_to_the_map_that_keeps_the_wave_kernel_sig
     apart = (0.107, "apart", np.array([0, 1, 2, 3]))  # 7% more: not a tie
     assert choose([least, tied]) == "tied"
     assert choose([least, apart]) == "least"
+    # The default margin, 20%: a map distorting 7% more is taken, one distorting 25% more is not
+    # (other proportions: the right map can distort the probes well beyond a near tie).
+    assert Params().descriptor_margin == 0.2
+    assert choose([least, apart], descriptor_margin=0.2) == "apart"
+    assert choose([least, (0.125, "far", np.array([0, 1, 2, 3]))], descriptor_margin=0.2) == "least"
     assert choose([least, tied], descriptor_tie_break=0.0) == "least"
     # A map that keeps the descriptor only a little better (14% here) does not overturn the
     # distortion.

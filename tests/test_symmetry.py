@@ -325,9 +325,10 @@ def test_mirror_maps_are_scored_only_when_they_could_win():
     candidates = [(np.inf, "m0", "coarse0"), (0.3, "m1", "coarse1")]
     mirrored_maps = {0: "C0"}
     TargetSession._score_mirrored(session, None, candidates, mirrored_maps)
-    # 0.3 beats any mirror map (its distortion plus 1), by more than the finalists' margin.
+    # 0.3 beats any mirror map (its distortion plus 1), by more than either margin.
     assert session.scored == [] and candidates[0][0] == np.inf and mirrored_maps == {0: "C0"}
-    candidates[1] = (0.96, "m1", "coarse1")  # a mirror map scoring 1.01 would be within 6% of it
+    # A mirror map scoring 1.01 would be within the descriptor's 20% of 0.85 (not the finalists' 6%).
+    candidates[1] = (0.85, "m1", "coarse1")
     TargetSession._score_mirrored(session, None, candidates, mirrored_maps)
     assert session.scored == ["C0"] and candidates[0] == (1.2, "m0", "coarse0") and mirrored_maps == {}
     only_mirrored = [(np.inf, "m0", "coarse0")]
