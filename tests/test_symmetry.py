@@ -16,6 +16,7 @@ from ltmg_core.map_repair import source_symmetry
 from ltmg_core.map_samples import refinement_samples, sample_fits, source_anchors
 from ltmg_core.mesh import face_normals, vertex_normals
 from ltmg_core.orientation import face_gradient_basis, triple_orientation, vertex_gradient_operator
+from ltmg_core.spectral import nearest_columns
 from ltmg_core.symmetry import map_orientation, mirror_copy, mirrored, mirrored_samples, sample_turning, torn_parts
 from ltmg_core.transfer import TargetSession
 
@@ -396,13 +397,11 @@ def test_a_body_start_finds_the_same_nearest_vertices_as_a_k_d_tree():
     # probes match its own best (spectral.nearest_columns, also the screens' probe images): a scan
     # in float64 must pick what an exact k-d tree picks, in the few dozen dimensions of those
     # distances and in a few, in chunks or not.
-    from ltmg_core.spectral import nearest_columns as _nearest_columns
-
     rng = np.random.default_rng(5)
     for dims, n, q in ((48, 5000, 600), (6, 3000, 40)):
         points, queries = rng.random((dims, n)), rng.random((dims, q))
         expected = cKDTree(points.T).query(queries.T)[1]
-        np.testing.assert_array_equal(_nearest_columns(queries, points), expected)
-        np.testing.assert_array_equal(_nearest_columns(queries, points, chunk=7), expected)
+        np.testing.assert_array_equal(nearest_columns(queries, points), expected)
+        np.testing.assert_array_equal(nearest_columns(queries, points, chunk=7), expected)
     # A query at a point is that point.
-    np.testing.assert_array_equal(_nearest_columns(points[:, [3, 17]], points), [3, 17])
+    np.testing.assert_array_equal(nearest_columns(points[:, [3, 17]], points), [3, 17])
