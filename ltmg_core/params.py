@@ -19,8 +19,9 @@ class Params:
         Meshes with more than 1.25 times this many vertices are prepared on a simplified proxy
         of this size (see :mod:`ltmg_core.proxy`).
     hole_perimeter : float
-        Holes whose rim is shorter than this, relative to sqrt(area), are closed on the working
-        mesh (see :mod:`ltmg_core.holes`); 0: never.
+        Holes whose rim's circle (2 pi times its mean distance from its centroid, see
+        :func:`ltmg_core.holes.rim_circumference`) is at most this, relative to sqrt(area), are
+        closed on the working mesh (see :mod:`ltmg_core.holes`); 0: never.
     n_isocurves : int
         Isocurves of the intrinsic wave descriptor (4.2: 16, as Tevs et al.).
     descriptor_radius : float

@@ -5,7 +5,7 @@ from shapes import creature, grid, icosphere
 
 from ltmg_core import Landmark, Params, SurfacePoint, clean_mesh, prepare_mesh, transfer
 from ltmg_core.geodesics import sqrt_area
-from ltmg_core.holes import boundary_loops, fill_holes
+from ltmg_core.holes import boundary_loops, fill_holes, rim_circumference
 
 
 def _directed_edges(F):
@@ -49,6 +49,41 @@ def test_small_holes_are_closed_consistently_and_large_ones_left_open():
     assert fill_holes(Vh, Fh, 1e-6)[2] == 0
     Vg, Fg = grid(6)
     assert fill_holes(Vg, Fg, 0.5 * sqrt_area(Vg, Fg))[2] == 0  # the square's rim is its whole outline
+
+
+def _closed_and_oriented(V, F):
+    directed = _directed_edges(F)
+    one_way = len(np.unique(directed, axis=0)) == len(directed)
+    return one_way and boundary_loops(F) == [] and len(V) - len(directed) // 2 + len(F) == 2
+
+
+def test_holes_that_touch_at_a_vertex_are_two_loops_and_both_are_closed():
+    V, F = icosphere(3)
+    neighbours = [set(F[(F == v).any(axis=1)].ravel()) - {v} for v in range(len(V))]
+    a = 0
+    # b: its ring meets a's in exactly one vertex c (so the two holes share c and nothing else)
+    b = next(v for v in range(len(V)) if v != a and v not in neighbours[a]
+             and len(neighbours[a] & neighbours[v]) == 1)
+    (c,) = neighbours[a] & neighbours[b]
+    Fh = F[~((F == a) | (F == b)).any(axis=1)]  # the vertices a and b stay, unused
+    assert boundary_loops(Fh) == []  # without positions, which way a loop goes on at c is not known
+    loops = boundary_loops(Fh, V)
+    assert len(loops) == 2 and all(c in loop for loop in loops)
+    assert sorted(map(len, loops)) == sorted([len(neighbours[a]), len(neighbours[b])])
+    assert all(len(set(loop.tolist())) == len(loop) for loop in loops)  # each simple
+    Vc, Fc = clean_mesh(V, Fh)[:2]
+    Vf, Ff, n = fill_holes(Vc, Fc, 0.5 * sqrt_area(Vc, Fc))
+    assert n == 2 and _closed_and_oriented(Vf, Ff)
+
+
+def test_a_ragged_rim_is_measured_by_its_circle_not_its_length():
+    angles = np.linspace(0.0, 2.0 * np.pi, 40, endpoint=False)
+    circle = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], axis=1)
+    assert np.isclose(rim_circumference(circle), 2.0 * np.pi)
+    ragged = circle * np.where(np.arange(40) % 2 == 0, 0.8, 1.2)[:, None]  # a zigzag 2.7 circles long
+    length = np.linalg.norm(ragged - np.roll(ragged, -1, axis=0), axis=1).sum()
+    assert length > 2.0 * 2.0 * np.pi
+    assert np.isclose(rim_circumference(ragged), 2.0 * np.pi)
 
 
 def test_a_holed_target_is_worked_on_closed_and_answers_land_on_the_mesh_as_given():
