@@ -59,13 +59,13 @@ def _closed_and_oriented(V, F):
 
 def test_holes_that_touch_at_a_vertex_are_two_loops_and_both_are_closed():
     V, F = icosphere(3)
-    neighbours = [set(F[(F == v).any(axis=1)].ravel()) - {v} for v in range(len(V))]
+    neighbours = [set(F[np.isin(F, v).any(axis=1)].ravel()) - {v} for v in range(len(V))]
     a = 0
     # b: its ring meets a's in exactly one vertex c (so the two holes share c and nothing else)
     b = next(v for v in range(len(V)) if v != a and v not in neighbours[a]
              and len(neighbours[a] & neighbours[v]) == 1)
     (c,) = neighbours[a] & neighbours[b]
-    Fh = F[~((F == a) | (F == b)).any(axis=1)]  # the vertices a and b stay, unused
+    Fh = F[~np.isin(F, [a, b]).any(axis=1)]  # the vertices a and b stay, unused
     assert boundary_loops(Fh) == []  # without positions, which way a loop goes on at c is not known
     loops = boundary_loops(Fh, V)
     assert len(loops) == 2 and all(c in loop for loop in loops)
