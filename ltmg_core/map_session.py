@@ -291,7 +291,7 @@ class MapSession(MapRepairs):
         score, m, C, refined = best
         C, refined = self._repair_mirrored(src, tsamp, C, refined)
         C, refined = self._repair_torn(src, tsamp, C, refined)
-        C, refined = self._refine_on_vertices(src, tsamp, C, refined)
+        C, refined = self._refine_on_vertices(src, tsamp, C, refined, far_pose)
         self._refined = RefinedMap(C, refined, tsamp, m, float(score), src.samples)
         self.timings["refine"] += time.perf_counter() - t0
         return self._refined
@@ -480,7 +480,7 @@ class MapSession(MapRepairs):
         return map_beside(lambda start: self._refine_full(src, tsamp, start, halves=False), starts)
 
     def _refine_on_vertices(self, src: SourceAnchors, tsamp: np.ndarray, C: np.ndarray,
-                            refined: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                            refined: np.ndarray, far: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """The final map refined once more, by ZoomOut on every source vertex instead of the
         refinement samples, restarted from the basis size ``Params.vertex_refine_k`` (off when
         that is 0, the default).
@@ -504,9 +504,19 @@ class MapSession(MapRepairs):
 
         So it is not the default: the bars are met within 0.05, where it does not help. It costs
         0.3-0.5 s per 5k target.
+
+        A far pose (``far``: its map distorts the probes more than ``Params.wks_distortion``) gets
+        it from ``Params.far_vertex_refine_k`` (20): no evaluation case is that far. Measured
+        (2026-12-25, 100 landmarks, exact errors, strict within 0.05 / 0.10, mean, max): Sumner
+        cat and lion poses 04-07 mapped directly 70.3 / 91.2%, 0.0428, 0.63 -> 70.5 / 91.1%,
+        0.0407, 0.24 (landmarks beyond 0.2: 15 -> 7); the same poses as one batch (routes and
+        second opinions) 73.0 / 93.6%, 0.043 -> 74.0 / 93.8%, 0.042; the 22 TOSCA pairs from
+        cat1, centaur1, dog1 and horse10 89.9 / 98.2%, 0.0232, 0.42 -> 90.4 / 98.3%, 0.0229, 0.32
+        (answers changed on cat6, dog2 and dog6 alone: 69 / 77 / 73 -> 72 / 79 / 78% within
+        0.05). About 1 s more on such a target.
         """
         s, t, p = self.source, self.target, self.params
-        k, k0 = C.shape[0], p.vertex_refine_k
+        k, k0 = C.shape[0], p.vertex_refine_k or (p.far_vertex_refine_k if far else 0)
         if k0 <= 0 or k0 + p.zoomout_step > k:
             return C, refined
         every = refinement_samples(s, len(s.V))

@@ -101,6 +101,9 @@ class Params:
         from this basis size: more precise, not more often within 0.05, 0.3-0.5 s more per 5k
         target (0, the default: not done; see
         :meth:`~ltmg_core.map_session.MapSession._refine_on_vertices`).
+    far_vertex_refine_k : int
+        The same refinement for a far pose alone (a target whose map distorts the probes more
+        than ``wks_distortion``), where the map slides most between its samples (0: not done).
     n_anchors : int
         Anchors spread on the source by farthest-point sampling and placed by the refined map.
     anchor_neighbors : int
@@ -271,6 +274,7 @@ class Params:
     zoomout_target_samples: int = 1_000_000
     zoomout_neighbours: int = 64
     vertex_refine_k: int = 0
+    far_vertex_refine_k: int = 20
     coarse_target_samples: int = 2500
     n_anchors: int = 128
     anchor_neighbors: int = 8

@@ -305,8 +305,9 @@ class TargetSession(MapSession):
            96.6% or 95.9%, the 22 pairs 85.3 -> 85.8% or 84.2%, with the coarse maps' samples
            changed or not: per-pair swings of up to 15 points either way), for 11% more time.
         3. It is refined to the full basis, its mirrored and torn parts are repaired (and, if
-           ``Params.vertex_refine_k`` asks for it, it is refined once more on every source
-           vertex: :meth:`MapSession._refine_on_vertices`), and it places the anchors. Anchors that do not
+           ``Params.vertex_refine_k`` asks for it, or the target is a far pose, it is refined once
+           more on every source vertex: :meth:`MapSession._refine_on_vertices`), and it places the
+           anchors. Anchors that do not
            map back near themselves, and matched feature points that the map sends away from
            their match, are marked unreliable. A reverse map is refined too
            (:meth:`MapSession._reverse_map`).

@@ -156,11 +156,17 @@ class _CountedStarts(TargetSession):
     def __init__(self, *args):
         super().__init__(*args)
         self.starts = []
+        self.vertex_refinements = []  # (far, whether the map changed)
 
     def _initial_maps(self, *args):
         for start in super()._initial_maps(*args):
             self.starts.append(bool(args[-1]))
             yield start
+
+    def _refine_on_vertices(self, src, tsamp, C, refined, far=False):
+        out = super()._refine_on_vertices(src, tsamp, C, refined, far)
+        self.vertex_refinements.append((far, out[0] is not C))
+        return out
 
 
 def test_only_a_far_pose_gets_the_wave_kernel_start_and_it_never_makes_the_map_worse(prepared_sample):
@@ -171,7 +177,8 @@ def test_only_a_far_pose_gets_the_wave_kernel_start_and_it_never_makes_the_map_w
     assert near.starts and not any(near.starts)
     # Treated as far, every matching gets one more start; the chosen map is the least distorting
     # of more candidates, and the answers on the sample stay as accurate (measured: the same
-    # map, 0.087, and 92.5% within 0.05 both ways).
+    # map, 0.087, and 92.5% within 0.05 both ways; 95% once the far pose's map is refined on
+    # every vertex too).
     forced = _CountedStarts(source, target, params.replace(wks_distortion=0.0))
     forced.anchors()
     assert sum(forced.starts) == len(near.starts) // 2
@@ -180,6 +187,9 @@ def test_only_a_far_pose_gets_the_wave_kernel_start_and_it_never_makes_the_map_w
     assert len(near.refined_map().source_samples) == params.zoomout_samples
     fine = forced.refined_map().source_samples
     assert len(fine) == params.far_samples and np.isin(near.refined_map().source_samples, fine).all()
+    # ... and refined once more on every source vertex (Params.far_vertex_refine_k).
+    assert near.vertex_refinements == [(False, False)]
+    assert forced.vertex_refinements == [(True, True)]
     lms, truth, _ = _landmarks_and_truth(source, 40)
     for session in (near, forced):
         errors = _errors(target, [session.transfer(plan_landmark(source, lm, params)) for lm in lms], truth)
