@@ -508,7 +508,7 @@ class MapSession(MapRepairs):
         A far pose (``far``: its map distorts the probes more than ``Params.wks_distortion``) gets
         it from ``Params.far_vertex_refine_k`` (20): no evaluation case is that far. Measured
         (2026-12-25, 100 landmarks, exact errors, strict within 0.05 / 0.10, mean, max): Sumner
-        cat and lion poses 04-07 mapped directly 70.3 / 91.2%, 0.0428, 0.63 -> 70.5 / 91.1%,
+        cat and lion poses 04-07 mapped directly 70.2 / 91.2%, 0.0428, 0.63 -> 70.5 / 91.1%,
         0.0407, 0.24 (landmarks beyond 0.2: 15 -> 7); the same poses as one batch (routes and
         second opinions) 73.0 / 93.6%, 0.043 -> 74.0 / 93.8%, 0.042; the 22 TOSCA pairs from
         cat1, centaur1, dog1 and horse10 89.9 / 98.2%, 0.0232, 0.42 -> 90.4 / 98.3%, 0.0229, 0.32
