@@ -108,13 +108,23 @@ def descriptor_operators(mesh: PreparedMesh, params: Params) -> np.ndarray:
     return mesh.cache[key]
 
 
-def sample_fits(mesh: PreparedMesh, samples: np.ndarray, k: int) -> WeightedLeastSquares:
+def sample_fits(mesh: PreparedMesh, samples: np.ndarray, k: int, keep_pinvs: bool = True) -> WeightedLeastSquares:
     """Area-weighted least squares on a mesh's basis at its refinement samples
     (:func:`refinement_samples`), cached: the fits of ZoomOut from that mesh."""
     key = ("zoomout_fits", hash(np.asarray(samples).tobytes()), k)
     if key not in mesh.cache:
-        mesh.cache[key] = WeightedLeastSquares(mesh.basis[samples, :k], mesh.vertex_area[samples])
+        mesh.cache[key] = WeightedLeastSquares(mesh.basis[samples, :k], mesh.vertex_area[samples], keep_pinvs)
     return mesh.cache[key]
+
+
+def vertex_fits(mesh: PreparedMesh, k: int) -> WeightedLeastSquares:
+    """:func:`sample_fits` on every vertex (the refinement of
+    :meth:`~ltmg_core.map_session.MapSession._refine_on_vertices`), cached without their
+    pseudo-inverses: they serve far poses only, and a batch keeps one per intermediate (45 MB
+    each on a 5k mesh with them, 4 MB without). Measured, the Sumner cat and lion families as
+    one batch (16 targets): peak RSS 1573 MB with them, 1320 MB without (the same maps), 1223 MB
+    before far poses were refined on every vertex."""
+    return sample_fits(mesh, refinement_samples(mesh, len(mesh.V)), k, keep_pinvs=False)
 
 
 def spatial_neighbours(mesh: PreparedMesh, samples: np.ndarray, count: int) -> np.ndarray | None:
@@ -156,5 +166,5 @@ def warm_source(source: PreparedMesh, params: Params) -> None:
         return
     sample_fits(source, source_anchors(source, params).samples, params.spectral_k)
     if params.vertex_refine_k > 0:
-        sample_fits(source, refinement_samples(source, len(source.V)), params.spectral_k)
+        vertex_fits(source, params.spectral_k)
     vertex_neighbours(source, params)

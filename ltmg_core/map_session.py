@@ -33,6 +33,7 @@ from .map_samples import (
     sample_fits,
     source_anchors,
     spatial_neighbours,
+    vertex_fits,
     vertex_neighbours,
 )
 from .matching import Matching, match_graphs
@@ -520,7 +521,7 @@ class MapSession(MapRepairs):
         if k0 <= 0 or k0 + p.zoomout_step > k:
             return C, refined
         every = refinement_samples(s, len(s.V))
-        fits = sample_fits(s, every, p.spectral_k)
+        fits = vertex_fits(s, p.spectral_k)
         Bs, Bt = s.basis[every], t.basis[tsamp]
         start = NearestRows(Bt[:, :k] @ C.T)(Bs[:, :k])
         start = NearestRows(Bt[:, :k0] @ fits.fit(k0, Bt[start, :k0]).T)(Bs[:, :k0])

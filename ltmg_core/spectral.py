@@ -275,10 +275,15 @@ class WeightedLeastSquares:
     basis : (p, K) float
     weights : (p,) float, optional
         Weight of each row (sample areas); all alike by default.
+    keep_pinvs : bool
+        Keep each k's pseudo-inverse for the next fit (the default), or make it again each time
+        (the same numbers, for fits kept long but used rarely: the pseudo-inverses of 5000 rows
+        take 41 MB, the QR 4 MB).
     """
 
-    def __init__(self, basis: np.ndarray, weights: np.ndarray | None = None):
+    def __init__(self, basis: np.ndarray, weights: np.ndarray | None = None, keep_pinvs: bool = True):
         p = len(basis)
+        self.keep_pinvs = keep_pinvs
         self.root = np.ones(p) if weights is None else np.sqrt(weights / np.mean(weights))
         self.Q, self.R = np.linalg.qr(self.root[:, None] * basis)
         # The leading k x k block of R^-1 is the inverse of R's leading block (R is triangular),
@@ -289,9 +294,12 @@ class WeightedLeastSquares:
 
     def pinv(self, k: int) -> np.ndarray:
         """(k, p) matrix mapping values at the rows to their fit's coefficients."""
-        if k not in self._pinv:
-            self._pinv[k] = (self.R_inv[:k, :k] @ self.Q[:, :k].T) * self.root[None, :]
-        return self._pinv[k]
+        if k in self._pinv:
+            return self._pinv[k]
+        pinv = (self.R_inv[:k, :k] @ self.Q[:, :k].T) * self.root[None, :]
+        if self.keep_pinvs:
+            self._pinv[k] = pinv
+        return pinv
 
     def fit(self, k: int, values: np.ndarray) -> np.ndarray:
         """Coefficients c minimizing sum_i w_i ||basis[i, :k] c - values[i]||^2, (k, ...)."""
