@@ -22,6 +22,13 @@ def _cut(V, F, centres, radius):
     return clean_mesh(V, F[~cut])[:2]
 
 
+def _closed_and_oriented(V, F):
+    """Each edge once each way (one orientation), no rim left, Euler characteristic 2."""
+    directed = _directed_edges(F)
+    one_way = len(np.unique(directed, axis=0)) == len(directed)
+    return one_way and boundary_loops(F) == [] and len(V) - len(directed) // 2 + len(F) == 2
+
+
 def test_the_rim_of_a_square_is_one_loop_in_face_order():
     V, F = grid(6)
     (loop,) = boundary_loops(F)
@@ -40,21 +47,11 @@ def test_small_holes_are_closed_consistently_and_large_ones_left_open():
     assert n == 3 and len(Vf) == len(Vh) + 3
     np.testing.assert_array_equal(Vf[: len(Vh)], Vh)
     np.testing.assert_array_equal(Ff[: len(Fh)], Fh)
-    directed = _directed_edges(Ff)
-    assert len(np.unique(directed, axis=0)) == len(directed)  # each edge once each way: one orientation
-    assert boundary_loops(Ff) == []
-    edges = len(directed) // 2
-    assert len(Vf) - edges + len(Ff) == 2  # a sphere again
+    assert _closed_and_oriented(Vf, Ff)  # a sphere again, one orientation
     # A rim longer than the limit stays open.
     assert fill_holes(Vh, Fh, 1e-6)[2] == 0
     Vg, Fg = grid(6)
     assert fill_holes(Vg, Fg, 0.5 * sqrt_area(Vg, Fg))[2] == 0  # the square's rim is its whole outline
-
-
-def _closed_and_oriented(V, F):
-    directed = _directed_edges(F)
-    one_way = len(np.unique(directed, axis=0)) == len(directed)
-    return one_way and boundary_loops(F) == [] and len(V) - len(directed) // 2 + len(F) == 2
 
 
 def test_holes_that_touch_at_a_vertex_are_two_loops_and_both_are_closed():

@@ -107,27 +107,18 @@ def test_fits_shared_by_a_source_give_the_same_maps_as_fits_made_per_refinement(
     area = vertex_areas(V, F)
     noisy = np.where(rng.random(n) < 0.2, rng.integers(0, n, n), np.arange(n))
     shared = WeightedLeastSquares(B, area)
+    # The far poses' fits on every vertex are cached per source without their pseudo-inverses
+    # (map_samples.vertex_fits): made again per fit, the same numbers, and nothing kept but the QR.
+    light = WeightedLeastSquares(B, area, keep_pinvs=False)
     for k_end in (8, 14, 20):
         C_own, p_own = zoomout(B, B, noisy, 4, k_end, 2, weights=area)
         C_shared, p_shared = zoomout(B, B, noisy, 4, k_end, 2, weights=area, source_fit=shared)
         np.testing.assert_array_equal(p_shared, p_own)
         np.testing.assert_allclose(C_shared, C_own, atol=1e-10)
-
-
-def test_fits_that_keep_no_pseudo_inverse_give_the_same_maps_to_the_bit():
-    # The far poses' fits on every vertex are cached per source without their pseudo-inverses
-    # (map_samples.vertex_fits): made again per fit, the same numbers, and nothing kept but the QR.
-    V, F, _, B = _capsule_basis()
-    rng = np.random.default_rng(4)
-    n = len(B)
-    area = vertex_areas(V, F)
-    noisy = np.where(rng.random(n) < 0.2, rng.integers(0, n, n), np.arange(n))
-    kept, light = WeightedLeastSquares(B, area), WeightedLeastSquares(B, area, keep_pinvs=False)
-    C_kept, p_kept = zoomout(B, B, noisy, 4, 20, 2, weights=area, source_fit=kept)
-    C_light, p_light = zoomout(B, B, noisy, 4, 20, 2, weights=area, source_fit=light)
-    np.testing.assert_array_equal(p_light, p_kept)
-    np.testing.assert_array_equal(C_light, C_kept)
-    assert len(kept._pinv) == 9 and not light._pinv  # k = 4, 6, ..., 20
+        C_light, p_light = zoomout(B, B, noisy, 4, k_end, 2, weights=area, source_fit=light)
+        np.testing.assert_array_equal(p_light, p_shared)
+        np.testing.assert_array_equal(C_light, C_shared)
+    assert len(shared._pinv) == 9 and not light._pinv  # k = 4, 6, ..., 20
 
 
 def test_zoomout_in_halves_gives_the_same_map_to_the_bit():
