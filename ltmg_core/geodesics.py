@@ -2,9 +2,10 @@
 
 The paper uses exact MMP geodesics; we use the heat method (Crane et al. 2013) in the robust form
 of potpourri3d's ``MeshHeatMethodDistanceSolver`` (tufted cover, intrinsic mollification and
-Delaunay flips): one factorization per mesh. Meshes of up to ``BATCH_VERTICES`` vertices whose
-edges have at most two faces use :mod:`ltmg_core.heat`, the same fields (to rounding) solved for a
-whole batch of sources at once (5k vertices: 0.15 ms per source in a batch of 40, 0.6 ms alone,
+Delaunay flips): one factorization per mesh. Meshes of up to ``BATCH_VERTICES`` vertices use
+:mod:`ltmg_core.heat`, the same fields (to rounding; around an edge of four or more faces, its
+cover is glued in the order the faces stand around the edge) solved for a whole batch of sources
+at once (5k vertices: 0.15 ms per source in a batch of 40, 0.6 ms alone,
 against 1.6 ms with potpourri3d); the others potpourri3d, one source at a time, its batches
 shared with the solve helper process. Never an n x n matrix: callers ask for the k fields they
 need, (k, n).

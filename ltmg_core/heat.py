@@ -15,7 +15,13 @@ The construction, as geometry-central's:
    sides together and their back sides together; a boundary edge glues a face's front to its
    own back. A closed surface is so two copies of itself (handled here as one copy with the
    Poisson shift halved, which gives the same fields); a surface with boundary is doubled
-   into a closed one.
+   into a closed one. Faces that disagree on their orientation are glued front to back, and
+   the faces around an edge of three or more (a fin, parts that touch along an edge) pairwise
+   in the order they stand around it, as Sharp and Crane sort them (and robust-laplacian's
+   Laplacian does). potpourri3d's heat solver glues those in the order its mesh lists them:
+   the same cover around an edge of three faces (any order of three glues the same pairs),
+   another one around an edge of four or more (measured: its fields differ from these by up
+   to 2.5e-4 of the largest distance on a remeshed synthetic body with four such edges).
 2. Intrinsic mollification: every edge length grows by the least amount that makes each
    triangle inequality hold with a margin of 1e-5 of the mean edge length.
 3. Intrinsic Delaunay flips: an edge whose opposite angles sum past pi is replaced by the
@@ -29,8 +35,7 @@ The construction, as geometry-central's:
    face, its divergence, and the Poisson step (L + 1e-6 I) phi = div, shifted to zero at the
    sources.
 
-Meshes it does not cover (an edge of three faces, faces that disagree on their orientation, a
-vertex on no face, a flip to a length that is not finite) make
+Meshes it does not cover (a vertex on no face, a flip to a length that is not finite) make
 :func:`intrinsic_heat_operators` return None; the caller then uses potpourri3d.
 """
 
@@ -41,7 +46,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
-from .mesh import two_face_edges
+from .mesh import two_face_edges, undirected_keys
 
 MOLLIFY_FACTOR = 1e-5  # geometry-central's, relative to the mean edge length
 DELAUNAY_TOLERANCE = 1e-6  # an edge is flipped when its cotan weight is below minus this
@@ -49,10 +54,23 @@ POISSON_SHIFT = 1e-6  # of the tufted cover's Laplacian (semi-definite: shifted 
 _SYMMETRIC_LU = {"permc_spec": "MMD_AT_PLUS_A", "diag_pivot_thresh": 0.0, "options": {"SymmetricMode": True}}
 
 
-def _cover(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool] | None:
-    """Faces and half-edge twins of the tufted cover (one sheet when the surface is closed).
+def _cover(F: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Faces and half-edge twins of the tufted cover (one sheet when the surface is closed and
+    consistently oriented).
 
-    Half-edge ``3 f + j`` goes from ``faces[f, j]`` to ``faces[f, (j + 1) % 3]``.
+    Half-edge ``3 f + j`` goes from ``faces[f, j]`` to ``faces[f, (j + 1) % 3]``. With two
+    sheets, face ``m + f`` is the back of face ``f``, ``(a, c, b)``, and its half-edge ``j`` is
+    the reverse of the front's ``2 - j``.
+
+    Around an edge, the faces on it are taken in turn about the edge's direction ``u`` (by the
+    angle of their third vertex, as geometry-central's ``buildIntrinsicTuftedCover``), and the
+    sheet of each that runs along ``u`` is glued to the sheet of the next that runs against it.
+    That glues a boundary edge's front to its own back, the fronts of two consistently oriented
+    faces to each other (and their backs), the front of one to the back of the other where two
+    faces disagree on their orientation, and the faces around an edge of three or more (a fin,
+    two parts that touch along an edge) pairwise in the order they stand around it. The pairs do
+    not depend on the direction chosen for ``u`` (the other one reverses the order and swaps the
+    sheets of every pair).
 
     Returns
     -------
@@ -60,32 +78,66 @@ def _cover(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool] | None:
     twin : (3 m',) int
     closed : bool
         True when one sheet stands for the two.
-    None when an edge has three faces or two faces traverse an edge the same way.
     """
     m = len(F)
     he, a, b, most = two_face_edges(F)  # he row j * m + f: edge j of face f
-    if most > 2:
-        return None
-    if np.any(he[a, 0] == he[b, 0]):  # the same direction: not consistently oriented
-        return None
     # Rows (j * m + f) to half-edge ids (3 f + j).
     hid = (np.arange(3 * m) % m) * 3 + np.arange(3 * m) // m
-    twin = np.full(3 * m, -1, dtype=np.int64)
-    twin[hid[a]], twin[hid[b]] = hid[b], hid[a]
     faces = np.array(F, dtype=np.int64)  # a copy: the flips rewrite it
-    if np.all(twin >= 0):
+    if most == 2 and 2 * len(a) == 3 * m and not np.any(he[a, 0] == he[b, 0]):
+        twin = np.empty(3 * m, dtype=np.int64)
+        twin[hid[a]], twin[hid[b]] = hid[b], hid[a]
         return faces, twin, True
-    # The back sheet: face (a, c, b), whose half-edge j is the reverse of the front's 2 - j.
-    back = faces[:, [0, 2, 1]]
-    front_of = (np.arange(3 * m) // 3) * 3 + (2 - np.arange(3 * m) % 3)  # back id -> its front half-edge
-    twin_back = np.empty(3 * m, dtype=np.int64)
-    t = twin[front_of]
-    inner = t >= 0
-    twin_back[inner] = 3 * m + (t[inner] // 3) * 3 + (2 - t[inner] % 3)
-    twin_back[~inner] = front_of[~inner]  # a boundary edge: glued to the front's own half-edge
-    boundary_front = np.flatnonzero(twin < 0)
-    twin[boundary_front] = 3 * m + (boundary_front // 3) * 3 + (2 - boundary_front % 3)
-    return np.vstack([faces, back]), np.concatenate([twin, twin_back]), False
+
+    def back(h):  # the back sheet's half-edge that reverses front half-edge h
+        return 3 * m + (h // 3) * 3 + (2 - h % 3)
+
+    twin = np.full(6 * m, -1, dtype=np.int64)
+
+    def glue(x, y):
+        twin[x], twin[y] = y, x
+
+    key, _ = undirected_keys(he)
+    order = np.argsort(key, kind="stable")
+    key_s = key[order]
+    starts = np.flatnonzero(np.r_[True, key_s[1:] != key_s[:-1]])
+    counts = np.diff(np.r_[starts, len(key_s)])
+    # Boundary edges: front to its own back.
+    one = hid[order[starts[counts == 1]]]
+    glue(one, back(one))
+    # Edges of two faces: along u is the first one's direction.
+    ra, rb = order[starts[counts == 2]], order[starts[counts == 2] + 1]
+    ha, hb = hid[ra], hid[rb]
+    same = he[ra, 0] == he[rb, 0]
+    glue(ha, np.where(same, back(hb), hb))
+    glue(np.where(same, hb, back(hb)), back(ha))
+    # Edges of three or more faces, each in turn about u.
+    for start, count in zip(starts[counts > 2], counts[counts > 2], strict=True):
+        rows = order[start:start + count]
+        tail, tip = he[rows[0]]
+        u = V[tip] - V[tail]
+        bx, by = _tangent_basis(u)
+        third = V[faces[hid[rows] // 3, (hid[rows] % 3 + 2) % 3]]
+        out = third - V[tail]
+        out = out / np.linalg.norm(out, axis=1, keepdims=True)
+        angle = np.arctan2(out @ by, out @ bx)
+        turn = rows[np.argsort(-angle, kind="stable")]
+        along = he[turn, 0] == tail
+        h = hid[turn]
+        with_u, against_u = np.where(along, h, back(h)), np.where(along, back(h), h)
+        glue(with_u, np.roll(against_u, -1))
+    return np.vstack([faces, faces[:, [0, 2, 1]]]), twin, False
+
+
+def _tangent_basis(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors that make a right-handed frame with ``u`` (geometry-central's
+    ``Vector3::buildTangentBasis``, so that faces around an edge are taken in its order)."""
+    u = u / np.linalg.norm(u)
+    test = np.array([1.0, 0.0, 0.0]) if abs(u[0]) <= 0.9 else np.array([0.0, 1.0, 0.0])
+    bx = np.cross(test, u)
+    bx /= np.linalg.norm(bx)
+    by = np.cross(u, bx)
+    return bx, by / np.linalg.norm(by)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -398,11 +450,8 @@ def intrinsic_heat_operators(V: np.ndarray, F: np.ndarray) -> HeatOperators | No
     F = np.asarray(F, dtype=np.int64)
     if len(F) == 0 or np.bincount(F.ravel(), minlength=len(V)).min() == 0:
         return None  # a vertex on no face would make both systems singular
-    made = _cover(F)
-    if made is None:
-        return None
-    faces, twin, closed = made
     V = np.asarray(V, dtype=float)
+    faces, twin, closed = _cover(F, V)
     tail, tip = faces.ravel(), faces[:, [1, 2, 0]].ravel()
     length = np.linalg.norm(V[tip] - V[tail], axis=1)  # per half-edge (twins equal)
     # Mollification: every triangle inequality holds by at least delta.

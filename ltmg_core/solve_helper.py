@@ -2,7 +2,7 @@
 
 Most meshes no longer come here: :mod:`ltmg_core.heat` solves a batch of sources at once, 3-10x
 faster per source than potpourri3d. The meshes it does not take (more than
-``geodesics.BATCH_VERTICES`` vertices, an edge of three faces) are solved by potpourri3d, which
+``geodesics.BATCH_VERTICES`` vertices, a vertex on no face) are solved by potpourri3d, which
 holds the interpreter lock while it solves (2 x 100 solves in two threads take as long as 200 in
 one). For those, a batch of solves
 (:meth:`ltmg_core.geodesics.GeodesicSolver.from_vertices`) is therefore shared with a second

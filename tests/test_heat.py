@@ -86,22 +86,51 @@ def test_distance_to_a_set_equals_potpourri3d():
     np.testing.assert_allclose(BatchHeatSolver(V, F).from_set(sources), expected, atol=1e-10)
 
 
-def test_an_edge_of_three_faces_falls_back_to_potpourri3d():
-    V, F = grid(5)
-    V = np.vstack([V, [[0.3, 0.3, 1.0]]])
-    F = np.vstack([F, [F[5, 0], F[5, 1], len(V) - 1]])  # a fin on an inner edge
-    assert batch_solver(V, F) is None
-    solver = GeodesicSolver(V, F)
-    assert solver._batch is None
-    np.testing.assert_allclose(solver.from_vertices([0])[0], np.maximum(_pp3d_fields(V, F, [0])[0], 0.0), atol=1e-12)
+def _finned_sphere(fins=1):
+    # Fins on one edge of a sphere, each a triangle at another angle around it.
+    V, F = icosphere(3)
+    a, b = F[10, 0], F[10, 1]
+    mid, out = 0.5 * (V[a] + V[b]), 0.5 * (V[a] + V[b])
+    side = np.cross(V[b] - V[a], out)
+    side /= np.linalg.norm(side)
+    apexes = [mid + 0.3 * (np.cos(t) * out + np.sin(t) * side) for t in (0.0, 2.2, -2.0)[:fins]]
+    n = len(V)
+    faces = [[a, b, n + i] if i % 2 == 0 else [b, a, n + i] for i in range(fins)]
+    return np.vstack([V, apexes]), np.vstack([F, faces])
 
 
-def test_a_vertex_on_no_face_or_faces_of_both_orientations_are_left_to_potpourri3d():
+def test_an_edge_of_three_faces_or_a_face_against_its_neighbours_get_potpourri3ds_fields():
+    V, F = _finned_sphere(1)
+    flipped = icosphere(3)[1].copy()
+    flipped[10] = flipped[10, ::-1]  # one face against its neighbours
+    for V_, F_ in ((V, F), (icosphere(3)[0], flipped)):
+        solver = GeodesicSolver(V_, F_)
+        assert solver._batch is not None  # in batches, not potpourri3d's one source at a time
+        sources = np.arange(0, len(V_), 37)
+        expected = _pp3d_fields(V_, F_, sources)
+        np.testing.assert_allclose(solver.from_vertices(sources), np.maximum(expected, 0.0), rtol=0,
+                                   atol=1e-12 * expected.max())
+
+
+def test_faces_around_an_edge_of_five_are_glued_in_turn_as_robust_laplacian_does():
+    # The order matters for the intrinsic flips: gluing the first two fins the other way round
+    # changes this Laplacian by 1.5% of its largest entry (measured while writing this test).
+    V, F = _finned_sphere(3)
+    ops = intrinsic_heat_operators(V, F)
+    L, M = robust_laplacian.mesh_laplacian(V, F)
+    assert abs(ops.laplacian - L).max() <= 1e-12 * abs(L).max()
+    np.testing.assert_allclose(ops.mass, M.diagonal(), rtol=1e-12)
+    # The fins hang off the sphere: its own distances hardly change (1.2% of the largest).
+    V0, F0 = icosphere(3)
+    sources = np.arange(0, len(V0), 37)
+    with_fins = BatchHeatSolver(V, F).from_vertices(sources)[:, : len(V0)]
+    without = BatchHeatSolver(V0, F0).from_vertices(sources)
+    assert np.abs(with_fins - without).max() <= 0.02 * without.max()
+
+
+def test_a_vertex_on_no_face_is_left_to_potpourri3d():
     V, F = grid(5)
-    assert batch_solver(np.vstack([V, [[5.0, 5.0, 5.0]]]), F) is None  # a vertex on no face
-    flipped = F.copy()
-    flipped[0] = flipped[0, ::-1]  # one face against its neighbours
-    assert batch_solver(V, flipped) is None
+    assert batch_solver(np.vstack([V, [[5.0, 5.0, 5.0]]]), F) is None
     assert batch_solver(V, F) is not None
 
 
