@@ -22,8 +22,11 @@ behind as in front): then a
 half turn about the vertical axis is an isometry that keeps the turning sense, which neither
 orientation nor intrinsic distances can tell from the identity (the engine swaps the limbs).
 
+``--fingers`` gives each hand four fingers besides the thumb (a character's hand: ten more thin
+tips), meshed at a finer spacing (0.005, about 90k vertices before remeshing).
+
     pip install pyacvd   # the remeshing; a benchmark-only dependency, as pyfmaps
-    python benchmarks/make_humanoid.py OUT [--vertices 5000] [--symmetric] [--far]
+    python benchmarks/make_humanoid.py OUT [--vertices 5000] [--symmetric] [--far] [--fingers]
     ltmg evaluate OUT/poses OUT/remeshed
     python benchmarks/bench_peer.py OUT/poses OUT/remeshed
 """
@@ -100,8 +103,9 @@ def _smooth_min(a, b, k):
     return b * (1.0 - h) + a * h - k * h * (1.0 - h)
 
 
-def body_distance(P: np.ndarray, symmetric: bool = False) -> np.ndarray:
-    """Signed distance (approximately) to the body's surface, negative inside; P: (n, 3)."""
+def body_distance(P: np.ndarray, symmetric: bool = False, fingers: bool = False) -> np.ndarray:
+    """Signed distance (approximately) to the body's surface, negative inside; P: (n, 3).
+    ``fingers``: four fingers on each hand besides the thumb (a character's hand)."""
     d = _ellipsoid(P, (0, 0, 1.22), np.array([0.17, 0.10, 0.26]))  # torso
     d = _smooth_min(d, _ellipsoid(P, (0, 0, 1.70), np.array([0.085, 0.10, 0.115])), 0.02)  # head
     if not symmetric:
@@ -120,16 +124,23 @@ def body_distance(P: np.ndarray, symmetric: bool = False) -> np.ndarray:
         d = _smooth_min(d, _ellipsoid(P, (0.74 * side, 0, 1.42), np.array([0.06, 0.022, 0.045])), 0.02)  # hand
         if not symmetric:  # thumb
             d = _smooth_min(d, _segment_distance(P, (0.72 * side, 0.03, 1.42), (0.74 * side, 0.07, 1.40)) - 0.012, 0.01)
+        if fingers:
+            # Index to little finger: height at the knuckle and length; each spread a little.
+            knuckles, lengths = (1.448, 1.430, 1.412, 1.394), (0.075, 0.085, 0.08, 0.065)
+            for k, (z, length) in enumerate(zip(knuckles, lengths, strict=True)):
+                y, tip_z = 0.006 - 0.004 * k, z - 0.004 * (k - 1.5)
+                finger = _segment_distance(P, (0.78 * side, y, z), ((0.78 + length) * side, y, tip_z)) - 0.0085
+                d = _smooth_min(d, finger, 0.006)
     return d
 
 
-def dense_body(symmetric: bool = False, spacing: float = 0.008) -> tuple[np.ndarray, np.ndarray]:
-    """The body meshed by marching cubes: (V, F), about 35k vertices."""
+def dense_body(symmetric: bool = False, spacing: float = 0.008, fingers: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """The body meshed by marching cubes: (V, F), about 35k vertices at the default spacing."""
     import pyvista as pv
 
-    lo, hi = np.array([-0.85, -0.2, -0.05]), np.array([0.85, 0.25, 1.88])
+    lo, hi = np.array([-0.95 if fingers else -0.85, -0.2, -0.05]), np.array([0.95 if fingers else 0.85, 0.25, 1.88])
     grid = pv.ImageData(dimensions=np.ceil((hi - lo) / spacing).astype(int) + 1, spacing=(spacing,) * 3, origin=lo)
-    grid["d"] = body_distance(np.asarray(grid.points), symmetric)
+    grid["d"] = body_distance(np.asarray(grid.points), symmetric, fingers)
     surf = grid.contour([0.0], scalars="d").triangulate().clean().connectivity("largest")
     return np.asarray(surf.points, float), np.asarray(surf.faces).reshape(-1, 4)[:, 1:].astype(np.int64)
 
@@ -173,7 +184,7 @@ def remesh(V: np.ndarray, F: np.ndarray, vertices: int) -> tuple[np.ndarray, np.
     from ltmg_core import clean_mesh
 
     clus = pyacvd.Clustering(pv.PolyData(V, np.c_[np.full(len(F), 3), F].ravel()))
-    clus.subdivide(2)
+    clus.subdivide(2 if len(V) < 50_000 else 1)  # a denser body is fine enough for 1
     clus.cluster(vertices)
     out = clus.create_mesh()
     Vr, Fr, _ = clean_mesh(np.asarray(out.points, float), np.asarray(out.faces).reshape(-1, 4)[:, 1:], weld=True)
@@ -199,10 +210,12 @@ def main(argv=None) -> int:
     ap.add_argument("--vertices", type=int, default=5000, help="vertices of each remeshed body")
     ap.add_argument("--symmetric", action="store_true", help="no front/back cues")
     ap.add_argument("--far", action="store_true", help="two poses far from the first instead of three near ones")
+    ap.add_argument("--fingers", action="store_true", help="four fingers on each hand besides the thumb")
+    ap.add_argument("--spacing", type=float, help="marching cubes' cell (default 0.008, 0.005 with --fingers)")
     ap.add_argument("--truth-points", type=int, default=5000)
     args = ap.parse_args(argv)
     poses = FAR_POSES if args.far else POSES
-    V, F = dense_body(args.symmetric)
+    V, F = dense_body(args.symmetric, args.spacing or (0.005 if args.fingers else 0.008), args.fingers)
     W = skinning_weights(V)
     posed = {name: pose(V, W, angles) for name, angles in poses.items()}
 
