@@ -10,7 +10,10 @@ symmetry) is listed apart, and so is the share of each target in the routes and 
 through the case's targets (:mod:`ltmg_core.family`), as ``ltmg transfer`` adds them to a batch
 (not in the total). Then the interactive case: one more landmark placed on the source
 of the first data set, transferred to all of its targets already prepared, with and without the
-second opinions the app adds.
+second opinions the app adds. The times vary from hour to hour on a shared machine (by up to
+2x), so the run also times potpourri3d's heat solver on the first source, before and after:
+its factorization and one solve, which the developers' guide gives for this machine (about 40
+and 2 ms on 5k vertices), to tell a slow hour from slower code.
 
     python benchmarks/bench_stages.py [DATA ...] [--landmarks 100]
 """
@@ -24,6 +27,7 @@ import time
 from functools import partial
 
 import numpy as np
+import potpourri3d as pp3d
 
 from ltmg_core import Landmark, Params, SurfacePoint, eigen_helper, prepare_mesh, read_mesh, solve_helper
 from ltmg_core.evaluate import detect_cases, fps_landmarks
@@ -44,6 +48,21 @@ def _vertex_landmark(V, F, v, label):
     return Landmark(label, SurfacePoint.at_vertex(V, F, v))
 
 
+def machine_speed(V: np.ndarray, F: np.ndarray) -> tuple[float, float]:
+    """potpourri3d's heat solver on (V, F): ms to factor it and to solve one source (medians of
+    3 and 20)."""
+    factor, solve = [], []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        solver = pp3d.MeshHeatMethodDistanceSolver(V, F)
+        factor.append(time.perf_counter() - t0)
+    for v in np.linspace(0, len(V) - 1, 20).astype(int):
+        t0 = time.perf_counter()
+        solver.compute_distance(int(v))
+        solve.append(time.perf_counter() - t0)
+    return 1000 * float(np.median(factor)), 1000 * float(np.median(solve))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("data", nargs="*", default=DEFAULT_DATA)
@@ -52,6 +71,10 @@ def main(argv=None) -> int:
     one_blas_thread()  # as ltmg transfer runs the engine (ltmg_core/threads.py)
     params = Params()
     rows, sources, interactive = [], [], None
+    first = next(iter(detect_cases(args.data[0])), None) if args.data else None
+    if first is not None:
+        V_ref, F_ref, _ = read_mesh(first.source)
+        speed_before = machine_speed(V_ref, F_ref)
     for root in args.data:
         for case in detect_cases(root):
             t0 = time.perf_counter()
@@ -152,6 +175,11 @@ def main(argv=None) -> int:
         print(f"one more landmark on {len(sessions)} prepared targets: median {1000 * np.median(spent):.0f} ms, "
               f"max {1000 * np.max(spent):.0f} ms (20 landmarks); with second opinions, median "
               f"{1000 * np.median(spent_opinions):.0f} ms, max {1000 * np.max(spent_opinions):.0f} ms")
+    if first is not None:
+        after = machine_speed(V_ref, F_ref)
+        print(f"this machine, this hour: potpourri3d factors {os.path.basename(first.source)} ({len(V_ref)} "
+              f"vertices) in {speed_before[0]:.0f} ms and solves one source in {speed_before[1]:.1f} ms before "
+              f"the run, {after[0]:.0f} and {after[1]:.1f} ms after it")
     return 0
 
 
