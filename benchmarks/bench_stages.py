@@ -71,9 +71,9 @@ def main(argv=None) -> int:
     one_blas_thread()  # as ltmg transfer runs the engine (ltmg_core/threads.py)
     params = Params()
     rows, sources, interactive = [], [], None
-    first = next(iter(detect_cases(args.data[0])), None) if args.data else None
-    if first is not None:
-        V_ref, F_ref, _ = read_mesh(first.source)
+    reference = next(iter(detect_cases(args.data[0])), None) if args.data else None
+    if reference is not None:
+        V_ref, F_ref, _ = read_mesh(reference.source)
         speed_before = machine_speed(V_ref, F_ref)
     for root in args.data:
         for case in detect_cases(root):
@@ -175,9 +175,9 @@ def main(argv=None) -> int:
         print(f"one more landmark on {len(sessions)} prepared targets: median {1000 * np.median(spent):.0f} ms, "
               f"max {1000 * np.max(spent):.0f} ms (20 landmarks); with second opinions, median "
               f"{1000 * np.median(spent_opinions):.0f} ms, max {1000 * np.max(spent_opinions):.0f} ms")
-    if first is not None:
+    if reference is not None:
         after = machine_speed(V_ref, F_ref)
-        print(f"this machine, this hour: potpourri3d factors {os.path.basename(first.source)} ({len(V_ref)} "
+        print(f"this machine, this hour: potpourri3d factors {os.path.basename(reference.source)} ({len(V_ref)} "
               f"vertices) in {speed_before[0]:.0f} ms and solves one source in {speed_before[1]:.1f} ms before "
               f"the run, {after[0]:.0f} and {after[1]:.1f} ms after it")
     return 0
