@@ -21,7 +21,8 @@ The construction, as geometry-central's:
    Laplacian does). potpourri3d's heat solver glues those in the order its mesh lists them:
    the same cover around an edge of three faces (any order of three glues the same pairs),
    another one around an edge of four or more (measured: its fields differ from these by up
-   to 2.5e-4 of the largest distance on a remeshed synthetic body with four such edges).
+   to 2.5e-4 of the largest distance on a remeshed synthetic body with four such edges, 1.2%
+   on a sphere with three flat fins on one edge).
 2. Intrinsic mollification: every edge length grows by the least amount that makes each
    triangle inequality hold with a margin of 1e-5 of the mean edge length.
 3. Intrinsic Delaunay flips: an edge whose opposite angles sum past pi is replaced by the

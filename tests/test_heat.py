@@ -87,13 +87,14 @@ def test_distance_to_a_set_equals_potpourri3d():
 
 
 def _finned_sphere(fins=1):
-    # Fins on one edge of a sphere, each a triangle at another angle around it.
+    # Fins on one edge of a sphere, each a flat triangle (its apex near the edge's midpoint, an
+    # obtuse angle that the intrinsic flips replace) at another angle around the edge.
     V, F = icosphere(3)
     a, b = F[10, 0], F[10, 1]
     mid, out = 0.5 * (V[a] + V[b]), 0.5 * (V[a] + V[b])
     side = np.cross(V[b] - V[a], out)
     side /= np.linalg.norm(side)
-    apexes = [mid + 0.3 * (np.cos(t) * out + np.sin(t) * side) for t in (0.0, 2.2, -2.0)[:fins]]
+    apexes = [mid + 0.02 * (np.cos(t) * out + np.sin(t) * side) for t in (0.0, 2.2, -2.0)[:fins]]
     n = len(V)
     faces = [[a, b, n + i] if i % 2 == 0 else [b, a, n + i] for i in range(fins)]
     return np.vstack([V, apexes]), np.vstack([F, faces])
@@ -113,19 +114,20 @@ def test_an_edge_of_three_faces_or_a_face_against_its_neighbours_get_potpourri3d
 
 
 def test_faces_around_an_edge_of_five_are_glued_in_turn_as_robust_laplacian_does():
-    # The order matters for the intrinsic flips: gluing the first two fins the other way round
-    # changes this Laplacian by 1.5% of its largest entry (measured while writing this test).
+    # The order matters for the intrinsic flips: the first two faces in turn swapped changes this
+    # Laplacian by 21% of its largest entry (measured while writing this test; potpourri3d's
+    # order gives fields 1.2% of the largest distance away from these).
     V, F = _finned_sphere(3)
     ops = intrinsic_heat_operators(V, F)
     L, M = robust_laplacian.mesh_laplacian(V, F)
     assert abs(ops.laplacian - L).max() <= 1e-12 * abs(L).max()
     np.testing.assert_allclose(ops.mass, M.diagonal(), rtol=1e-12)
-    # The fins hang off the sphere: its own distances hardly change (1.2% of the largest).
+    # The fins hang off the sphere: its own distances hardly change (0.35% of the largest).
     V0, F0 = icosphere(3)
     sources = np.arange(0, len(V0), 37)
     with_fins = BatchHeatSolver(V, F).from_vertices(sources)[:, : len(V0)]
     without = BatchHeatSolver(V0, F0).from_vertices(sources)
-    assert np.abs(with_fins - without).max() <= 0.02 * without.max()
+    assert np.abs(with_fins - without).max() <= 0.01 * without.max()
 
 
 def test_a_vertex_on_no_face_is_left_to_potpourri3d():
