@@ -47,7 +47,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
-from .mesh import two_face_edges, undirected_keys
+from .mesh import edge_groups
 
 MOLLIFY_FACTOR = 1e-5  # geometry-central's, relative to the mean edge length
 DELAUNAY_TOLERANCE = 1e-6  # an edge is flipped when its cotan weight is below minus this
@@ -81,13 +81,17 @@ def _cover(F: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
         True when one sheet stands for the two.
     """
     m = len(F)
-    he, a, b, most = two_face_edges(F)  # he row j * m + f: edge j of face f
+    he, order, starts, counts = edge_groups(F)  # he row j * m + f: edge j of face f
     # Rows (j * m + f) to half-edge ids (3 f + j).
     hid = (np.arange(3 * m) % m) * 3 + np.arange(3 * m) // m
     faces = np.array(F, dtype=np.int64)  # a copy: the flips rewrite it
-    if most == 2 and 2 * len(a) == 3 * m and not np.any(he[a, 0] == he[b, 0]):
+    # Edges of two faces, their half-edges ha and hb; along u is ha's direction.
+    ra, rb = order[starts[counts == 2]], order[starts[counts == 2] + 1]
+    ha, hb = hid[ra], hid[rb]
+    same = he[ra, 0] == he[rb, 0]
+    if np.all(counts == 2) and not np.any(same):
         twin = np.empty(3 * m, dtype=np.int64)
-        twin[hid[a]], twin[hid[b]] = hid[b], hid[a]
+        twin[ha], twin[hb] = hb, ha
         return faces, twin, True
 
     def back(h):  # the back sheet's half-edge that reverses front half-edge h
@@ -98,18 +102,10 @@ def _cover(F: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
     def glue(x, y):
         twin[x], twin[y] = y, x
 
-    key, _ = undirected_keys(he)
-    order = np.argsort(key, kind="stable")
-    key_s = key[order]
-    starts = np.flatnonzero(np.r_[True, key_s[1:] != key_s[:-1]])
-    counts = np.diff(np.r_[starts, len(key_s)])
     # Boundary edges: front to its own back.
     one = hid[order[starts[counts == 1]]]
     glue(one, back(one))
-    # Edges of two faces: along u is the first one's direction.
-    ra, rb = order[starts[counts == 2]], order[starts[counts == 2] + 1]
-    ha, hb = hid[ra], hid[rb]
-    same = he[ra, 0] == he[rb, 0]
+    # Edges of two faces.
     glue(ha, np.where(same, back(hb), hb))
     glue(np.where(same, hb, back(hb)), back(ha))
     # Edges of three or more faces, each in turn about u.

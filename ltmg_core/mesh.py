@@ -420,6 +420,31 @@ def _face_adjacency_pairs(F: np.ndarray):
     return a % m, b % m, np.all(he[a] == he[b], axis=1)
 
 
+def edge_groups(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The half-edges of every face grouped by the edge they lie on.
+
+    Parameters
+    ----------
+    F : (m, 3) int
+
+    Returns
+    -------
+    he : (3m, 2) int
+        :func:`half_edges` of ``F`` (row ``j * m + f``: edge ``j`` of face ``f``).
+    order : (3m,) int
+        Rows of ``he`` by edge, the edges in the order of their sorted vertex pairs.
+    starts, counts : (e,) int
+        Where each edge's rows begin in ``order``, and how many there are (its faces).
+    """
+    he = half_edges(F)
+    key, _ = undirected_keys(he)
+    order = np.argsort(key, kind="stable")  # the order of a lexsort by (lo, hi)
+    key_s = key[order]
+    starts = np.flatnonzero(np.r_[True, key_s[1:] != key_s[:-1]])
+    counts = np.diff(np.r_[starts, len(key_s)])
+    return he, order, starts, counts
+
+
 def two_face_edges(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """The two half-edges of every edge that exactly two faces share.
 
@@ -436,12 +461,7 @@ def two_face_edges(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, i
     most : int
         The largest number of half-edges on one edge (more than 2: an edge of three faces).
     """
-    he = half_edges(F)
-    key, _ = undirected_keys(he)
-    order = np.argsort(key, kind="stable")  # the order of a lexsort by (lo, hi)
-    key_s = key[order]
-    starts = np.flatnonzero(np.r_[True, key_s[1:] != key_s[:-1]])
-    counts = np.diff(np.r_[starts, len(key_s)])
+    he, order, starts, counts = edge_groups(F)
     pair = starts[counts == 2]
     return he, order[pair], order[pair + 1], int(counts.max(initial=0))
 
