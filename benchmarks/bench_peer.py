@@ -89,7 +89,8 @@ def select_cases(roots: list[str], poses: str | None, families: str | None) -> l
         chosen = []
         for c in cases:
             if c.kind == "poses":
-                targets = [os.path.join(os.path.dirname(c.source), stem + ".obj") for stem in poses.split(",")]
+                ext = os.path.splitext(c.source)[1]
+                targets = [os.path.join(os.path.dirname(c.source), stem + ext) for stem in poses.split(",")]
                 missing = [t for t in targets if not os.path.isfile(t)]
                 if missing:
                     print(f"{c.set_name}: no {', '.join(map(os.path.basename, missing))}", file=sys.stderr)

@@ -1,13 +1,18 @@
 """``ltmg evaluate``: accuracy and speed on mesh families with ground truth.
 
-Two layouts are recognized (those of ``shared/data``):
+Two layouts are recognized (those of ``shared/data``), in a folder given or any folder below it:
 
-* TOSCA-style: ``NAME.off`` meshes, ``corres/NAME.vts`` (1-based vertex per line; line k of two
-  files is the same point) and ``corres/NAME.sym.vts`` (the left-right swapped truth), plus
-  ``test_pairs.txt``. Cases: per class, the first shape listed in ``test_pairs.txt`` as source and
-  its first two partners as targets.
-* Pose families: folders of ``.obj`` poses sharing one triangulation (truth: vertex i <-> i).
-  Cases: per folder, the first pose as source and the next two as targets. They are transferred
+* TOSCA-style: ``NAME.off`` meshes (or ``.obj``, ``.ply``, ``.stl``), ``corres/NAME.vts``
+  (1-based vertex per line; line k of two files is the same point) and, where there is one,
+  ``corres/NAME.sym.vts`` (the left-right swapped truth; without it flip-forgiven is strict).
+  Cases: per class (the name without its trailing digits), the first shape listed in
+  ``test_pairs.txt`` as source and its first two partners as targets; without that file, the
+  class's first shape with a ``.vts`` file and the next two (names in natural order: 2 before 10).
+* Pose families: meshes of any of those formats sharing one triangulation (the same vertices
+  and faces after cleaning; truth: vertex i <-> i), in a folder of their own or several
+  families mixed in one (grouped by triangulation). Cases: per family, the first pose (natural
+  order) as source and the next two as targets; a mesh that shares its triangulation with no
+  other has no truth and is left out, with a warning. They are transferred
   geometrically (``TargetSession``), as if their triangulations differed: ``ltmg transfer``
   would carry their landmarks exactly (:mod:`ltmg_core.shared_mesh`), which measures nothing. There is no mirror
   truth in these files; it is derived from the family's most symmetric pose (its reflection
@@ -25,6 +30,7 @@ import glob
 import json
 import logging
 import os
+import re
 import time
 from dataclasses import dataclass, field
 
@@ -35,7 +41,7 @@ from .confidence import REVIEW_SHARE, review_count
 from .errors import LtmgError
 from .family import reroute
 from .geodesics import GeodesicSolver, sqrt_area
-from .mesh import non_manifold_edges, read_mesh
+from .mesh import MESH_EXTENSIONS, non_manifold_edges, read_mesh
 from .params import Params
 from .prepare import prepare_mesh
 from .surface import SurfacePoint
@@ -58,49 +64,134 @@ class Case:
     mirror_residual: float = float("nan")
 
 
+def natural_key(name: str) -> list:
+    """Sort key that orders the digits in a name by their value (``pose2`` before ``pose10``)."""
+    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", name)]
+
+
+def _shape_class(name: str) -> str:
+    return name.rstrip("0123456789")
+
+
+def _shape_path(root: str, name: str) -> str | None:
+    """The mesh file of TOSCA-style shape ``name`` (``.off`` first), or None."""
+    for ext in (".off", *(e for e in MESH_EXTENSIONS if e != ".off")):
+        path = os.path.join(root, name + ext)
+        if os.path.isfile(path):
+            return path
+    return None
+
+
+def _is_tosca_style(root: str) -> bool:
+    return os.path.isfile(os.path.join(root, "test_pairs.txt")) or bool(
+        glob.glob(os.path.join(root, "corres", "*.vts")))
+
+
 def tosca_cases(root: str) -> list[Case]:
     """Cases of a TOSCA-style folder (see the module docstring)."""
     pairs_file = os.path.join(root, "test_pairs.txt")
-    with open(pairs_file) as fh:
-        pairs = [ln.split() for ln in fh.read().splitlines() if ln.strip()]
+    if os.path.isfile(pairs_file):
+        with open(pairs_file) as fh:
+            pairs = [ln.split()[:2] for ln in fh.read().splitlines() if len(ln.split()) >= 2]
+    else:
+        names = sorted({os.path.basename(p)[: -len(".vts")] for p in glob.glob(os.path.join(root, "corres", "*.vts"))
+                        if not p.endswith(".sym.vts")}, key=natural_key)
+        names = [n for n in names if _shape_path(root, n) is not None]
+        pairs = []
+        for cls in dict.fromkeys(_shape_class(n) for n in names):
+            members = [n for n in names if _shape_class(n) == cls]
+            pairs += [(members[0], b) for b in members[1:3]]
     cases: dict[str, Case] = {}
     seen_class: set[str] = set()
     for a, b in pairs:
-        cls = a.rstrip("0123456789")
+        cls = _shape_class(a)
         if cls in seen_class and a not in cases:
             continue
+        source, target = _shape_path(root, a), _shape_path(root, b)
+        if source is None or target is None:
+            log.warning("%s: no mesh file for %s: pair left out", root, a if source is None else b)
+            continue
         seen_class.add(cls)
-        case = cases.setdefault(a, Case(os.path.basename(root), os.path.join(root, a + ".off"), [], "tosca"))
+        case = cases.setdefault(a, Case(os.path.basename(os.path.normpath(root)), source, [], "tosca"))
         if len(case.targets) < 2:
-            case.targets.append(os.path.join(root, b + ".off"))
+            case.targets.append(target)
     return list(cases.values())
 
 
-def pose_cases(root: str) -> list[Case]:
-    """Cases of a folder of pose families (see the module docstring)."""
-    cases = []
-    for fam in sorted(d for d in glob.glob(os.path.join(root, "*")) if os.path.isdir(d)):
-        poses = sorted(glob.glob(os.path.join(fam, "*.obj")))
-        if len(poses) < 2:
+def mesh_files(folder: str) -> list[str]:
+    """The mesh files directly in ``folder`` (the formats ``read_mesh`` reads), in natural order."""
+    names = [n for n in os.listdir(folder)
+             if os.path.splitext(n)[1].lower() in MESH_EXTENSIONS and os.path.isfile(os.path.join(folder, n))]
+    return [os.path.join(folder, n) for n in sorted(names, key=natural_key)]
+
+
+def pose_families(folder: str) -> list[tuple[list[str], list[np.ndarray]]]:
+    """The meshes directly in ``folder`` grouped by triangulation: (paths, vertex arrays) of each
+    group of two or more, in the order of their first mesh. A mesh alone with its triangulation
+    (or unreadable) has no truth and is left out, with a warning."""
+    groups: list[tuple[np.ndarray, list[str], list[np.ndarray]]] = []
+    for path in mesh_files(folder):
+        try:
+            V, F, _ = read_mesh(path)
+        except LtmgError as exc:
+            log.warning("%s: left out (%s)", path, exc)
             continue
-        mirror, residual = family_mirror(poses)
-        cases.append(Case(os.path.basename(fam), poses[0], poses[1:3], "poses", mirror, residual))
+        for faces, paths, vertices in groups:
+            if len(vertices[0]) == len(V) and np.array_equal(faces, F):
+                paths.append(path)
+                vertices.append(V)
+                break
+        else:
+            groups.append((F, [path], [V]))
+    families = []
+    for _, paths, vertices in groups:
+        if len(paths) < 2:
+            log.warning("%s: no other mesh in its folder has its triangulation (no ground truth): left out",
+                        paths[0])
+        else:
+            families.append((paths, vertices))
+    return families
+
+
+def _family_cases(folder: str) -> list[Case]:
+    families = pose_families(folder)
+    name = os.path.basename(os.path.normpath(folder))
+    cases = []
+    for paths, vertices in families:
+        mirror, residual = family_mirror(vertices)
+        set_name = name if len(families) == 1 else f"{name}/{os.path.splitext(os.path.basename(paths[0]))[0]}"
+        cases.append(Case(set_name, paths[0], paths[1:3], "poses", mirror, residual))
+    return cases
+
+
+def _subfolders(root: str) -> list[str]:
+    return [os.path.join(root, d) for d in sorted(os.listdir(root), key=natural_key)
+            if d != "corres" and os.path.isdir(os.path.join(root, d))]
+
+
+def find_cases(root: str) -> list[Case]:
+    """Cases of a data folder and of every folder below it, TOSCA-style or pose families (none
+    found: an empty list)."""
+    if _is_tosca_style(root):
+        return tosca_cases(root)
+    cases = _family_cases(root)
+    for sub in _subfolders(root):
+        cases.extend(find_cases(sub))
     return cases
 
 
 def detect_cases(root: str) -> list[Case]:
-    """Cases of a data folder of either layout (or of a folder holding both)."""
-    if os.path.isfile(os.path.join(root, "test_pairs.txt")):
-        return tosca_cases(root)
-    if any(glob.glob(os.path.join(root, "*", "*.obj"))):
-        return pose_cases(root)
-    cases = []
-    for sub in sorted(glob.glob(os.path.join(root, "*"))):
-        if os.path.isdir(sub) and (os.path.isfile(os.path.join(sub, "test_pairs.txt")) or glob.glob(
-                os.path.join(sub, "*", "*.obj"))):
-            cases.extend(detect_cases(sub))
+    """Cases of a data folder of either layout (or of a folder holding both), as :func:`find_cases`.
+
+    Raises
+    ------
+    LtmgError
+        When there are none.
+    """
+    cases = find_cases(root)
     if not cases:
-        raise LtmgError(f"{root}: no TOSCA-style or pose-family data found")
+        raise LtmgError(f"{root}: no data with ground truth found (a TOSCA-style folder with corres/NAME.vts, "
+                        f"or two or more meshes sharing one triangulation: {', '.join(MESH_EXTENSIONS)})")
     return cases
 
 
@@ -145,8 +236,10 @@ def reflection_map(V: np.ndarray, iterations: int = 40) -> tuple[np.ndarray, flo
     return best[1], best[0] / diag
 
 
-def family_mirror(poses: list[str], screen_vertices: int = 1000, finalists: int = 3) -> tuple[np.ndarray, float]:
-    """Mirror truth of a pose family from its most symmetric pose.
+def family_mirror(poses: list[str] | list[np.ndarray], screen_vertices: int = 1000,
+                  finalists: int = 3) -> tuple[np.ndarray, float]:
+    """Mirror truth of a pose family from its most symmetric pose (``poses``: its mesh files,
+    or their vertex arrays).
 
     Every pose is first screened on a fixed random subset of ``screen_vertices`` vertices, and
     only the ``finalists`` most symmetric by that screen get the full search (3-9 s per pose of
@@ -155,7 +248,7 @@ def family_mirror(poses: list[str], screen_vertices: int = 1000, finalists: int 
     search's stop at a fixed point and its parallel queries, their three cases are found in 58 s
     instead of 152 s.
     """
-    vertices = [read_mesh(path)[0] for path in poses]
+    vertices = [read_mesh(p)[0] if isinstance(p, (str, os.PathLike)) else np.asarray(p) for p in poses]
     if len(poses) > finalists:
         screened = []
         for V in vertices:
@@ -260,6 +353,8 @@ def target_truth(case: Case, target_path: str, rows: np.ndarray) -> tuple[np.nda
         root, name = os.path.split(target_path)
         stem = os.path.join(root, "corres", os.path.splitext(name)[0])
         vt = np.loadtxt(stem + ".vts", dtype=np.int64) - 1
+        if not os.path.isfile(stem + ".sym.vts"):
+            return vt[rows], None
         st = np.loadtxt(stem + ".sym.vts", dtype=np.int64) - 1
         return vt[rows], st[rows]
     return rows, (case.mirror[rows] if case.mirror is not None else None)

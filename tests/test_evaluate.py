@@ -1,12 +1,14 @@
 """The evaluation: its exact geodesic measure and its per-landmark rows."""
 
 import numpy as np
+import pytest
 from conftest import SAMPLE
 from scipy.spatial import cKDTree
-from shapes import creature, grid, write_obj
+from shapes import bent, creature, grid, icosphere, write_obj, write_off
 
 from ltmg_core import clean_mesh, read_mesh
-from ltmg_core.evaluate import ExactDistances, family_mirror, reflection_map
+from ltmg_core.errors import LtmgError
+from ltmg_core.evaluate import ExactDistances, detect_cases, family_mirror, reflection_map, target_truth
 
 
 def test_on_a_plane_the_exact_distance_to_any_point_is_the_straight_line():
@@ -129,3 +131,51 @@ def test_a_target_with_an_edge_of_three_faces_is_measured_by_the_heat_method(cap
     straight = np.linalg.norm(V[[truth, mirror]] - p, axis=1) / sqrt_area(V, F)
     np.testing.assert_allclose(strict, straight[0], rtol=0.05)  # the heat method on a plane: within 5%
     np.testing.assert_allclose(forgiven, straight.min(), rtol=0.05)
+
+
+def test_a_folder_of_poses_in_any_format_is_a_family_in_natural_order(tmp_path, caplog):
+    # The poses directly in the folder given (not only in folders below it), .off as well as
+    # .obj, named without zero padding; a mesh of another triangulation has no truth there.
+    V, F = creature(3)
+    for i in (1, 2, 10):
+        write_off(tmp_path / f"frame{i}.off", bent(V, 0.1 * i), F)
+    Vo, Fo = icosphere(2)
+    write_obj(tmp_path / "other.obj", Vo, Fo)
+    [case] = detect_cases(str(tmp_path))
+    assert case.kind == "poses" and case.set_name == tmp_path.name
+    assert [p.split("/")[-1] for p in [case.source, *case.targets]] == ["frame1.off", "frame2.off", "frame10.off"]
+    np.testing.assert_array_equal(case.mirror, _mirror_partners(V))
+    assert "other.obj" in caplog.text and "no ground truth" in caplog.text
+
+
+def test_two_families_in_one_folder_are_told_apart_by_their_triangulation(tmp_path):
+    V, F = creature(3)
+    Vs, Fs = icosphere(2)
+    for i in range(3):
+        write_obj(tmp_path / f"creature_{i}.obj", bent(V, 0.2 * i), F)
+        write_obj(tmp_path / f"ball_{i}.obj", Vs * (1.0 + 0.1 * i), Fs)
+    cases = detect_cases(str(tmp_path))
+    assert [c.set_name for c in cases] == [f"{tmp_path.name}/ball_0", f"{tmp_path.name}/creature_0"]
+    assert [c.targets[-1].split("/")[-1] for c in cases] == ["ball_2.obj", "creature_2.obj"]
+
+
+def test_a_tosca_style_folder_without_pairs_or_mirror_truth_takes_each_class_in_order(tmp_path):
+    V, F = creature(3)
+    (tmp_path / "corres").mkdir()
+    for name in ("wolf0", "wolf2", "wolf10", "wolf1", "puma3", "puma7"):
+        write_off(tmp_path / f"{name}.off", V, F)
+        np.savetxt(tmp_path / "corres" / f"{name}.vts", np.arange(1, len(V) + 1), fmt="%d")
+    write_off(tmp_path / "wolf5.off", V, F)  # no truth: not a case
+    cases = detect_cases(str(tmp_path))
+    names = [[p.split("/")[-1] for p in [c.source, *c.targets]] for c in cases]
+    assert names == [["puma3.off", "puma7.off"], ["wolf0.off", "wolf1.off", "wolf2.off"]]
+    truth, mirror = target_truth(cases[0], cases[0].targets[0], np.array([4, 2]))
+    np.testing.assert_array_equal(truth, [4, 2])
+    assert mirror is None  # no .sym.vts: flip-forgiven errors are the strict ones
+
+
+def test_a_folder_without_ground_truth_says_what_it_looks_for(tmp_path):
+    V, F = creature(3)
+    write_obj(tmp_path / "lone.obj", V, F)
+    with pytest.raises(LtmgError, match=r"corres/NAME\.vts.*sharing one triangulation"):
+        detect_cases(str(tmp_path))
