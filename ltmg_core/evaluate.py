@@ -195,8 +195,12 @@ def detect_cases(root: str) -> list[Case]:
     return cases
 
 
-def reflection_map(V: np.ndarray, iterations: int = 40) -> tuple[np.ndarray, float]:
+def reflection_map(V: np.ndarray, iterations: int = 40, fit_vertices: int = 10000) -> tuple[np.ndarray, float]:
     """Vertex -> nearest vertex of the mirror image, for the best-fitting reflection plane.
+
+    The plane is fitted on at most ``fit_vertices`` of the vertices (a fixed random subset; all
+    of them on smaller meshes), each matched to its nearest vertex among all; the mirror map of
+    every vertex is then found once. On a 134k-vertex pose the fit on all of them took minutes.
 
     Returns
     -------
@@ -206,8 +210,11 @@ def reflection_map(V: np.ndarray, iterations: int = 40) -> tuple[np.ndarray, flo
         box diagonal.
     """
     c = V.mean(axis=0)
-    X = V - c
-    tree = cKDTree(X)
+    X_all = V - c
+    tree = cKDTree(X_all)
+    fit = (np.sort(np.random.default_rng(0).choice(len(V), fit_vertices, replace=False))
+           if len(V) > fit_vertices else slice(None))
+    X = X_all[fit]
     _, _, W = np.linalg.svd(X, full_matrices=False)
     best = None
     for normal in [*W, *np.eye(3)]:
@@ -220,14 +227,14 @@ def reflection_map(V: np.ndarray, iterations: int = 40) -> tuple[np.ndarray, flo
             if previous is not None and np.array_equal(idx, previous):
                 break  # the same partners give the same plane again: a fixed point
             previous = idx
-            diff = X - X[idx]
+            diff = X - X_all[idx]
             ok = np.linalg.norm(diff, axis=1) > 1e-12
             if ok.sum() < 10:
                 break
             n2 = np.linalg.svd(diff[ok], full_matrices=False)[2][0]
             n = n2 if n2 @ n >= 0 else -n2
-            d = float(np.median((0.5 * (X + X[idx]))[ok] @ n))
-        R = X - 2.0 * ((X @ n) - d)[:, None] * n[None, :]
+            d = float(np.median((0.5 * (X + X_all[idx]))[ok] @ n))
+        R = X_all - 2.0 * ((X_all @ n) - d)[:, None] * n[None, :]
         dist, idx = tree.query(R, workers=-1)
         med = float(np.median(dist))
         if best is None or med < best[0]:
@@ -264,7 +271,17 @@ def family_mirror(poses: list[str] | list[np.ndarray], screen_vertices: int = 10
 
 
 class ExactDistances:
-    """Exact (MMP) geodesic distances on one mesh through pygeodesic."""
+    """Exact (MMP) geodesic distances on one mesh through pygeodesic.
+
+    A distance to a surface point is measured on the part of the mesh that can hold its shortest
+    path: a path of length d from a vertex stays within the Euclidean ball of radius d around
+    it, so on the faces that come that near (a corner within d plus the longest edge) the exact
+    distance is the same, whenever it is at most d. The ball is first twice the straight line
+    (at least four mean edges) and is grown to the distance found there when that is longer; on
+    a 134k-vertex target a distance then takes milliseconds instead of seconds (the whole
+    mesh's MMP structure was built for every answer inside a triangle). The same distances as on
+    the whole mesh to 1e-12 (tests).
+    """
 
     def __init__(self, V: np.ndarray, F: np.ndarray):
         import pygeodesic.geodesic as geodesic
@@ -272,10 +289,34 @@ class ExactDistances:
         self._geodesic = geodesic
         self.V, self.F = np.asarray(V, dtype=float), np.asarray(F, dtype=np.int32)
         self._mesh_algo = None  # for answers at a vertex, made once
+        edges = np.linalg.norm(self.V[self.F] - self.V[np.roll(self.F, 1, axis=1)], axis=2)
+        self._mean_edge, self._longest_edge = float(edges.mean()), float(edges.max())
 
-    def to_point(self, vertex: int, face: int, bary) -> float:
-        """Geodesic distance from a vertex to a surface point (face, barycentric coordinates)."""
-        return float(self.from_vertices_to_point([vertex], face, bary)[0])
+    def to_point(self, vertex: int, face: int, bary, cap: float = np.inf) -> float:
+        """Geodesic distance from a vertex to a surface point (face, barycentric coordinates).
+
+        With ``cap``, a distance beyond it is not measured exactly: the value returned is then
+        some length above ``cap`` (at most the distance within the part of the mesh searched,
+        possibly inf).
+        """
+        b, corners, inside = self._point(face, bary)
+        if len(inside) == 1:  # a vertex: on the whole mesh, made once, searched up to the cap
+            return float(self._on_whole_mesh([vertex], face, b, cap)[0])
+        source = self.V[int(vertex)]
+        straight = float(np.linalg.norm(b @ self.V[corners] - source))
+        if straight > cap:
+            return np.inf  # the geodesic is at least the straight line
+        near = np.linalg.norm(self.V - source, axis=1)
+        radius = min(max(2.0 * straight, 4.0 * self._mean_edge), cap)
+        while True:
+            kept = np.any(near[self.F] <= radius + self._longest_edge, axis=1)
+            if kept.all():
+                return float(self._on_whole_mesh([vertex], face, b, cap)[0])
+            d = self._on_faces(np.flatnonzero(kept), int(vertex), int(face), b)
+            if d <= radius or radius >= cap:
+                return d  # exact, or beyond the cap
+            # d bounds the distance from above: within a ball of that radius it is found.
+            radius = min(d if np.isfinite(d) else 2.0 * radius, cap)
 
     def from_vertices_to_point(self, vertices, face: int, bary) -> np.ndarray:
         """Exact geodesic distance from each vertex to one surface point, (k,) float.
@@ -285,36 +326,60 @@ class ExactDistances:
         triangle from exact corner distances, as done before, depended on the triangle for points on
         edges (measured: 0.050 and 0.062 from the two triangles of one edge, 0.053 exact).
         """
+        return np.array([self.to_point(v, face, bary) for v in vertices])
+
+    def _point(self, face: int, bary) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Barycentric coordinates cleaned (tiny ones made 0), the face's corners, the corners
+        with a weight."""
         b = np.clip(np.asarray(bary, dtype=float), 0.0, None)
         b = b / b.sum()
         b = np.where(b < 1e-6, 0.0, b)
         b = b / b.sum()
-        corners = self.F[int(face)]
+        return b, self.F[int(face)], np.flatnonzero(b > 0)
+
+    def _with_point(self, verts: np.ndarray, tris: np.ndarray, face: int, b: np.ndarray):
+        """(verts, tris) with the point of barycentric coordinates ``b`` on face ``face`` made a vertex:
+        (V2, F2, its index)."""
+        n, corners = len(verts), tris[face]
         inside = np.flatnonzero(b > 0)
-        n = len(self.V)
+        V2 = np.vstack([verts, b @ verts[corners]])
+        if len(inside) == 3:
+            a, c, d = corners
+            F2 = np.vstack([np.delete(tris, face, axis=0), [[a, c, n], [c, d, n], [d, a, n]]])
+        else:
+            i, j = corners[inside]
+            on_edge = np.any(tris == i, axis=1) & np.any(tris == j, axis=1)
+            halves = []
+            for f in tris[on_edge]:  # (i, j, k) -> (i, n, k) and (n, j, k): orientation kept
+                halves += [np.where(f == j, n, f), np.where(f == i, n, f)]
+            F2 = np.vstack([tris[~on_edge], *halves])
+        return V2, np.ascontiguousarray(F2, dtype=np.int32), n
+
+    def _distance(self, algo, source: int, target: int, cap: float = np.inf) -> float:
+        limit = {"max_distance": float(cap)} if np.isfinite(cap) else {}
+        d, _ = algo.geodesicDistances(np.array([source], dtype=np.int32), np.array([target], dtype=np.int32),
+                                      **limit)
+        d = float(d[0])
+        return d if d < 1e90 else np.inf  # not reached (another part of the mesh)
+
+    def _on_whole_mesh(self, vertices, face: int, b: np.ndarray, cap: float = np.inf) -> np.ndarray:
+        corners, inside = self.F[int(face)], np.flatnonzero(b > 0)
         if len(inside) == 1:
             if self._mesh_algo is None:
                 self._mesh_algo = self._geodesic.PyGeodesicAlgorithmExact(self.V, self.F)
             algo, target = self._mesh_algo, int(corners[inside[0]])
         else:
-            V2, target = np.vstack([self.V, b @ self.V[corners]]), n
-            if len(inside) == 3:
-                a, c, d = corners
-                F2 = np.vstack([np.delete(self.F, int(face), axis=0), [[a, c, n], [c, d, n], [d, a, n]]])
-            else:
-                i, j = corners[inside]
-                triangles = self.F
-                on_edge = np.any(triangles == i, axis=1) & np.any(triangles == j, axis=1)
-                halves = []
-                for f in triangles[on_edge]:  # (i, j, k) -> (i, n, k) and (n, j, k): orientation kept
-                    halves += [np.where(f == j, n, f), np.where(f == i, n, f)]
-                F2 = np.vstack([triangles[~on_edge], *halves])
-            algo = self._geodesic.PyGeodesicAlgorithmExact(V2, np.ascontiguousarray(F2, dtype=np.int32))
-        out = np.empty(len(vertices))
-        for k, v in enumerate(vertices):
-            d, _ = algo.geodesicDistances(np.array([int(v)], dtype=np.int32), np.array([target], dtype=np.int32))
-            out[k] = float(d[0])
-        return out
+            V2, F2, target = self._with_point(self.V, self.F, int(face), b)
+            algo = self._geodesic.PyGeodesicAlgorithmExact(V2, F2)
+        return np.array([self._distance(algo, int(v), target, cap) for v in vertices])
+
+    def _on_faces(self, faces: np.ndarray, vertex: int, face: int, b: np.ndarray) -> float:
+        """The distance measured on the given faces alone (they hold ``face``)."""
+        used, F_local = np.unique(self.F[faces], return_inverse=True)
+        F_local = F_local.reshape(-1, 3)
+        V2, F2, target = self._with_point(self.V[used], F_local, int(np.searchsorted(faces, face)), b)
+        algo = self._geodesic.PyGeodesicAlgorithmExact(V2, F2)
+        return self._distance(algo, int(np.searchsorted(used, vertex)), target)
 
 
 class _HeatDistances:
@@ -322,9 +387,13 @@ class _HeatDistances:
 
     def __init__(self, V: np.ndarray, F: np.ndarray):
         self._solver = GeodesicSolver(V, F)
+        self._last = None
 
-    def from_vertices_to_point(self, vertices, face: int, bary) -> np.ndarray:
-        return self._solver.from_point(face, bary)[np.asarray(vertices, dtype=np.int64)]
+    def to_point(self, vertex: int, face: int, bary, cap: float = np.inf) -> float:
+        key = (int(face), tuple(np.asarray(bary, dtype=float)))
+        if self._last is None or self._last[0] != key:  # the truth and the mirror share one solve
+            self._last = (key, self._solver.from_point(face, bary))
+        return float(self._last[1][int(vertex)])
 
 
 def fps_landmarks(solver: GeodesicSolver, candidates: np.ndarray, k: int) -> np.ndarray:
@@ -398,10 +467,11 @@ def landmark_errors(Vt: np.ndarray, Ft: np.ndarray, points, truth: np.ndarray,
             strict.append(np.inf)
             forgiven.append(np.inf)
             continue
-        sources = [int(truth[k])] + ([int(mirror[k])] if mirror is not None else [])
-        d = exact.from_vertices_to_point(sources, *p) / scale
-        strict.append(d[0])
-        forgiven.append(min(d))
+        d = exact.to_point(int(truth[k]), *p)
+        # The mirror truth only matters where it is nearer: measured up to the strict error.
+        d_mirror = exact.to_point(int(mirror[k]), *p, cap=d) if mirror is not None else np.inf
+        strict.append(d / scale)
+        forgiven.append(min(d, d_mirror) / scale)
     return np.array(strict), np.array(forgiven)
 
 

@@ -44,6 +44,21 @@ def test_a_point_on_an_edge_measures_the_same_from_both_of_its_triangles():
     assert np.all(d0 <= exact.from_vertices_to_point(sources, f0, [0.0, 1.0, 0.0]) + np.linalg.norm(V[j] - p) + 1e-9)
 
 
+def test_a_distance_measured_on_the_part_of_the_mesh_near_its_source_is_the_whole_meshs():
+    # Near pairs are measured on a small patch, far ones on a patch grown to the distance found
+    # first; both must equal MMP on the whole mesh (to the bit here). With a cap, a distance
+    # beyond it is only said to be beyond it.
+    V, F, _ = read_mesh(str(SAMPLE / "cat1.off"))
+    exact = ExactDistances(V, F)
+    rng = np.random.default_rng(3)
+    for face, vertex in [(7089, int(F[7089, 0])), (100, int(F[120, 1])), (2500, 4000), (9000, 17)]:
+        for bary in (rng.dirichlet([1.0, 1.0, 1.0]), np.array([0.3, 0.7, 0.0]), np.array([0.0, 0.0, 1.0])):
+            whole = exact._on_whole_mesh([vertex], face, exact._point(face, bary)[0])[0]
+            assert abs(exact.to_point(vertex, face, bary) - whole) <= 1e-12 * whole
+            assert exact.to_point(vertex, face, bary, cap=0.9 * whole) > 0.9 * whole
+            assert abs(exact.to_point(vertex, face, bary, cap=1.1 * whole) - whole) <= 1e-12 * whole
+
+
 def test_evaluate_writes_one_row_per_landmark_with_its_errors_and_confidence(tmp_path):
     """End to end on a TOSCA-style folder made of the bundled cat0 -> cat1 pair."""
     import csv
