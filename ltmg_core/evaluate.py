@@ -719,8 +719,9 @@ def cmd_evaluate(args) -> int:
                   file=sys.stderr)
         t = summary["total"]
         c = t["confidence"]
+        caught = (f"{c['caught']:.0%} of the {c['wrong']} errors > 0.05 among the {c['reviewed']} least confident"
+                  if c["wrong"] else "no error > 0.05")
         print(f"TOTAL      strict <0.05 {t['strict']['within_0.05']:.1%} | flip-forgiven <0.05 "
-              f"{t['flip_forgiven']['within_0.05']:.1%} | confidence: rank corr {c['spearman']:.2f}, "
-              f"{c['caught']:.0%} of the {c['wrong']} errors > 0.05 among the {c['reviewed']} least confident "
+              f"{t['flip_forgiven']['within_0.05']:.1%} | confidence: rank corr {c['spearman']:.2f}, {caught} "
               f"-> {args.output}/summary.json", file=sys.stderr)
     return 0
