@@ -15,7 +15,7 @@ evaluate`` does (exact geodesic error / sqrt(area), strict):
 What the engine loses against "true anchors" a better map could still win; what "true anchors"
 loses is the localization's own (geodesic distances that the pose changes).
 
-    python benchmarks/bench_ceiling.py [DATA ...] [--landmarks 100]    # about 7 minutes
+    python benchmarks/bench_ceiling.py [DATA ...] [--landmarks 100]    # about 2 minutes
 
 DATA defaults to ``../shared/data/sumner``; targets that do not share the source's
 triangulation are skipped (their anchors have no vertex truth).
