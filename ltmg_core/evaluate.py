@@ -195,12 +195,37 @@ def detect_cases(root: str) -> list[Case]:
     return cases
 
 
+def _fit_reflection(X: np.ndarray, X_all: np.ndarray, tree: cKDTree, n: np.ndarray, d: float,
+                    iterations: int) -> tuple[np.ndarray, float]:
+    """Iterative closest points for a reflection plane {x : x . n = d}: each point of ``X`` paired
+    with the vertex (of ``X_all``, in ``tree``) nearest to its reflection, the plane fitted to the
+    pairs, until the pairs stay the same."""
+    previous = None
+    for _ in range(iterations):
+        R = X - 2.0 * ((X @ n) - d)[:, None] * n[None, :]
+        # The queries are most of the time (reflected points off the surface search long).
+        _, idx = tree.query(R, workers=-1)
+        if previous is not None and np.array_equal(idx, previous):
+            break  # the same partners give the same plane again: a fixed point
+        previous = idx
+        diff = X - X_all[idx]
+        ok = np.linalg.norm(diff, axis=1) > 1e-12
+        if ok.sum() < 10:
+            break
+        n2 = np.linalg.svd(diff[ok], full_matrices=False)[2][0]
+        n = n2 if n2 @ n >= 0 else -n2
+        d = float(np.median((0.5 * (X + X_all[idx]))[ok] @ n))
+    return n, d
+
+
 def reflection_map(V: np.ndarray, iterations: int = 40, fit_vertices: int = 10000) -> tuple[np.ndarray, float]:
     """Vertex -> nearest vertex of the mirror image, for the best-fitting reflection plane.
 
-    The plane is fitted on at most ``fit_vertices`` of the vertices (a fixed random subset; all
-    of them on smaller meshes), each matched to its nearest vertex among all; the mirror map of
-    every vertex is then found once. On a 134k-vertex pose the fit on all of them took minutes.
+    From each of six starting planes (the principal axes of all the vertices, among which is the
+    normal of an exactly symmetric shape, and the coordinate axes), the plane is fitted by
+    iterative closest points; on a mesh of more than ``fit_vertices`` vertices, on that many of
+    them (a fixed random subset, each paired with its nearest vertex among all: on a 134k-vertex
+    pose the fit on every vertex took minutes, the partners of a few changing at each step).
 
     Returns
     -------
@@ -210,31 +235,17 @@ def reflection_map(V: np.ndarray, iterations: int = 40, fit_vertices: int = 1000
         box diagonal.
     """
     c = V.mean(axis=0)
-    X_all = V - c
-    tree = cKDTree(X_all)
-    fit = (np.sort(np.random.default_rng(0).choice(len(V), fit_vertices, replace=False))
-           if len(V) > fit_vertices else slice(None))
-    X = X_all[fit]
-    _, _, W = np.linalg.svd(X, full_matrices=False)
+    X = V - c
+    tree = cKDTree(X)
+    subset = None
+    if len(V) > fit_vertices:
+        subset = X[np.sort(np.random.default_rng(0).choice(len(V), fit_vertices, replace=False))]
+    _, _, W = np.linalg.svd(X, full_matrices=False)  # a symmetric shape's normal is one of its axes
     best = None
     for normal in [*W, *np.eye(3)]:
         n, d = normal / np.linalg.norm(normal), 0.0
-        previous = None
-        for _ in range(iterations):
-            R = X - 2.0 * ((X @ n) - d)[:, None] * n[None, :]
-            # The queries are most of the time (reflected points off the surface search long).
-            _, idx = tree.query(R, workers=-1)
-            if previous is not None and np.array_equal(idx, previous):
-                break  # the same partners give the same plane again: a fixed point
-            previous = idx
-            diff = X - X_all[idx]
-            ok = np.linalg.norm(diff, axis=1) > 1e-12
-            if ok.sum() < 10:
-                break
-            n2 = np.linalg.svd(diff[ok], full_matrices=False)[2][0]
-            n = n2 if n2 @ n >= 0 else -n2
-            d = float(np.median((0.5 * (X + X_all[idx]))[ok] @ n))
-        R = X_all - 2.0 * ((X_all @ n) - d)[:, None] * n[None, :]
+        n, d = _fit_reflection(X if subset is None else subset, X, tree, n, d, iterations)
+        R = X - 2.0 * ((X @ n) - d)[:, None] * n[None, :]
         dist, idx = tree.query(R, workers=-1)
         med = float(np.median(dist))
         if best is None or med < best[0]:

@@ -109,6 +109,10 @@ def test_the_reflection_map_finds_a_tilted_mirror_plane_exactly():
     mirror, residual = reflection_map(V @ R.T + [0.3, -2.0, 5.0])
     np.testing.assert_array_equal(mirror, expected)
     assert residual < 1e-6
+    # A large mesh's plane is fitted on a subset of its vertices; every vertex still gets its partner.
+    mirror, residual = reflection_map(V @ R.T + [0.3, -2.0, 5.0], fit_vertices=len(V) // 10)
+    np.testing.assert_array_equal(mirror, expected)
+    assert residual < 1e-6
 
 
 def test_the_family_mirror_comes_from_its_most_symmetric_pose_through_the_screen(tmp_path):
