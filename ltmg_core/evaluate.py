@@ -70,11 +70,17 @@ def natural_key(name: str) -> list:
 
 
 def _shape_class(name: str) -> str:
-    return name.rstrip("0123456789")
+    """A TOSCA-style shape's class: its name (without a mesh extension) less the trailing digits."""
+    stem, ext = os.path.splitext(name)
+    return (stem if ext.lower() in MESH_EXTENSIONS else name).rstrip("0123456789")
 
 
 def _shape_path(root: str, name: str) -> str | None:
-    """The mesh file of TOSCA-style shape ``name`` (``.off`` first), or None."""
+    """The mesh file of TOSCA-style shape ``name`` (``.off`` first; a name may carry its
+    extension), or None."""
+    if os.path.splitext(name)[1].lower() in MESH_EXTENSIONS:
+        path = os.path.join(root, name)
+        return path if os.path.isfile(path) else None
     for ext in (".off", *(e for e in MESH_EXTENSIONS if e != ".off")):
         path = os.path.join(root, name + ext)
         if os.path.isfile(path):

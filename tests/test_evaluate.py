@@ -191,6 +191,10 @@ def test_a_tosca_style_folder_without_pairs_or_mirror_truth_takes_each_class_in_
     truth, mirror = target_truth(cases[0], cases[0].targets[0], np.array([4, 2]))
     np.testing.assert_array_equal(truth, [4, 2])
     assert mirror is None  # no .sym.vts: flip-forgiven errors are the strict ones
+    # Pairs listed with their files' extensions are the same shapes and classes.
+    (tmp_path / "test_pairs.txt").write_text("wolf2.off\twolf10.off\nwolf2.off\twolf0.off\npuma7.off\tpuma3.off\n")
+    names = [[p.split("/")[-1] for p in [c.source, *c.targets]] for c in detect_cases(str(tmp_path))]
+    assert names == [["wolf2.off", "wolf10.off", "wolf0.off"], ["puma7.off", "puma3.off"]]
 
 
 def test_a_folder_without_ground_truth_says_what_it_looks_for(tmp_path):
