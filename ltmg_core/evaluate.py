@@ -307,7 +307,7 @@ class ExactDistances:
 
         self._geodesic = geodesic
         self.V, self.F = np.asarray(V, dtype=float), np.asarray(F, dtype=np.int32)
-        self._mesh_algo = None  # for answers at a vertex, made once
+        self._mesh_algo = None  # for answers at a vertex when the ball holds the whole mesh, made once
         edges = np.linalg.norm(self.V[self.F] - self.V[np.roll(self.F, 1, axis=1)], axis=2)
         self._mean_edge, self._longest_edge = float(edges.mean()), float(edges.max())
 
