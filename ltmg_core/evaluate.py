@@ -44,6 +44,7 @@ from .geodesics import GeodesicSolver, sqrt_area
 from .mesh import MESH_EXTENSIONS, non_manifold_edges, read_mesh
 from .params import Params
 from .prepare import prepare_mesh
+from .shared_mesh import same_triangulation
 from .surface import SurfacePoint
 from .transfer import Landmark, TargetSession, plan_landmark
 
@@ -143,7 +144,7 @@ def pose_families(folder: str) -> list[tuple[list[str], list[np.ndarray]]]:
             log.warning("%s: left out (%s)", path, exc)
             continue
         for faces, paths, vertices in groups:
-            if len(vertices[0]) == len(V) and np.array_equal(faces, F):
+            if same_triangulation(vertices[0], faces, V, F):
                 paths.append(path)
                 vertices.append(V)
                 break
@@ -318,7 +319,7 @@ class ExactDistances:
         some length above ``cap`` (at most the distance within the part of the mesh searched,
         possibly inf).
         """
-        b, corners, _ = self._point(face, bary)
+        b, corners = self._point(face, bary)
         source = self.V[int(vertex)]
         straight = float(np.linalg.norm(b @ self.V[corners] - source))
         if straight > cap:
@@ -328,7 +329,7 @@ class ExactDistances:
         while True:
             kept = np.any(near[self.F] <= radius + self._longest_edge, axis=1)
             if kept.all():
-                return float(self._on_whole_mesh([vertex], face, b, cap)[0])
+                return self._on_whole_mesh(int(vertex), int(face), b, cap)
             d = self._on_faces(np.flatnonzero(kept), int(vertex), int(face), b)
             if d <= radius or radius >= cap:
                 return d  # exact, or beyond the cap
@@ -345,14 +346,13 @@ class ExactDistances:
         """
         return np.array([self.to_point(v, face, bary) for v in vertices])
 
-    def _point(self, face: int, bary) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Barycentric coordinates cleaned (tiny ones made 0), the face's corners, the corners
-        with a weight."""
+    def _point(self, face: int, bary) -> tuple[np.ndarray, np.ndarray]:
+        """Barycentric coordinates cleaned (tiny ones made 0), and the face's corners."""
         b = np.clip(np.asarray(bary, dtype=float), 0.0, None)
         b = b / b.sum()
         b = np.where(b < 1e-6, 0.0, b)
         b = b / b.sum()
-        return b, self.F[int(face)], np.flatnonzero(b > 0)
+        return b, self.F[int(face)]
 
     def _with_point(self, verts: np.ndarray, tris: np.ndarray, face: int, b: np.ndarray):
         """(verts, tris) with the point of barycentric coordinates ``b`` on face ``face`` made a vertex:
@@ -381,16 +381,15 @@ class ExactDistances:
         d = float(d[0])
         return d if d < 1e90 else np.inf  # not reached (another part of the mesh)
 
-    def _on_whole_mesh(self, vertices, face: int, b: np.ndarray, cap: float = np.inf) -> np.ndarray:
-        corners, inside = self.F[int(face)], np.flatnonzero(b > 0)
-        if len(inside) == 1:
+    def _on_whole_mesh(self, vertex: int, face: int, b: np.ndarray, cap: float = np.inf) -> float:
+        V2, F2, target = self._with_point(self.V, self.F, face, b)
+        if target < len(self.V):  # the point is a vertex: the mesh as it is, its structure made once
             if self._mesh_algo is None:
                 self._mesh_algo = self._geodesic.PyGeodesicAlgorithmExact(self.V, self.F)
-            algo, target = self._mesh_algo, int(corners[inside[0]])
+            algo = self._mesh_algo
         else:
-            V2, F2, target = self._with_point(self.V, self.F, int(face), b)
             algo = self._geodesic.PyGeodesicAlgorithmExact(V2, F2)
-        return np.array([self._distance(algo, int(v), target, cap) for v in vertices])
+        return self._distance(algo, vertex, target, cap)
 
     def _on_faces(self, faces: np.ndarray, vertex: int, face: int, b: np.ndarray) -> float:
         """The distance measured on the given faces alone (they hold ``face``)."""

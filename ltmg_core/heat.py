@@ -86,7 +86,8 @@ def _cover(F: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
     hid = (np.arange(3 * m) % m) * 3 + np.arange(3 * m) // m
     faces = np.array(F, dtype=np.int64)  # a copy: the flips rewrite it
     # Edges of two faces, their half-edges ha and hb; along u is ha's direction.
-    ra, rb = order[starts[counts == 2]], order[starts[counts == 2] + 1]
+    pair = starts[counts == 2]
+    ra, rb = order[pair], order[pair + 1]
     ha, hb = hid[ra], hid[rb]
     same = he[ra, 0] == he[rb, 0]
     if np.all(counts == 2) and not np.any(same):

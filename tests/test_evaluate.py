@@ -53,7 +53,7 @@ def test_a_distance_measured_on_the_part_of_the_mesh_near_its_source_is_the_whol
     rng = np.random.default_rng(3)
     for face, vertex in [(7089, int(F[7089, 0])), (100, int(F[120, 1])), (2500, 4000), (9000, 17)]:
         for bary in (rng.dirichlet([1.0, 1.0, 1.0]), np.array([0.3, 0.7, 0.0]), np.array([0.0, 0.0, 1.0])):
-            whole = exact._on_whole_mesh([vertex], face, exact._point(face, bary)[0])[0]
+            whole = exact._on_whole_mesh(vertex, face, exact._point(face, bary)[0])
             assert abs(exact.to_point(vertex, face, bary) - whole) <= 1e-12 * whole
             assert exact.to_point(vertex, face, bary, cap=0.9 * whole) > 0.9 * whole
             assert abs(exact.to_point(vertex, face, bary, cap=1.1 * whole) - whole) <= 1e-12 * whole
